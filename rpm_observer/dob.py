@@ -1,0 +1,125 @@
+"""Disturbance observer (thesis eq. 8), discretised exactly, batched over cells.
+
+Continuous form, with the nominal plant J s + B (the viscous friction is part of the model, so
+T_est estimates the load torque alone, ``shared/PHYSICS.md`` §4):
+
+    T_est = g/(s+g) (K_t I - B Omega + J g Omega) - J g Omega
+
+With an exact plant, T_est = Q(s) T_dis where Q(s) = g/(s+g). The Q-filter is discretised
+exactly for an input held at its newest value over each sample interval,
+
+    y_k = a y_{k-1} + (1 - a) u_k,   a = exp(-g h),
+
+which is also the response a localizer must apply to its model torque to compare like with like
+(:func:`q_filter`). The first sample initialises the filter at steady state (no start transient).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.signal import lfilter
+
+from msg_defs.params import check_range
+
+__all__ = ['DobConfig', 'DisturbanceObserver', 'q_filter', 'q_coefficient']
+
+Array = NDArray[np.float64]
+
+
+def q_coefficient(g: float, h: float) -> float:
+    """Pole a = exp(-g h) of the discrete Q-filter."""
+    return math.exp(-g * h)
+
+
+def q_filter(u: ArrayLike, *, g: float, h: float, y0: ArrayLike | None = None,
+             axis: int = -1) -> Array:
+    """Apply the DOB's discrete Q-filter to a sampled signal.
+
+    Parameters
+    ----------
+    u : array_like, shape (..., k)
+        Input samples along ``axis``.
+    g : float, rad/s
+        Cut-off frequency.
+    h : float, s
+        Sample period.
+    y0 : array_like, optional
+        Filter output before the first sample; default: the first input (steady state).
+    """
+    u = np.asarray(u, dtype=float)
+    a = q_coefficient(g, h)
+    first = np.take(u, [0], axis=axis) if y0 is None else np.expand_dims(
+        np.asarray(y0, dtype=float), axis)
+    zi = a * first
+    y, _ = lfilter([1.0 - a], [1.0, -a], u, axis=axis, zi=zi)
+    return y
+
+
+@dataclass(frozen=True)
+class DobConfig:
+    """Observer parameters (shared names, SI)."""
+
+    torque_constant: float
+    rotor_inertia: float
+    viscous_friction: float
+    observer_cutoff: float
+    sample_rate: float
+
+    def __post_init__(self) -> None:
+        check_range('torque_constant', self.torque_constant, 0.0, 10.0, lo_open=True)
+        check_range('rotor_inertia', self.rotor_inertia, 0.0, 1.0, lo_open=True)
+        check_range('viscous_friction', self.viscous_friction, 0.0, 1.0)
+        check_range('observer_cutoff', self.observer_cutoff, 0.0, 1e5, lo_open=True)
+        check_range('sample_rate', self.sample_rate, 0.0, 1e6, lo_open=True)
+
+    @classmethod
+    def from_params(cls, prm: object) -> DobConfig:
+        """Take the shared fields from any object that has them (e.g. PhysicalParams)."""
+        return cls(**{k: float(getattr(prm, k)) for k in (
+            'torque_constant', 'rotor_inertia', 'viscous_friction', 'observer_cutoff',
+            'sample_rate')})
+
+
+class DisturbanceObserver:
+    """Recursive DOB over ``n`` cells.
+
+    ``update(effort, omega)`` takes the shaft torque K_t I (N*m, the JointState effort) and the
+    velocity (rad/s), shapes (n,), and returns T_est (N*m), shape (n,). The sample period is
+    fixed at 1/sample_rate; pass ``h`` to :meth:`update` to use a measured period instead.
+    """
+
+    def __init__(self, cfg: DobConfig, n: int = 1) -> None:
+        self.cfg = cfg
+        self.n = n
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the filter state; the next sample re-initialises it."""
+        self._y = np.zeros(self.n)
+        self._init = False
+
+    def update(self, effort: ArrayLike, omega: ArrayLike, h: float | None = None) -> Array:
+        c = self.cfg
+        tau = np.asarray(effort, dtype=float)
+        w = np.asarray(omega, dtype=float)
+        jg = c.rotor_inertia * c.observer_cutoff
+        u = tau - c.viscous_friction * w + jg * w
+        if not self._init:
+            self._y = np.broadcast_to(u, (self.n,)).astype(float)
+            self._init = True
+        else:
+            a = q_coefficient(c.observer_cutoff, h if h is not None else 1.0 / c.sample_rate)
+            self._y = a * self._y + (1.0 - a) * u
+        return self._y - jg * w
+
+    def run(self, effort: ArrayLike, omega: ArrayLike) -> Array:
+        """Offline: T_est for whole sequences, shape (..., k), at the nominal sample period."""
+        c = self.cfg
+        tau = np.asarray(effort, dtype=float)
+        w = np.asarray(omega, dtype=float)
+        jg = c.rotor_inertia * c.observer_cutoff
+        u = tau - c.viscous_friction * w + jg * w
+        return q_filter(u, g=c.observer_cutoff, h=1.0 / c.sample_rate) - jg * w

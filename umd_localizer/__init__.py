@@ -1,0 +1,1 @@
+"""umd_localizer."""
