@@ -1,0 +1,148 @@
+"""The thin ROS layer shared by every node: QoS, parameter declaration, diagnostics, main().
+
+This is the only module of msg_defs that imports rclpy.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any, Callable, Iterable, Sequence
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+
+from msg_defs.convert import diagnostic_array
+from msg_defs.errors import ParameterError
+from msg_defs.params import ParamSpec
+from msg_defs.topics import DIAGNOSTICS, QOS_DEPTH
+from msg_defs.validate import RejectionCounter
+
+__all__ = ['PUB_QOS', 'SUB_QOS', 'SENSOR_QOS', 'declare_specs', 'declare_value', 'NodeHelper',
+           'run_nodes', 'main_for']
+
+#: Publisher QoS of the contract: reliable, volatile, keep-last 100.
+PUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+                     history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH)
+#: Subscriber QoS for data that must not be lost (reliable, deep queue).
+SUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+                     history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH * 10)
+SENSOR_QOS = qos_profile_sensor_data
+
+
+def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=f'{spec.description} [{spec.unit}]')
+    if math.isfinite(spec.lo) and math.isfinite(spec.hi):
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
+                                                     to_value=float(spec.hi), step=0.0)]
+    return d
+
+
+def declare_specs(node: Node, specs: Iterable[ParamSpec]) -> dict[str, float]:
+    """Declare numeric parameters with descriptors and ranges; return validated values.
+
+    Raises :class:`ParameterError` naming the parameter when a start value is invalid. (rclpy's
+    own range check is bypassed at declaration so the error says which parameter and why.)
+    """
+    out: dict[str, float] = {}
+    for spec in specs:
+        desc = _descriptor(spec)
+        desc.floating_point_range = []
+        val = node.declare_parameter(spec.name, float(spec.default), desc).value
+        if isinstance(val, int) and not isinstance(val, bool):
+            val = float(val)
+        out[spec.name] = spec.check(val)
+    return out
+
+
+def declare_value(node: Node, name: str, default: Any, description: str) -> Any:
+    """Declare a non-numeric (or free) parameter and return its value."""
+    return node.declare_parameter(name, default, ParameterDescriptor(description=description)
+                                  ).value
+
+
+class NodeHelper:
+    """Per-node helpers: rejection counting with rate-limited logs, diagnostics, and a
+    set-parameters validator that refuses bad values with a reason."""
+
+    def __init__(self, node: Node, *, hardware_id: str = 'rpm') -> None:
+        self.node = node
+        self.hardware_id = hardware_id
+        self.rejections = RejectionCounter()
+        self._diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, PUB_QOS)
+        self._validators: list[Callable[[dict[str, Any]], str | None]] = []
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def now_s(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def reject(self, reason: str) -> None:
+        line = self.rejections.reject(reason, self.now_s())
+        if line is not None:
+            self.node.get_logger().warning(line)
+
+    def publish_diagnostics(self, level: int, message: str, values: dict[str, Any]) -> None:
+        vals = {'rejected_total': self.rejections.total, **values}
+        for k, v in self.rejections.by_reason.items():
+            vals[f'rejected_{k}'] = v
+        self._diag_pub.publish(diagnostic_array(
+            self.node.get_clock().now().nanoseconds, self.node.get_fully_qualified_name(),
+            self.hardware_id, level, message, vals))
+
+    def add_validator(self, fn: Callable[[dict[str, Any]], str | None]) -> None:
+        """``fn(changes) -> reason or None``; ``changes`` maps names to new values."""
+        self._validators.append(fn)
+
+    def _on_set(self, params: Sequence[Parameter]) -> SetParametersResult:
+        changes = {p.name: p.value for p in params}
+        for fn in self._validators:
+            try:
+                reason = fn(changes)
+            except ParameterError as exc:
+                reason = str(exc)
+            if reason:
+                self.node.get_logger().warning(f'parameter change refused: {reason}')
+                return SetParametersResult(successful=False, reason=reason)
+        return SetParametersResult(successful=True)
+
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
+    """Init rclpy, build nodes, spin them on one SingleThreadedExecutor until shutdown.
+
+    Returns a process exit code: 0 on a normal stop (Ctrl-C, SIGTERM), 2 on a parameter error.
+    """
+    rclpy.init(args=args)
+    nodes: list[Node] = []
+    code = 0
+    try:
+        for f in factories:
+            nodes.append(f())
+        ex = SingleThreadedExecutor()
+        for n in nodes:
+            ex.add_node(n)
+        ex.spin()
+    except ParameterError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        for n in nodes:
+            closer = getattr(n, 'close', None)
+            if callable(closer):
+                closer()
+            n.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def main_for(factory: Callable[[], Node]) -> Callable[[list[str] | None], None]:
+    """Build a console-script ``main(argv)`` that runs one node."""
+    def main(argv: list[str] | None = None) -> None:
+        sys.exit(run_nodes([factory], argv if argv is not None else sys.argv))
+    return main

@@ -1,0 +1,116 @@
+"""Shared fixtures: an isolated ROS environment and helpers that start real node processes.
+
+Every process gets ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST and a ROS_DOMAIN_ID that parallel
+test runs do not share (derived from the pytest process id unless UMD_TEST_DOMAIN_ID is set).
+``make test`` additionally runs the whole suite inside a private network namespace.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def _domain_id() -> int:
+    if 'UMD_TEST_DOMAIN_ID' in os.environ:
+        return int(os.environ['UMD_TEST_DOMAIN_ID'])
+    return 1 + os.getpid() % 100   # 1..100; domains > 101 collide with ports on Linux
+
+
+DOMAIN_ID = _domain_id()
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ['ROS_DOMAIN_ID'] = str(DOMAIN_ID)
+os.environ.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
+
+
+def ros_env(**extra: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = str(DOMAIN_ID)
+    env['PYTHONUNBUFFERED'] = '1'
+    env.update(extra)
+    return env
+
+
+class Procs:
+    """Starts entry points as OS processes and stops them all at teardown (SIGINT, then kill)."""
+
+    def __init__(self, logdir: Path) -> None:
+        self.logdir = logdir
+        self.procs: list[tuple[str, subprocess.Popen[bytes]]] = []
+
+    def start(self, exe: str, *args: str, name: str | None = None,
+              env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+        name = name or exe
+        log = open(self.logdir / f'{name}.log', 'wb')  # noqa: SIM115
+        path = BIN / exe
+        cmd = [str(path)] if path.exists() else [exe]
+        p = subprocess.Popen([*cmd, *args], stdout=log, stderr=subprocess.STDOUT,
+                             env=env or ros_env(), cwd=str(REPO))
+        self.procs.append((name, p))
+        return p
+
+    def log(self, name: str) -> str:
+        return (self.logdir / f'{name}.log').read_text(errors='replace')
+
+    def stop(self, p: subprocess.Popen[bytes], sig: int = signal.SIGINT,
+             timeout: float = 10.0) -> int:
+        if p.poll() is None:
+            p.send_signal(sig)
+            try:
+                p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5)
+        return p.returncode
+
+    def stop_all(self) -> None:
+        for _, p in reversed(self.procs):
+            self.stop(p)
+
+
+@pytest.fixture
+def procs(tmp_path: Path) -> Iterator[Procs]:
+    pr = Procs(tmp_path)
+    yield pr
+    pr.stop_all()
+
+
+@pytest.fixture
+def rclpy_node(request: pytest.FixtureRequest) -> Iterator[object]:
+    """A node on a private rclpy Context, for tests that listen or inject messages."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node(f'test_probe_{os.getpid()}', context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    node.executor_for_test = ex  # type: ignore[attr-defined]
+    try:
+        yield node
+    finally:
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def spin_for(node: object, seconds: float, until: object = None) -> bool:
+    """Spin the probe node's executor for ``seconds`` or until ``until()`` is true."""
+    ex = node.executor_for_test  # type: ignore[attr-defined]
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.01)
+        if until is not None and until():  # type: ignore[operator]
+            return True
+    return until is None
