@@ -169,6 +169,8 @@ class Simulator:
         self.h = 1.0 / p0.sample_rate
         self.dt = self.h / options.substeps
         self._phi, self._gam = motor_discretisation(p0, self.dt)
+        self._phi_l, self._gam_l = self._phi.tolist(), self._gam.tolist()
+        self._scalar_ok = True   #: use the plain-float path when n == 1 (tests may switch off)
         col = lambda name: np.array([getattr(p, name) for p in plist], dtype=float)  # noqa: E731
         self._M = col('rpm_moment')
         self._m = col('umd_moment')
@@ -236,9 +238,15 @@ class Simulator:
     # ------------------------------------------------------------------ stepping
     def step(self, omega_des: float | Array) -> Sample:
         """Advance one sample period with the velocity set point held; return the new sample."""
-        o, s = self.options, self.state
         self._omega_des = np.broadcast_to(np.asarray(omega_des, dtype=float), (self.n,))
-        wd = self._omega_des
+        if self.n == 1 and self._scalar_ok:
+            self._substeps_scalar(float(self._omega_des[0]))
+        else:
+            self._substeps_vector(self._omega_des)
+        return self._sample()
+
+    def _substeps_vector(self, wd: Array) -> None:
+        o, s = self.options, self.state
         phi, gam = self._phi, self._gam
         dt = self.dt
         vs = o.supply_voltage
@@ -282,7 +290,81 @@ class Simulator:
                 s.slips = s.slips + slip
                 s.last_slip_t = np.where(slip, s.t, s.last_slip_t)
             s.lag = lag
-        return self._sample()
+
+    def _substeps_scalar(self, wd: float) -> None:
+        """The same sub-step as :meth:`_substeps_vector` for one cell, in plain floats.
+
+        A live driver steps one cell at 500 Hz; numpy's per-call overhead on 1-element arrays
+        would cost ~10x more. ``test_model`` checks both paths agree.
+        """
+        o, s = self.options, self.state
+        phi, gam = self._phi_l, self._gam_l
+        dt, vs, kp, ki = self.dt, o.supply_voltage, o.velocity_kp, o.velocity_ki
+        k = physics.MU0_4PI
+        big, small, a, cr, ir = (float(self._M[0]), float(self._m[0]), float(self._a[0]),
+                                 float(self._cr[0]), float(self._ir[0]))
+        inertial = o.roller_model == 'inertial'
+        held = o.umd_held
+        cog, cog_n = o.cogging_torque, o.cogging_order
+        half = o.tube_half_length
+        cur, w, th, integ = (float(s.current[0]), float(s.omega[0]), float(s.theta[0]),
+                             float(s.integ[0]))
+        psi, wr, lag0 = float(s.psi[0]), float(s.omega_r[0]), float(s.lag[0])
+        px, py, pz = (float(v) for v in s.p_rob[0])
+        t = s.t
+        slips, last_slip = int(s.slips[0]), float(s.last_slip_t[0])
+        sqrt, cos, sin, atan2, pi = math.sqrt, math.cos, math.sin, math.atan2, math.pi
+        for _ in range(o.substeps):
+            if self._magnet_path is None:
+                rx, ry, rz = px, py, pz
+            else:
+                pa = np.asarray(self._magnet_path(t), dtype=float).reshape(-1)[-3:]
+                rx, ry, rz = px - pa[0], py - pa[1], pz - pa[2]
+            r2 = rx * rx + ry * ry + rz * rz
+            inv3 = 1.0 / (r2 * sqrt(r2))
+            inv5 = inv3 / r2
+            my_, mz_ = big * cos(th), big * sin(th)
+            uy, uz = small * cos(psi), small * sin(psi)
+            r_m = ry * my_ + rz * mz_
+            r_u = ry * uy + rz * uz
+            by = k * (3.0 * ry * r_m * inv5 - my_ * inv3)
+            bz = k * (3.0 * rz * r_m * inv5 - mz_ * inv3)
+            cy = k * (3.0 * ry * r_u * inv5 - uy * inv3)
+            cz = k * (3.0 * rz * r_u * inv5 - uz * inv3)
+            t_umd = uy * bz - uz * by
+            t_load = -(my_ * cz - mz_ * cy)
+            if cog != 0.0:
+                t_load += cog * sin(cog_n * th)
+            err = wd - w
+            v_raw = kp * err + ki * integ
+            v = min(max(v_raw, -vs), vs)
+            if v == v_raw or (err > 0) != (v_raw > 0):
+                integ += err * dt
+            i0, w0 = cur, w
+            cur = phi[0][0] * i0 + phi[0][1] * w0 + gam[0][0] * v + gam[0][1] * t_load
+            w = phi[1][0] * i0 + phi[1][1] * w0 + gam[1][0] * v + gam[1][1] * t_load
+            th = th + phi[2][0] * i0 + phi[2][1] * w0 + gam[2][0] * v + gam[2][1] * t_load
+            stiff = max(uy * by + uz * bz, 0.0)
+            if inertial:
+                wr = (wr + dt * t_umd / ir) / (1.0 + dt * cr / ir + dt * dt * stiff / ir)
+                dpsi = dt * wr
+            else:
+                dpsi = dt * t_umd / (cr + dt * stiff)
+                wr = dpsi / dt
+            psi += dpsi
+            if not held:
+                py = min(max(py - a * dpsi, -half), half)
+            t += dt
+            lag = (atan2(bz, by) - psi + pi) % (2.0 * pi) - pi
+            if abs(lag - lag0) > pi:
+                slips += 1
+                last_slip = t
+            lag0 = lag
+        s.current[0], s.omega[0], s.theta[0], s.integ[0] = cur, w, th, integ
+        s.psi[0], s.omega_r[0], s.lag[0] = psi, wr, lag0
+        s.p_rob[0, 1] = py
+        s.t = t
+        s.slips[0], s.last_slip_t[0] = slips, last_slip
 
     def _sample(self) -> Sample:
         s, o = self.state, self.options

@@ -1,0 +1,110 @@
+"""The thesis's estimator (eq. 9): per-sample bounded fit, then a moving average.
+
+At every sample the scalar residual (T_est - T_model(p_y))^2 is minimised over p_y within
+[p0 - delta, p0 + delta], p0 being the previous per-sample solution (the thesis's fmincon set-up,
+``PHYSICS.md`` §2 explains why this is badly conditioned). The model is eq. 9 with the roller's
+moment along the local field, lagging by the eq. 4 phase phi = asin(kappa eta V Omega / (m B)).
+The published estimate is the moving average of the last ``span`` solutions (MATLAB ``smooth``'s
+trailing window). The minimisation is a vectorised bounded grid search plus a parabolic
+refinement, identical in every cell, so a whole grid is estimated at once.
+
+The thesis estimator has no error model; its covariance is the variance of the window mean
+computed from the jitter of the per-sample solutions (not a calibrated uncertainty).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from msg_defs.errors import ParameterError
+from msg_defs.params import PhysicalParams, check_range
+from umd_localizer.base import LocalizerOutput, register
+from umd_localizer.model import load_torque, roller_angle
+
+__all__ = ['ThesisEstimator']
+
+
+@register('thesis')
+class ThesisEstimator:
+    """Eq. 9 per sample within p0 +- delta, then a moving average over ``span`` samples.
+
+    Parameters
+    ----------
+    params : list of PhysicalParams, length n
+        The estimator's (possibly mismatched) view of the physics; gap is known.
+    delta : float, m
+        Bound on the per-sample step.
+    span : int
+        Moving-average length n (samples).
+    grid : int
+        Candidates per bound interval for the grid search (odd).
+    """
+
+    name = 'thesis'
+
+    def __init__(self, params: list[PhysicalParams], *, delta: float = 2e-4, span: int = 500,
+                 grid: int = 21, **_: Any) -> None:
+        check_range('delta', delta, 0.0, 0.1, lo_open=True)
+        if int(span) < 1:
+            msg = f'parameter span = {span} must be >= 1'
+            raise ParameterError(msg)
+        self.n = n = len(params)
+        self.delta = float(delta)
+        self.span = int(span)
+        g = int(grid) | 1
+        self._offs = np.linspace(-1.0, 1.0, g) * self.delta
+        self._M = np.array([p.rpm_moment for p in params])[:, None]
+        self._m = np.array([p.umd_moment for p in params])[:, None]
+        # eq. 4: kappa eta V with kappa = 6 for a sphere (bulk fluid, as in the thesis)
+        self._drag = np.array([6.0 * p.fluid_viscosity * 4.0 / 3.0 * math.pi * p.umd_radius**3
+                               for p in params])[:, None]
+        self._gap = np.array([p.gap for p in params])
+        self._py = np.array([p.umd_initial_position for p in params], dtype=float)
+        self._hist = np.repeat(self._py[:, None], self.span, axis=1)
+        self._i = 0
+
+    def notify_gap(self, mask: ArrayLike, seconds: float) -> None:
+        """Nothing to do: the fit is memoryless apart from the bound's centre."""
+
+    def update(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike) -> LocalizerOutput:
+        n = self.n
+        th = np.broadcast_to(np.asarray(theta, dtype=float), (n,))[:, None]
+        w = np.broadcast_to(np.asarray(omega, dtype=float), (n,))[:, None]
+        tau = np.broadcast_to(np.asarray(torque, dtype=float), (n,))[:, None]
+        cand = self._py[:, None] + self._offs[None, :]              # (n, g)
+        p = np.zeros(cand.shape + (3,))
+        p[..., 1] = cand
+        p[..., 2] = -self._gap[:, None]
+        psi = roller_angle(th, w, p, rpm_moment=self._M, umd_moment=self._m, drag=self._drag,
+                           lag='thesis')
+        model = load_torque(th, p, psi, rpm_moment=self._M, umd_moment=self._m)
+        res = (tau - model) ** 2
+        k = np.argmin(res, axis=1)
+        best = cand[np.arange(n), k]
+        # parabolic refinement through the neighbours, where both exist
+        inner = (k > 0) & (k < cand.shape[1] - 1)
+        if inner.any():
+            idx = np.arange(n)[inner]
+            kk = k[inner]
+            r0, r1, r2 = res[idx, kk - 1], res[idx, kk], res[idx, kk + 1]
+            den = r0 - 2.0 * r1 + r2
+            step = self._offs[1] - self._offs[0]
+            shift = np.where(den > 0, 0.5 * (r0 - r2) / np.where(den > 0, den, 1.0), 0.0)
+            best[inner] = best[inner] + np.clip(shift, -0.5, 0.5) * step
+        self._py = best
+        self._hist[:, self._i] = best
+        self._i = (self._i + 1) % self.span
+        # the window starts filled with the known initial position
+        mean = self._hist.mean(axis=1)
+        var = self._hist.var(axis=1) / self.span + 1e-12
+        out_p = np.zeros((n, 3))
+        out_p[:, 1] = mean
+        out_p[:, 2] = -self._gap
+        cov = np.zeros((n, 3, 3))
+        cov[:, 0, 0] = cov[:, 2, 2] = 1e-12
+        cov[:, 1, 1] = var
+        return LocalizerOutput(p=out_p, cov=cov, coupled=np.ones(n, dtype=bool),
+                               valid=np.ones(n, dtype=bool))
