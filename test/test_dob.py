@@ -1,0 +1,82 @@
+"""Disturbance observer: recursive == offline, and T_est = Q(s) T_dis on an ideal plant."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+from msg_defs.errors import ParameterError
+from msg_defs.params import PhysicalParams
+from rpm_observer.dob import DisturbanceObserver, DobConfig, q_coefficient, q_filter
+from rpm_sim.model import motor_discretisation
+
+
+def test_update_equals_run() -> None:
+    cfg = DobConfig.from_params(PhysicalParams())
+    rng = np.random.default_rng(0)
+    n, k = 3, 700
+    effort = 1e-3 * rng.standard_normal((n, k))
+    omega = 12.0 + rng.standard_normal((n, k))
+    dob = DisturbanceObserver(cfg, n)
+    rec = np.stack([dob.update(effort[:, i], omega[:, i]) for i in range(k)], axis=1)
+    off = DisturbanceObserver(cfg, n).run(effort, omega)
+    assert_allclose(rec, off, rtol=1e-12, atol=1e-15)
+
+
+def test_q_filter_is_first_order_lowpass() -> None:
+    g, h = 50.0, 2e-3
+    a = q_coefficient(g, h)
+    y = q_filter(np.r_[0.0, np.ones(50)], g=g, h=h)
+    # step response: 1 - a^k
+    assert_allclose(y[1:], 1.0 - a ** np.arange(1, 51), rtol=1e-12)
+
+
+def _ideal_plant(sample_rate: float, t_end: float, w_dis: float
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, PhysicalParams]:
+    """Exact motor under a PI loop and a known sinusoidal load; true (noise-free) I and Omega."""
+    prm = PhysicalParams(sample_rate=sample_rate)
+    sub = 20
+    dt = 1.0 / sample_rate / sub
+    phi, gam = motor_discretisation(prm, dt)
+    x = np.array([0.0, 4.0 * math.pi, 0.0])
+    integ = 0.0
+    k = int(round(t_end * sample_rate))
+    eff, om, tdis = np.zeros(k), np.zeros(k), np.zeros(k)
+    t = 0.0
+    for i in range(k):
+        for _ in range(sub):
+            load = 2e-3 * math.sin(w_dis * t) + 5e-4
+            err = 4.0 * math.pi - x[1]
+            v = 0.1 * err + 6.0 * integ
+            integ += err * dt
+            x = phi @ x + gam @ np.array([v, load])
+            t += dt
+        eff[i] = prm.torque_constant * x[0]
+        om[i] = x[1]
+        tdis[i] = 2e-3 * math.sin(w_dis * t) + 5e-4
+    return eff, om, tdis, prm
+
+
+@pytest.mark.parametrize('sample_rate,tol', [(500.0, 0.03), (5000.0, 0.003)])
+def test_ideal_plant_gives_q_filtered_disturbance(sample_rate: float, tol: float) -> None:
+    # the 2 Omega component at 2 Hz: 25 rad/s, the localizers' signal
+    eff, om, tdis, prm = _ideal_plant(sample_rate, 1.5, 8.0 * math.pi)
+    dob = DisturbanceObserver(DobConfig.from_params(prm), 1)
+    est = dob.run(eff[None, :], om[None, :])[0]
+    ref = q_filter(tdis, g=prm.observer_cutoff, h=1.0 / sample_rate)
+    skip = int(0.3 * sample_rate)                         # let the start transient decay
+    err = np.abs(est[skip:] - ref[skip:]).max()
+    assert err < tol * 2e-3, err
+    # and the unfiltered disturbance is clearly worse: the Q-filter's lag is real
+    assert np.abs(est[skip:] - tdis[skip:]).max() > 0.2 * 2e-3
+
+
+def test_config_validation() -> None:
+    with pytest.raises(ParameterError, match='observer_cutoff'):
+        DobConfig(torque_constant=0.03, rotor_inertia=3e-5, viscous_friction=0.0,
+                  observer_cutoff=0.0, sample_rate=500.0)
+    with pytest.raises(ParameterError, match='rotor_inertia'):
+        DobConfig(torque_constant=0.03, rotor_inertia=-1.0, viscous_friction=0.0,
+                  observer_cutoff=50.0, sample_rate=500.0)
