@@ -89,12 +89,22 @@ class PidController:
         return np.clip(u, -c.omega_max, c.omega_max)
 
 
-CONTROLLERS = ('pid', 'thesis')
+CONTROLLERS = ('safe', 'pid', 'thesis')
 
 
 def make_controller(name: str, n: int = 1, **cfg: Any) -> PositionController:
-    """'pid' (clamped) or 'thesis' (unclamped PID, the thesis's Fig. 13 controller)."""
+    """Build controller ``name`` for ``n`` cells from flat keyword parameters.
+
+    'safe' (recommended default): PID with a step-out limit at the pessimistic end of the
+    estimate's uncertainty, slew limit and anti-windup (:mod:`umd_controller.safe`; takes
+    ``params=`` PhysicalParams or the shared physical names, plus SafeConfig fields).
+    'pid': PID with a fixed clamp. 'thesis': the unclamped PID of the thesis's Fig. 13.
+    Unknown keys are ignored.
+    """
     from msg_defs.errors import ParameterError
+    if name == 'safe':
+        from umd_controller.safe import make_safe
+        return make_safe(n, **cfg)
     known = {k: v for k, v in cfg.items() if k in PidConfig.__dataclass_fields__}
     if name == 'pid':
         return PidController(PidConfig(**known), n)

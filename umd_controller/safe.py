@@ -1,0 +1,240 @@
+"""The safe position controller: PID on the estimated p_y that never commands step-out.
+
+Per control step and cell (all batched, pure numpy):
+
+1. PID on the estimate (``shared/PHYSICS.md``: the plant is dp_y/dt = a Omega): velocity
+   v = kp e + ki I - kd dy_f, with e = goal_y - p_y_est, the derivative on the *measurement*
+   (first-order filtered, ``derivative_tau``), and the raw command u = v / a (rad/s).
+2. Step-out limit: the pessimistic distance d = |p_est| + k_sigma sigma_d, where
+   sigma_d^2 = p_hat^T Sigma p_hat is the estimate's variance along the line of sight (so in 1-D
+   mode it carries the p_y uncertainty and in 2-D mode also the estimated gap's), and
+   limit = min(omega_max, margin Omega_c(d)) with Omega_c from :mod:`umd_controller.stepout`.
+3. Braking curve |u| <= sqrt(2 brake_fraction accel_limit |e| / a): the command can always be
+   slewed to zero before the goal, so the slew limit does not cause overshoot.
+4. Slew (acceleration) limit accel_limit on the command; then the step-out limit again, which
+   overrides the slew limit when the limit drops (safety first).
+5. Anti-windup: the integrator runs only within ``integral_zone`` of the goal and not while the
+   output is limited in the direction of the error (conditional integration), and is clamped
+   to +-integral_limit.
+6. The localizer reports step-out (coupled = False), or the estimate is not finite: the command
+   ramps to zero at ``stop_decel`` and the integrator is frozen; tracking resumes when the
+   localizer reports coupled again.
+
+Every step leaves its diagnostics in ``last_*`` attributes (see :meth:`SafeController.diagnostics`).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from msg_defs.errors import ParameterError
+from msg_defs.params import PhysicalParams, check_range
+from umd_controller.stepout import EPS_C, StepoutModel
+
+__all__ = ['SafeConfig', 'SafeController', 'STATES']
+
+Array = NDArray[np.float64]
+
+#: per-cell state codes reported in ``last_state``
+STATES = ('tracking', 'limited', 'braking', 'slewing', 'stepped_out', 'invalid')
+
+
+@dataclass(frozen=True)
+class SafeConfig:
+    """Parameters of :class:`SafeController` (SI units)."""
+
+    kp: float = 0.5                    #: 1/s, (m/s) per m of error
+    ki: float = 0.05                   #: 1/s^2
+    kd: float = 0.0                    #: -, on the filtered measurement
+    derivative_tau: float = 0.05       #: s, first-order filter of the measured derivative
+    integral_limit: float = 0.002      #: m*s, |integral of the error| clamp
+    integral_zone: float = 0.005       #: m, integrate only when |error| < this
+    margin: float = 0.6                #: command <= margin * Omega_c(pessimistic distance)
+    k_sigma: float = 3.0               #: pessimistic distance = |p| + k_sigma * sigma_d
+    accel_limit: float = 20.0          #: rad/s^2, slew limit of the command
+    brake_fraction: float = 0.5        #: braking curve uses this fraction of accel_limit
+    stop_decel: float = 100.0          #: rad/s^2, ramp to zero on step-out / invalid estimate
+    omega_max: float = 40.0 * math.pi  #: rad/s, absolute clamp (hardware), 20 Hz
+    min_distance: float = 0.01         #: m, floor of the distance used in the limit
+    eps_c: float = EPS_C               #: c_r Omega_c / (m B0), from the step-out model
+
+    def __post_init__(self) -> None:
+        check_range('kp', self.kp, 0.0, 1e3)
+        check_range('ki', self.ki, 0.0, 1e3)
+        check_range('kd', self.kd, 0.0, 1e3)
+        check_range('derivative_tau', self.derivative_tau, 0.0, 100.0)
+        check_range('integral_limit', self.integral_limit, 0.0, 10.0)
+        check_range('integral_zone', self.integral_zone, 0.0, 10.0)
+        check_range('margin', self.margin, 0.0, 1.0, lo_open=True)
+        check_range('k_sigma', self.k_sigma, 0.0, 100.0)
+        check_range('accel_limit', self.accel_limit, 0.0, 1e6, lo_open=True)
+        check_range('brake_fraction', self.brake_fraction, 0.0, 1.0, lo_open=True)
+        check_range('stop_decel', self.stop_decel, 0.0, 1e6, lo_open=True)
+        check_range('omega_max', self.omega_max, 0.0, 1e4, lo_open=True)
+        check_range('min_distance', self.min_distance, 0.0, 10.0, lo_open=True)
+        check_range('eps_c', self.eps_c, 0.0, 10.0, lo_open=True)
+
+    @classmethod
+    def from_mapping(cls, values: dict[str, Any]) -> SafeConfig:
+        """Build from a mapping; keys that are not fields are ignored."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in values.items() if k in names})
+
+
+class SafeController:
+    """PID on p_y with a step-out limit at the pessimistic distance, slew limit, anti-windup.
+
+    Parameters
+    ----------
+    cfg : SafeConfig
+    params : PhysicalParams or sequence of them (length n)
+        The controller's belief of the physics: slip_factor (plant gain) and the moments,
+        viscosity, radius and film thickness that set the step-out frequency.
+    n : int
+        Number of cells.
+    """
+
+    name = 'safe'
+
+    def __init__(self, cfg: SafeConfig, params: PhysicalParams | Sequence[PhysicalParams],
+                 n: int = 1) -> None:
+        plist = list(params) if isinstance(params, (list, tuple)) else [params] * n
+        if len(plist) != n:
+            msg = f'parameter params has {len(plist)} entries for n = {n} cells'
+            raise ParameterError(msg)
+        self.cfg = cfg
+        self.n = n
+        self.params = plist
+        self.models = [StepoutModel.from_params(p, eps_c=cfg.eps_c) for p in plist]
+        self._coef = np.array([m.coefficient for m in self.models])
+        self._a = np.array([p.slip_factor for p in plist])
+        self.reset()
+
+    def reset(self) -> None:
+        n = self.n
+        self._i = np.zeros(n)
+        self._prev_y: Array | None = None
+        self._dy = np.zeros(n)
+        self._cmd = np.zeros(n)
+        self.last_limit = np.zeros(n)       #: rad/s, the step-out limit applied
+        self.last_omega_c = np.zeros(n)     #: rad/s, predicted Omega_c at the pessimistic d
+        self.last_distance = np.zeros(n)    #: m, pessimistic distance used
+        self.last_sigma = np.zeros(n)       #: m, line-of-sight standard deviation
+        self.last_gap = np.zeros(n)         #: m, estimated gap -p_z
+        self.last_error = np.zeros(n)       #: m, goal_y - p_y_est
+        self.last_raw = np.zeros(n)         #: rad/s, the PID output before any limit
+        self.last_command = np.zeros(n)     #: rad/s
+        self.last_state = np.zeros(n, dtype=np.int64)  #: index into STATES
+
+    # ------------------------------------------------------------------ pieces
+    def limit_for(self, p_est: ArrayLike, cov: ArrayLike) -> tuple[Array, Array, Array, Array]:
+        """Step-out limit for estimates p (n, 3) with covariances (n, 3, 3).
+
+        Returns
+        -------
+        limit, omega_c, distance, sigma : ndarray, shape (n,)
+            rad/s, rad/s, m (pessimistic), m.
+        """
+        c = self.cfg
+        p = np.asarray(p_est, dtype=float).reshape(self.n, 3)
+        s = np.asarray(cov, dtype=float).reshape(self.n, 3, 3)
+        r = np.linalg.norm(p, axis=1)
+        u = p / np.maximum(r, 1e-12)[:, None]
+        var = np.einsum('ni,nij,nj->n', u, s, u)
+        sigma = np.sqrt(np.maximum(var, 0.0))
+        d = np.maximum(r + c.k_sigma * sigma, c.min_distance)
+        oc = self._coef / d**3
+        lim = np.minimum(c.omega_max, c.margin * oc)
+        return lim, oc, d, sigma
+
+    # ------------------------------------------------------------------ step
+    def update(self, *, dt: float, p_est: ArrayLike, cov: ArrayLike, coupled: ArrayLike,
+               goal: ArrayLike) -> Array:
+        """One control step. p_est (n, 3) m, cov (n, 3, 3) m^2, coupled (n,), goal (n, 3) m
+        -> Omega_des (n,) rad/s."""
+        c, n = self.cfg, self.n
+        if not dt > 0.0:
+            msg = f'dt = {dt} must be > 0'
+            raise ParameterError(msg)
+        p = np.asarray(p_est, dtype=float).reshape(n, 3)
+        sv = np.asarray(cov, dtype=float).reshape(n, 3, 3)
+        cpl = np.broadcast_to(np.asarray(coupled, dtype=bool), (n,))
+        gy = np.asarray(goal, dtype=float).reshape(n, 3)[:, 1]
+        finite = np.isfinite(p).all(axis=1) & np.isfinite(sv).all(axis=(1, 2)) & np.isfinite(gy)
+        p = np.where(finite[:, None], p, 0.0)
+        sv = np.where(finite[:, None, None], sv, 0.0)
+        gy = np.where(finite, gy, 0.0)
+        y = p[:, 1]
+        e = gy - y
+        # derivative on the measurement, first-order filtered
+        if self._prev_y is None:
+            self._prev_y = y.copy()
+        raw_dy = (y - self._prev_y) / dt
+        alpha = dt / (c.derivative_tau + dt)
+        self._dy = self._dy + alpha * (raw_dy - self._dy)
+        self._prev_y = y.copy()
+        a = self._a
+        u_raw = (c.kp * e + c.ki * self._i - c.kd * self._dy) / a
+        # limits
+        lim, oc, d, sigma = self.limit_for(p, sv)
+        brake = np.sqrt(2.0 * c.brake_fraction * c.accel_limit * np.abs(e) / a)
+        cap = np.minimum(lim, brake)
+        u1 = np.clip(u_raw, -cap, cap)
+        step = c.accel_limit * dt
+        cmd = self._cmd + np.clip(u1 - self._cmd, -step, step)
+        cmd = np.clip(cmd, -lim, lim)
+        # loss of coupling or of the estimate: ramp to zero
+        stop = ~cpl | ~finite
+        stop_step = c.stop_decel * dt
+        ramp = self._cmd - np.clip(self._cmd, -stop_step, stop_step)
+        cmd = np.where(stop, np.clip(ramp, -lim, lim), cmd)
+        # anti-windup: conditional integration near the goal
+        limited = np.abs(cmd - u_raw) > 1e-12
+        grows = np.sign(e) == np.sign(u_raw)
+        integrate = (~stop) & (np.abs(e) < c.integral_zone) & ~(limited & grows)
+        self._i = np.where(integrate, np.clip(self._i + e * dt, -c.integral_limit,
+                                              c.integral_limit), self._i)
+        # diagnostics
+        state = np.zeros(n, dtype=np.int64)
+        state = np.where(np.abs(u1) < np.abs(u_raw) - 1e-12,
+                         np.where(brake < lim, 2, 1), state)
+        state = np.where((state == 0) & (np.abs(cmd - u1) > 1e-12), 3, state)
+        state = np.where((np.abs(cmd) >= lim - 1e-12) & (np.abs(u_raw) > lim), 1, state)
+        state = np.where(stop, 4, state)
+        state = np.where(~finite, 5, state)
+        self.last_limit, self.last_omega_c, self.last_distance = lim, oc, d
+        self.last_sigma, self.last_gap, self.last_error = sigma, -p[:, 2], e
+        self.last_raw, self.last_command, self.last_state = u_raw, cmd.copy(), state
+        self._cmd = cmd
+        return cmd.copy()
+
+    def diagnostics(self, i: int = 0) -> dict[str, str]:
+        """Key/value strings of cell ``i`` for ``/diagnostics`` (units in the keys)."""
+        return {
+            'state': STATES[int(self.last_state[i])],
+            'command_rad_s': f'{self.last_command[i]:.4g}',
+            'stepout_limit_rad_s': f'{self.last_limit[i]:.4g}',
+            'stepout_omega_c_rad_s': f'{self.last_omega_c[i]:.4g}',
+            'pessimistic_distance_m': f'{self.last_distance[i]:.5g}',
+            'distance_sigma_m': f'{self.last_sigma[i]:.3g}',
+            'gap_m': f'{self.last_gap[i]:.5g}',
+            'error_m': f'{self.last_error[i]:.5g}',
+            'margin': f'{self.cfg.margin:g}',
+            'k_sigma': f'{self.cfg.k_sigma:g}',
+        }
+
+
+def make_safe(n: int = 1, **cfg: Any) -> SafeController:
+    """Build the safe controller from flat keyword parameters.
+
+    ``params=`` (a PhysicalParams or a list of n) gives the belief; otherwise the shared
+    physical parameter names in ``cfg`` (e.g. ``rpm_moment``) override the defaults.
+    """
+    params = cfg.pop('params', None)
+    if params is None:
+        params = PhysicalParams.from_mapping(cfg)
+    return SafeController(SafeConfig.from_mapping(cfg), params, n)
