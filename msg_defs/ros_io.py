@@ -53,6 +53,8 @@ def declare_specs(node: Node, specs: Iterable[ParamSpec]) -> dict[str, float]:
     for spec in specs:
         desc = _descriptor(spec)
         desc.floating_point_range = []
+        # Accept integers for double parameters (-p sample_rate:=500); spec.check validates.
+        desc.dynamic_typing = True
         val = node.declare_parameter(spec.name, float(spec.default), desc).value
         if isinstance(val, int) and not isinstance(val, bool):
             val = float(val)

@@ -228,9 +228,12 @@ class LocalizerNode(Node):
         if out is None:
             return
         p, cov = out.p[0], out.cov[0]
-        if not (bool(out.valid[0]) and np.isfinite(p).all() and np.isfinite(cov).all()):
+        if not bool(out.valid[0]):
+            self.invalid += 1          # warm-up: nothing to publish yet
+            return
+        if not (np.isfinite(p).all() and np.isfinite(cov).all()):
             self.invalid += 1
-            self.helper.reject('estimate not valid or not finite (not published)')
+            self.helper.reject('non-finite estimate (not published)')
             return
         self.last_p = p.copy()
         self.estimates += 1

@@ -1,0 +1,524 @@
+"""``umd_graph``: the whole graph on a named scenario, in one process or as four processes.
+
+In-process (default) the four nodes, a scenario player and a monitor share one
+SingleThreadedExecutor. With ``--processes`` the four nodes run as their own OS processes (their
+entry points, configured by a temporary parameter file) and the player and monitor run here.
+
+The player publishes the scenario's open-loop commands on ``rpm/velocity_command`` (at
+:data:`COMMAND_RATE` Hz and at every change), then the goal on ``umd/goal`` once per second. Its
+time axis is the simulator's: the stamps of ``rpm/joint_states`` relative to the first one.
+The monitor listens to every contract topic and summarises the run (see :func:`summarise`).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+import rclpy
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped, WrenchStamped
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from msg_defs import convert
+from msg_defs.errors import ParameterError
+from msg_defs.params import load_params_file
+from msg_defs.ros_io import PUB_QOS, SUB_QOS
+from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
+                             POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
+from rpm_sim.scenarios import SCENARIOS, Scenario, get_scenario
+
+__all__ = ['ScenarioNode', 'MonitorNode', 'summarise', 'format_summary', 'main', 'NODE_NAMES']
+
+COMMAND_RATE = 50.0
+GOAL_PERIOD = 1.0
+NODE_NAMES = ('rpm_observer', 'umd_localizer', 'umd_controller', 'rpm_sim')
+_EXECUTABLES = {'rpm_sim': 'rpm_sim', 'rpm_observer': 'rpm_observer',
+                'umd_localizer': 'umd_localizer', 'umd_controller': 'umd_controller'}
+
+
+class ScenarioNode(Node):
+    """Plays a :class:`Scenario` into the graph on the simulator's time axis.
+
+    The time comes from :meth:`on_time` (the monitor calls it for every joint state it
+    receives), so the player adds no 500 Hz subscription of its own.
+    """
+
+    def __init__(self, scenario: Scenario, *, goal_z: float, **kwargs: Any) -> None:
+        kwargs.setdefault('start_parameter_services', False)
+        super().__init__('umd_scenario', **kwargs)
+        self.scenario = scenario
+        self.goal_z = goal_z
+        self._cmd = self.create_publisher(Float64MultiArray, VELOCITY_COMMAND, PUB_QOS)
+        self._goal = self.create_publisher(PointStamped, GOAL, PUB_QOS)
+        self.t = 0.0
+        self.done = False
+        self.closed = False
+        self._last_cmd: float | None = None
+        self._last_goal_wall = -math.inf
+        self.create_timer(1.0 / COMMAND_RATE, self._tick)
+
+    def on_time(self, t: float) -> None:
+        """The simulator's time advanced to ``t`` (s)."""
+        self.t = t
+        if t >= self.scenario.duration:
+            self.done = True
+        cmd = self.scenario.command(t)
+        if cmd is not None and cmd != self._last_cmd:
+            self._publish_command(cmd)
+        elif cmd is None and not self.closed:
+            self._tick()
+
+    def _publish_command(self, cmd: float) -> None:
+        self._last_cmd = cmd
+        self._cmd.publish(convert.velocity_command_msg(cmd))
+
+    def _tick(self) -> None:
+        cmd = self.scenario.command(self.t)
+        if cmd is not None:
+            self._publish_command(cmd)
+            return
+        goal = self.scenario.goal
+        if goal is None:
+            if not self.closed:
+                self.closed = True
+                self._cmd.publish(convert.velocity_command_msg(0.0))
+            return
+        self.closed = True
+        now = time.monotonic()
+        if now - self._last_goal_wall >= GOAL_PERIOD:
+            self._last_goal_wall = now
+            self._goal.publish(convert.goal_msg(self.get_clock().now().nanoseconds,
+                                                (0.0, goal, self.goal_z)))
+
+
+class _Stats:
+    """Running mean/std/max of |error|."""
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.s = 0.0
+        self.s2 = 0.0
+        self.max = 0.0
+
+    def add(self, e: float) -> None:
+        a = abs(e)
+        self.n += 1
+        self.s += a
+        self.s2 += a * a
+        self.max = max(self.max, a)
+
+    def as_dict(self) -> dict[str, Any]:
+        if self.n == 0:
+            return {'n': 0, 'mean': None, 'std': None, 'max': None}
+        mean = self.s / self.n
+        var = max(self.s2 / self.n - mean * mean, 0.0)
+        return {'n': self.n, 'mean': mean, 'std': math.sqrt(var), 'max': self.max}
+
+
+class MonitorNode(Node):
+    """Listens to every contract topic and gathers what :func:`summarise` reports."""
+
+    TOPICS = (JOINT_STATES, VELOCITY_COMMAND, DISTURBANCE_TORQUE, POSE_ESTIMATE, POSE_TRUE, GOAL,
+              CLOCK, DIAGNOSTICS)
+
+    def __init__(self, scenario: Scenario, **kwargs: Any) -> None:
+        kwargs.setdefault('start_parameter_services', False)
+        super().__init__('umd_monitor', **kwargs)
+        self.time_listeners: list[Callable[[float], None]] = []
+        self.h = 0.0
+        self.scenario = scenario
+        self.counts = {t: 0 for t in self.TOPICS}
+        self.first_js: int | None = None
+        self.last_js: int | None = None
+        self.first_js_wall = 0.0
+        self.last_js_wall = 0.0
+        self._js_wall: OrderedDict[int, float] = OrderedDict()
+        self._truth: OrderedDict[int, tuple[float, float]] = OrderedDict()
+        self.latency: list[float] = []
+        self.err_open = _Stats()
+        self.err_all = _Stats()
+        self.err_z = _Stats()
+        self.nan_published = 0
+        self.final_true: tuple[float, float] | None = None
+        self.goal_y: float | None = None
+        self.diag: dict[str, dict[str, Any]] = {}
+        self.t_final_window: list[float] = []
+        sub = self.create_subscription
+        sub(JointState, JOINT_STATES, self._on_js, SUB_QOS)
+        sub(Float64MultiArray, VELOCITY_COMMAND, self._on_cmd, SUB_QOS)
+        sub(WrenchStamped, DISTURBANCE_TORQUE, self._on_torque, SUB_QOS)
+        sub(PoseWithCovarianceStamped, POSE_ESTIMATE, self._on_est, SUB_QOS)
+        sub(PoseStamped, POSE_TRUE, self._on_true, SUB_QOS)
+        sub(PointStamped, GOAL, self._on_goal, SUB_QOS)
+        sub(Clock, CLOCK, self._on_clock, SUB_QOS)
+        sub(DiagnosticArray, DIAGNOSTICS, self._on_diag, SUB_QOS)
+
+    def _t(self, ns: int) -> float:
+        return 0.0 if self.first_js is None else (ns - self.first_js) * 1e-9
+
+    def _on_js(self, msg: JointState) -> None:
+        now = time.monotonic()
+        self.counts[JOINT_STATES] += 1
+        ns = convert.stamp_to_ns(msg.header.stamp)
+        if self.first_js is None:
+            self.first_js, self.first_js_wall = ns, now
+        elif self.h == 0.0 and ns > self.first_js:
+            self.h = (ns - self.first_js) * 1e-9
+        self.last_js, self.last_js_wall = ns, now
+        t = (ns - self.first_js) * 1e-9 + self.h
+        for fn in self.time_listeners:
+            fn(t)
+        if not all(math.isfinite(v) for v in (*msg.position, *msg.velocity, *msg.effort)):
+            self.nan_published += 1
+        self._js_wall[ns] = now
+        while len(self._js_wall) > 2000:
+            self._js_wall.popitem(last=False)
+
+    def _on_cmd(self, msg: Float64MultiArray) -> None:
+        self.counts[VELOCITY_COMMAND] += 1
+        if not all(math.isfinite(v) for v in msg.data):
+            self.nan_published += 1
+
+    def _on_torque(self, msg: WrenchStamped) -> None:
+        self.counts[DISTURBANCE_TORQUE] += 1
+        if not math.isfinite(msg.wrench.torque.x):
+            self.nan_published += 1
+
+    def _on_true(self, msg: PoseStamped) -> None:
+        self.counts[POSE_TRUE] += 1
+        ns = convert.stamp_to_ns(msg.header.stamp)
+        self._truth[ns] = (msg.pose.position.y, msg.pose.position.z)
+        while len(self._truth) > 2000:
+            self._truth.popitem(last=False)
+        self.final_true = self._truth[ns]
+        if self.goal_y is not None and self._t(ns) >= self.scenario.duration - 2.0:
+            self.t_final_window.append(abs(msg.pose.position.y - self.goal_y))
+
+    def _on_est(self, msg: PoseWithCovarianceStamped) -> None:
+        now = time.monotonic()
+        self.counts[POSE_ESTIMATE] += 1
+        ns, p, cov = convert.pose_estimate_of(msg)
+        if not (np.isfinite(p).all() and np.isfinite(cov).all()):
+            self.nan_published += 1
+            return
+        t_js = self._js_wall.get(ns)
+        if t_js is not None:
+            self.latency.append(now - t_js)
+        truth = self._truth.get(ns)
+        if truth is None:
+            return
+        e = float(p[1] - truth[0])
+        self.err_all.add(e)
+        self.err_z.add(float(p[2] - truth[1]))
+        if self._t(ns) < self.scenario.open_loop:
+            self.err_open.add(e)
+
+    def _on_goal(self, msg: PointStamped) -> None:
+        self.counts[GOAL] += 1
+        self.goal_y = float(msg.point.y)
+
+    def _on_clock(self, msg: Clock) -> None:
+        self.counts[CLOCK] += 1
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        self.counts[DIAGNOSTICS] += 1
+        for st in msg.status:
+            self.diag[st.name] = {'level': int.from_bytes(bytes(st.level), 'little')
+                                  if not isinstance(st.level, int) else st.level,
+                                  'message': st.message,
+                                  'values': {kv.key: kv.value for kv in st.values}}
+
+
+def summarise(mon: MonitorNode, *, mode: str, wall_s: float, sample_rate: float
+              ) -> dict[str, Any]:
+    """The run's figures as a JSON-ready dict (errors in m, rates in Hz, latencies in s)."""
+    n_js = mon.counts[JOINT_STATES]
+    rate = rate_wall = None
+    if n_js > 1 and mon.last_js is not None and mon.first_js is not None:
+        span = (mon.last_js - mon.first_js) * 1e-9
+        rate = (n_js - 1) / span if span > 0 else None
+        wspan = mon.last_js_wall - mon.first_js_wall
+        rate_wall = (n_js - 1) / wspan if wspan > 0 else None
+    lat = np.asarray(mon.latency)
+    final = None
+    if mon.final_true is not None and mon.scenario.goal is not None:
+        final = mon.final_true[0] - mon.scenario.goal
+    rejected = {name.lstrip('/'): int(d['values'].get('rejected_total', 0))
+                for name, d in mon.diag.items()}
+    return {
+        'scenario': mon.scenario.name, 'mode': mode, 'wall_s': wall_s,
+        'sample_rate': sample_rate,
+        'joint_state_rate_stamps': rate, 'joint_state_rate_wall': rate_wall,
+        'rate_ratio': None if rate is None else rate / sample_rate,
+        'error_open_loop': mon.err_open.as_dict(), 'error_all': mon.err_all.as_dict(),
+        'error_z_all': mon.err_z.as_dict(),
+        'goal_y': mon.scenario.goal,
+        'final_true_y': None if mon.final_true is None else mon.final_true[0],
+        'final_error': final,
+        'final_window_max_error': max(mon.t_final_window) if mon.t_final_window else None,
+        'latency_p50': float(np.percentile(lat, 50)) if lat.size else None,
+        'latency_p99': float(np.percentile(lat, 99)) if lat.size else None,
+        'latency_n': int(lat.size),
+        'counts': dict(mon.counts), 'nan_published': mon.nan_published,
+        'rejected': rejected,
+        'diagnostics': {k.lstrip('/'): f"{d['level']} {d['message']}"
+                        for k, d in mon.diag.items()},
+    }
+
+
+def _mm(v: float | None) -> str:
+    return '   n/a' if v is None else f'{v * 1e3:7.3f}'
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    """The human-readable summary table."""
+    lines = [f"umd_graph summary: scenario {s['scenario']!r}, {s['mode']}, "
+             f"{s['wall_s']:.1f} s wall"]
+    rate = s['joint_state_rate_stamps']
+    rw = s['joint_state_rate_wall']
+    lines.append(f"  joint-state rate     {rate or 0:8.1f} Hz from stamps "
+                 f"({100 * (s['rate_ratio'] or 0):.1f} % of {s['sample_rate']:g} Hz), "
+                 f"{rw or 0:.1f} Hz wall")
+    lines.append('  |p_y error| [mm]        mean     std     max       n')
+    for key, label in (('error_open_loop', 'open loop'), ('error_all', 'whole run'),
+                       ('error_z_all', '|p_z error| all')):
+        e = s[key]
+        lines.append(f"    {label:18s} {_mm(e['mean'])} {_mm(e['std'])} {_mm(e['max'])} "
+                     f"{e['n']:7d}")
+    if s['goal_y'] is not None:
+        lines.append(f"  goal p_y {s['goal_y'] * 1e3:.2f} mm, final true p_y "
+                     f"{(s['final_true_y'] or 0) * 1e3:.3f} mm, final error "
+                     f"{_mm(s['final_error'])} mm (max over last 2 s "
+                     f"{_mm(s['final_window_max_error'])} mm)")
+    p50, p99 = s['latency_p50'], s['latency_p99']
+    if p50 is not None:
+        lines.append(f'  joint state -> estimate latency p50 {p50 * 1e3:.2f} ms, '
+                     f'p99 {p99 * 1e3:.2f} ms (n={s["latency_n"]})')
+    lines.append('  messages per topic:')
+    for topic, n in s['counts'].items():
+        lines.append(f'    {topic:26s} {n:8d}')
+    lines.append(f"  NaN published: {s['nan_published']}; rejected per node: "
+                 + ', '.join(f'{k}={v}' for k, v in sorted(s['rejected'].items())))
+    for k, v in sorted(s['diagnostics'].items()):
+        lines.append(f'    diag {k}: {v}')
+    return '\n'.join(lines)
+
+
+# ---------------------------------------------------------------------- command line
+def _parse(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
+    argv = list(argv)
+    ros: list[str] = []
+    if '--ros-args' in argv:
+        i = argv.index('--ros-args')
+        argv, ros = argv[:i], argv[i:]
+    ap = argparse.ArgumentParser(prog='umd_graph', description=__doc__.split('\n')[0])
+    ap.add_argument('--scenario', default='default', choices=sorted(SCENARIOS))
+    ap.add_argument('--processes', action='store_true',
+                    help='run the four nodes as separate OS processes')
+    ap.add_argument('--params-file', help='ROS parameter YAML applied to every node')
+    ap.add_argument('--estimator', help='umd_localizer estimator (thesis, ekf, ...)')
+    ap.add_argument('--mode', choices=('1d', '2d'), help='umd_localizer mode')
+    ap.add_argument('--json', action='store_true', help='print the summary as JSON')
+    ap.add_argument('--executor', choices=('single', 'events'), default='single',
+                    help="rclpy executor: 'single' (SingleThreadedExecutor) or 'events' "
+                    "(rclpy.experimental.EventsExecutor, also single-threaded)")
+    ap.add_argument('--timeout', type=float, default=None,
+                    help='wall-clock limit in s (default: 2 x duration + 30)')
+    return ap.parse_args(argv), ros
+
+
+def _write_yaml(path: Path, blocks: dict[str, dict[str, Any]]) -> None:
+    import yaml
+    path.write_text(yaml.safe_dump({k: {'ros__parameters': v} for k, v in blocks.items()
+                                    if v}, sort_keys=False))
+
+
+def _exe(name: str) -> list[str]:
+    local = Path(sys.executable).parent / name
+    if local.exists():
+        return [str(local)]
+    found = shutil.which(name)
+    if found:
+        return [found]
+    return [sys.executable, '-c', f'import sys; from {name}.node import main; sys.exit(main())']
+
+
+def _param_files(args: argparse.Namespace, scen: Scenario, tmp: Path) -> list[Path]:
+    """Scenario defaults < the user's --params-file < --estimator/--mode."""
+    base = tmp / 'scenario.yaml'
+    _write_yaml(base, {'/**': {'gap': scen.gap, 'umd_initial_position': scen.start,
+                               **scen.params}})
+    files = [base]
+    if args.params_file:
+        files.append(Path(args.params_file))
+    loc = {k: v for k, v in (('estimator', args.estimator), ('mode', args.mode)) if v}
+    if loc:
+        flags = tmp / 'flags.yaml'
+        _write_yaml(flags, {'umd_localizer': loc})
+        files.append(flags)
+    return files
+
+
+def _merged(files: list[Path], ros: list[str], name: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in files:
+        out.update(load_params_file(f, name))
+    for i, a in enumerate(ros[:-1]):
+        if a in ('-p', '--param') and ':=' in ros[i + 1]:
+            k, v = ros[i + 1].split(':=', 1)
+            try:
+                out[k] = float(v)
+            except ValueError:
+                out[k] = v
+    return out
+
+
+def _start_children(ros: list[str], log_dir: Path) -> list[tuple[str, subprocess.Popen[bytes]]]:
+    kids = []
+    for name in NODE_NAMES[:-1]:
+        kids.append((name, _spawn(name, ros, log_dir)))
+    return kids
+
+
+def _spawn(name: str, ros: list[str], log_dir: Path) -> subprocess.Popen[bytes]:
+    log = open(log_dir / f'{name}.log', 'wb')  # noqa: SIM115
+    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    return subprocess.Popen([*_exe(_EXECUTABLES[name]), *ros], stdout=log,
+                            stderr=subprocess.STDOUT, env=env)
+
+
+def _stop_children(kids: list[tuple[str, subprocess.Popen[bytes]]]) -> dict[str, int | None]:
+    for _, p in kids:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    codes: dict[str, int | None] = {}
+    for name, p in kids:
+        try:
+            codes[name] = p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            codes[name] = p.wait(5)
+    return codes
+
+
+def run(argv: Sequence[str]) -> int:
+    args, ros_user = _parse(argv)
+    scen = get_scenario(args.scenario)
+    tmpdir = Path(tempfile.mkdtemp(prefix='umd_graph_'))
+    files = _param_files(args, scen, tmpdir)
+    ros = ['--ros-args']
+    for f in files:
+        ros += ['--params-file', str(f)]
+    ros += [a for a in ros_user if a != '--ros-args']
+    merged = _merged(files, ros, 'rpm_sim')
+    sample_rate = float(merged.get('sample_rate', 500.0))
+    goal_z = -float(merged.get('gap', scen.gap))
+    timeout = args.timeout if args.timeout is not None else 2.0 * scen.duration + 30.0
+
+    kids: list[tuple[str, subprocess.Popen[bytes]]] = []
+    nodes: list[Node] = []
+    code = 0
+    rclpy.init(args=['umd_graph', *ros])
+    t_start = time.monotonic()
+    try:
+        if args.processes:
+            kids = _start_children(ros, tmpdir)
+        else:
+            from rpm_observer.node import ObserverNode
+            from rpm_sim.node import SimNode
+            from umd_controller.node import ControllerNode
+            from umd_localizer.node import LocalizerNode
+            nodes += [ObserverNode(), LocalizerNode(), ControllerNode()]
+        mon = MonitorNode(scen)
+        player = ScenarioNode(scen, goal_z=goal_z)
+        mon.time_listeners.append(player.on_time)
+        nodes += [mon, player]
+        ex = _executor(args.executor)
+        for n in nodes:
+            ex.add_node(n)
+        if args.processes:
+            _wait_for_nodes(ex, mon, kids, NODE_NAMES[:-1], 20.0)
+            kids.append(('rpm_sim', _spawn('rpm_sim', ros, tmpdir)))
+        else:
+            sim = SimNode()
+            nodes.append(sim)
+            ex.add_node(sim)
+        t_start = time.monotonic()
+        while rclpy.ok() and not player.done:
+            ex.spin_once(timeout_sec=0.05)
+            if time.monotonic() - t_start > timeout:
+                print(f'error: the scenario did not finish within {timeout:.0f} s wall '
+                      f'(sim time {player.t:.1f} s of {scen.duration:.1f} s)', file=sys.stderr)
+                code = 1
+                break
+            if kids and any(p.poll() is not None for _, p in kids):
+                dead = [f'{n} (exit {p.returncode})' for n, p in kids if p.poll() is not None]
+                print(f'error: node process ended early: {", ".join(dead)}; logs in {tmpdir}',
+                      file=sys.stderr)
+                code = 1
+                break
+        wall = time.monotonic() - t_start
+        summary = summarise(mon, mode=('processes' if args.processes else 'in-process')
+                            + f', {args.executor} executor',
+                            wall_s=wall, sample_rate=sample_rate)
+        codes = _stop_children(kids)
+        kids = []
+        if codes:
+            summary['exit_codes'] = codes
+        print(json.dumps(summary, indent=1) if args.json else format_summary(summary))
+        sys.stdout.flush()
+    except ParameterError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 130
+    finally:
+        _stop_children(kids)
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _executor(kind: str) -> Executor:
+    if kind == 'events':
+        from rclpy.experimental.events_executor import EventsExecutor
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def _wait_for_nodes(ex: Executor, node: Node,
+                    kids: list[tuple[str, subprocess.Popen[bytes]]], names: Sequence[str],
+                    timeout: float) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+        if set(names) <= set(node.get_node_names()):
+            return
+        dead = [n for n, p in kids if p.poll() is not None]
+        if dead:
+            msg = f'node process(es) {dead} exited at start (see their logs)'
+            raise ParameterError(msg)
+    msg = f'nodes {list(names)} did not all appear within {timeout:.0f} s'
+    raise ParameterError(msg)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    sys.exit(run(sys.argv[1:] if argv is None else argv))

@@ -1,0 +1,197 @@
+"""The position controller as a ROS 2 node (thin shell around :mod:`umd_controller.pid`).
+
+Silent until a goal arrives on ``umd/goal``. Then every ``umd/pose_estimate`` gives one
+``rpm/velocity_command``. Goals outside the workspace (|p_y| > ``workspace_half_length``) are
+refused. When the newest estimate is older than ``stale_timeout``, a watchdog ramps the command
+to zero at no more than ``max_accel`` and publishes it at the watchdog rate.
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from rclpy.node import Node
+from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
+from std_msgs.msg import Float64MultiArray
+
+from msg_defs import convert
+from msg_defs.errors import ParameterError
+from msg_defs.params import PHYSICAL_SPECS, ParamSpec
+from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, declare_value, main_for
+from msg_defs.topics import GOAL, POSE_ESTIMATE, VELOCITY_COMMAND
+from umd_controller.pid import CONTROLLERS, PidConfig, PositionController, make_controller
+
+__all__ = ['ControllerNode', 'main', 'CONTROLLER_SPECS']
+
+WATCHDOG_PERIOD = 0.02
+_PID = PidConfig()
+CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
+    *(s for s in PHYSICAL_SPECS if s.name in ('slip_factor', 'sample_rate')),
+    ParamSpec('kp', _PID.kp, '1/s', 'PID proportional gain on p_y (velocity per metre)', 0.0,
+              1e3),
+    ParamSpec('ki', _PID.ki, '1/s^2', 'PID integral gain', 0.0, 1e3),
+    ParamSpec('kd', _PID.kd, '-', 'PID derivative gain, on the measurement', 0.0, 1e3),
+    ParamSpec('omega_max', _PID.omega_max, 'rad/s', '|Omega_des| clamp', 0.0, 1e4, True),
+    ParamSpec('stale_timeout', 0.2, 's', 'estimate older than this: ramp the command to zero',
+              0.0, 60.0, True),
+    ParamSpec('workspace_half_length', 0.15, 'm', 'goals with |p_y| above this are refused',
+              0.0, 10.0, True),
+    ParamSpec('max_accel', 50.0, 'rad/s^2', 'ramp rate of the stale-estimate stop', 0.0, 1e6,
+              True),
+)
+_SPEC = {s.name: s for s in CONTROLLER_SPECS}
+_CORE = ('kp', 'ki', 'kd', 'omega_max', 'slip_factor')
+
+
+class ControllerNode(Node):
+    """umd/pose_estimate + umd/goal -> PID -> rpm/velocity_command."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('umd_controller', **kwargs)
+        self.helper = NodeHelper(self, hardware_id='umd_controller')
+        # ---- parameters: all declared here
+        self.vals = declare_specs(self, CONTROLLER_SPECS)
+        self.controller_name = str(declare_value(
+            self, 'controller', 'pid', f'controller: {" | ".join(CONTROLLERS)}'))
+        self.helper.add_validator(self._validate)
+        # ---- core and I/O
+        self.ctl: PositionController = self._build(self.controller_name, self.vals)
+        self._pub = self.create_publisher(Float64MultiArray, VELOCITY_COMMAND, PUB_QOS)
+        self.create_subscription(PoseWithCovarianceStamped, POSE_ESTIMATE, self._on_estimate,
+                                 SUB_QOS)
+        self.create_subscription(PointStamped, GOAL, self._on_goal, SUB_QOS)
+        self.goal: np.ndarray | None = None
+        self.command = 0.0
+        self.commands = 0
+        self.goals = 0
+        self.refused_goals = 0
+        self.stale = False
+        self.last_stamp: int | None = None
+        self._last_rx = time.monotonic()
+        self._last_wd = time.monotonic()
+        self.create_timer(WATCHDOG_PERIOD, self._watchdog)
+        self.create_timer(1.0, self._report)
+
+    # ------------------------------------------------------------------ parameters
+    @staticmethod
+    def _build(name: str, vals: dict[str, float]) -> PositionController:
+        return make_controller(name, 1, **{k: vals[k] for k in _CORE})
+
+    def _validate(self, changes: dict[str, Any]) -> str | None:
+        vals = {k: _SPEC[k].check(v) for k, v in changes.items() if k in _SPEC}
+        name = changes.get('controller', self.controller_name)
+        if not isinstance(name, str):
+            return f'parameter controller must be a string, got {name!r}'
+        new = {**self.vals, **vals}
+        if name != self.controller_name or any(k in vals for k in _CORE):
+            self.ctl = self._build(name, new)      # refuses bad values with ParameterError
+        self.vals, self.controller_name = new, name
+        return None
+
+    # ------------------------------------------------------------------ I/O
+    def _on_goal(self, msg: PointStamped) -> None:
+        try:
+            g = convert.goal_of(msg)
+        except (TypeError, ValueError, AttributeError) as exc:
+            self.helper.reject(f'malformed goal: {exc}')
+            return
+        half = self.vals['workspace_half_length']
+        if not np.isfinite(g).all():
+            reason = f'goal {g.tolist()} is not finite'
+        elif abs(g[1]) > half:
+            reason = f'goal p_y = {g[1]:.4f} m is outside the workspace |p_y| <= {half:g} m'
+        else:
+            reason = ''
+        if reason:
+            self.refused_goals += 1
+            self.helper.reject(reason)
+            self.get_logger().warning(f'goal refused: {reason}')
+            return
+        if self.goal is None or not np.array_equal(g, self.goal):
+            self.get_logger().info(f'goal p_y = {g[1]:.4f} m')
+            self.goal = g
+            self.goals += 1
+            self._report()
+
+    def _on_estimate(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            stamp, p, cov = convert.pose_estimate_of(msg)
+        except (TypeError, ValueError, AttributeError) as exc:
+            self.helper.reject(f'malformed estimate: {exc}')
+            return
+        if not (np.isfinite(p).all() and np.isfinite(cov).all()):
+            self.helper.reject('estimate is not finite')
+            return
+        if self.last_stamp is not None and stamp <= self.last_stamp:
+            self.helper.reject(f'estimate stamp {stamp} ns is not newer than {self.last_stamp}')
+            return
+        h = 1.0 / self.vals['sample_rate']
+        dt = h if self.last_stamp is None else (stamp - self.last_stamp) * 1e-9
+        self.last_stamp = stamp
+        self._last_rx = time.monotonic()
+        if self.stale:
+            self.stale = False
+            self.ctl.reset()           # no derivative kick or stale integral after the pause
+            self.get_logger().info('estimates resumed')
+            self._report()
+        if self.goal is None:
+            return
+        u = self._control(p, cov, min(max(dt, 0.1 * h), 0.1))
+        if u is None:
+            return
+        self._publish(u)
+
+    def _control(self, p: np.ndarray, cov: np.ndarray, dt: float) -> float | None:
+        """The one call of the controller core (issue 6 extends the controller here)."""
+        assert self.goal is not None
+        try:
+            u = float(self.ctl.update(dt=dt, p_est=p[None, :], cov=cov[None, :, :],
+                                      coupled=np.ones(1, dtype=bool),
+                                      goal=self.goal[None, :])[0])
+        except (ValueError, ArithmeticError, ParameterError) as exc:
+            self.helper.reject(f'controller failed: {exc}')
+            return None
+        if not math.isfinite(u):
+            self.helper.reject('non-finite command (not published)')
+            self.ctl.reset()
+            return None
+        return u
+
+    def _publish(self, u: float) -> None:
+        self.command = u
+        self.commands += 1
+        self._pub.publish(convert.velocity_command_msg(u))
+
+    def _watchdog(self) -> None:
+        now = time.monotonic()
+        dt, self._last_wd = now - self._last_wd, now
+        if self.goal is None or now - self._last_rx <= self.vals['stale_timeout']:
+            return
+        if not self.stale:
+            self.stale = True
+            self.get_logger().warning(f'stale estimate (> {self.vals["stale_timeout"]:g} s): '
+                                      'ramping the command to zero')
+            self._report()
+        step = self.vals['max_accel'] * dt
+        u = math.copysign(max(abs(self.command) - step, 0.0), self.command)
+        self._publish(u)
+
+    def _report(self) -> None:
+        if self.goal is None:
+            level, msg = 0, 'idle: no goal'
+        elif self.stale:
+            level, msg = 1, 'stale estimate: stopping'
+        else:
+            level, msg = 0, 'tracking'
+        self.helper.publish_diagnostics(level, msg, {
+            'controller': self.controller_name, 'stale': self.stale,
+            'goal_y': 'none' if self.goal is None else f'{self.goal[1]:.5f}',
+            'command': f'{self.command:.4f}', 'commands': self.commands, 'goals': self.goals,
+            'refused_goals': self.refused_goals,
+        })
+
+
+main = main_for(ControllerNode)
