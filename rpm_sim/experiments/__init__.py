@@ -1,0 +1,119 @@
+"""``umd_experiment``: the thesis's experiments as commands, offline and deterministic.
+
+    umd_experiment NAME --out DIR [--params-file F] [--estimator E] [--jobs N] [--seed S]
+                   [--quick] [experiment options]
+
+NAME is one of :data:`EXPERIMENTS` (``umd_experiment --help`` lists them). Each run writes
+``DIR/results.json`` (documented fields in ``rows``, aggregates in ``summary``) and PNG figures,
+shows a progress bar on stderr and prints a table when done. No DDS is involved: the cores run
+batched in-process (``--jobs`` processes), so a run is reproducible from its seed.
+
+``--estimator`` takes registry names joined by ``+``, each with optional ``:key=value,...``
+options, e.g. ``--estimator ekf:mode=2d+thesis``; all of them see the same simulation.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from types import ModuleType
+from typing import Any, Sequence
+
+from msg_defs.errors import UmdError
+
+__all__ = ['EXPERIMENTS', 'main', 'run_experiment']
+
+
+def _modules() -> dict[str, ModuleType]:
+    from rpm_sim.experiments import pid_steps, thesis_grid, torque_estimation, tuning
+    return {m.NAME: m for m in (torque_estimation, thesis_grid, tuning, pid_steps)}
+
+
+#: experiment name -> module (``NAME``, ``HELP``, ``COLUMNS``, ``configure``, ``run``, ``plot``)
+EXPERIMENTS: tuple[str, ...] = ('torque-estimation', 'thesis-grid', 'tuning', 'pid-steps')
+
+_COMMON = ('out', 'params_file', 'estimator', 'jobs', 'seed', 'quick', 'no_progress',
+           'no_figures', 'experiment')
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog='umd_experiment', description=__doc__.split('\n\n')[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest='experiment', required=True, metavar='NAME')
+    for name, mod in _modules().items():
+        p = sub.add_parser(name, help=mod.HELP, description=mod.__doc__)
+        p.add_argument('--out', required=True, type=Path, help='output directory')
+        p.add_argument('--params-file', default=None,
+                       help='ROS parameter YAML (physical parameters and SimOptions fields)')
+        p.add_argument('--estimator', default=getattr(mod, 'DEFAULT_ESTIMATOR', 'thesis'),
+                       help="estimator(s): NAME[:k=v,...][+NAME...] (default %(default)s)")
+        p.add_argument('--jobs', type=int, default=1, help='worker processes (default 1)')
+        p.add_argument('--seed', type=int, default=0, help='noise seed (default 0)')
+        p.add_argument('--quick', action='store_true', help='reduced grid (tests, smoke runs)')
+        p.add_argument('--no-progress', action='store_true', help='no progress bar')
+        p.add_argument('--no-figures', action='store_true', help='skip the PNG figures')
+        mod.configure(p)
+    return ap
+
+
+def run_experiment(name: str, ctx: Any) -> dict[str, Any]:
+    """Run experiment ``name`` with a :class:`~rpm_sim.experiments.common.Context`; write
+    ``results.json`` and figures into ``ctx.out``; return the JSON payload."""
+    from rpm_sim.experiments import common
+    mods = _modules()
+    if name not in mods:
+        from msg_defs.errors import ParameterError
+        msg = f'parameter experiment = {name!r} is not one of {list(EXPERIMENTS)}'
+        raise ParameterError(msg)
+    mod = mods[name]
+    ctx.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
+    res = mod.run(ctx)
+    wall = time.monotonic() - t0
+    figures = [] if ctx.extra.get('no_figures') else mod.plot(res, ctx)
+    payload = {k: v for k, v in res.items() if not k.startswith('_')}
+    payload = {
+        'experiment': name, 'estimators': [s.label for s in ctx.estimators],
+        'seed': ctx.seed, 'quick': ctx.quick, 'jobs': ctx.jobs,
+        'params': {k: getattr(ctx.params, k) for k in ctx.params.__dataclass_fields__
+                   if k != 'extra'},
+        'sim_options': {k: getattr(ctx.sim_options, k)
+                        for k in ctx.sim_options.__dataclass_fields__},
+        **payload, 'figures': figures,
+        'timing': {'wall_s': wall, 'cpu_s': res.get('cpu_s'),
+                   'sim_seconds': res.get('sim_seconds')},
+    }
+    common.write_results(ctx.out, payload)
+    return payload
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from rpm_sim.experiments import common
+    args = _parser().parse_args(argv)
+    mod = _modules()[args.experiment]
+    extra = {k: v for k, v in vars(args).items() if k not in _COMMON}
+    try:
+        ctx = common.Context.from_file(
+            args.out, args.params_file, estimators=common.parse_estimators(args.estimator),
+            jobs=max(1, args.jobs), seed=args.seed, quick=args.quick,
+            progress=not args.no_progress,
+            extra=extra | {'no_figures': args.no_figures})
+        for key in ('mismatch', 'controller', 'gap', 'steps'):
+            if extra.get(key) is not None:
+                setattr(ctx, key, extra[key])
+        payload = run_experiment(args.experiment, ctx)
+    except UmdError as exc:
+        print(f'umd_experiment: error: {exc}', file=sys.stderr)
+        return 2
+    print(common.format_table(payload['rows'], mod.COLUMNS))
+    if hasattr(mod, 'summary_text'):
+        print(mod.summary_text(payload))
+    t = payload['timing']
+    print(f"wrote {args.out / 'results.json'} and {len(payload['figures'])} figure(s); "
+          f"wall {t['wall_s']:.1f} s")
+    return 0
+
+
+if __name__ == '__main__':  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,518 @@
+"""Shared machinery of the experiments: the batched cell runner, parallel chunks, output.
+
+Everything here is offline and deterministic given the seed. Design points:
+
+* **One Simulator per chunk of cells.** Cells that share the motor run in one batched
+  :class:`~rpm_sim.model.Simulator`; ``--jobs N`` splits the cells into N chunks, one process each.
+* **Per-cell noise streams.** The current noise of cell ``i`` is drawn from its own generator
+  ``default_rng([seed, i])`` (the Simulator's own noise is switched off and the same white noise
+  is added to the measured current here), so a cell's result does not depend on how the cells
+  are chunked, i.e. ``--jobs`` does not change any number.
+* **Per-cell cogging.** The mismatch scenario needs an unmodelled cogging torque scaled to each
+  cell's coupling torque, which a single ``SimOptions.cogging_torque`` cannot express; a small
+  Simulator subclass overrides :meth:`~rpm_sim.model.Simulator.cogging` per cell.
+* :func:`run_cells` is the loop of :func:`rpm_sim.pipeline.run_pipeline` (sample, DOB, localizer,
+  controller) with those two additions, several estimators fed from one simulation, and a
+  progress hook; ``test_experiments`` checks it equals ``run_pipeline`` bit for bit.
+
+matplotlib is imported lazily, inside the plotting helpers only.
+"""
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from msg_defs.errors import ParameterError
+from msg_defs.params import PhysicalParams, load_params_file
+from rpm_observer.dob import DisturbanceObserver, DobConfig
+from rpm_sim.model import SimOptions, Simulator
+from umd_localizer import model as umodel
+from umd_localizer.base import ESTIMATORS, make_estimator
+
+__all__ = [
+    'Context', 'EstimatorSpec', 'CellSpec', 'CellRun', 'Progress', 'run_cells', 'run_chunks',
+    'split', 'mismatch_belief', 'coupling_amplitude', 'stepout_limit', 'crlb_hook',
+    'write_results', 'format_table', 'parse_estimators', 'plt', 'MISMATCH',
+]
+
+Array = NDArray[np.float64]
+
+#: issue 4's mismatch scenario: relative errors of the estimator's belief, and the cogging
+MISMATCH: dict[str, float] = {'rpm_moment': +0.05, 'umd_moment': -0.05,
+                              'fluid_viscosity': +0.05, 'slip_factor': -0.05}
+MISMATCH_COGGING = 0.02   #: unmodelled cogging amplitude / coupling torque amplitude
+
+
+# ---------------------------------------------------------------------------------------- specs
+@dataclass(frozen=True)
+class EstimatorSpec:
+    """An estimator by registry name, with options; ``label`` names it in rows and figures."""
+
+    name: str
+    options: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def label(self) -> str:
+        if not self.options:
+            return self.name
+        return self.name + ':' + ','.join(f'{k}={v}' for k, v in sorted(self.options.items()))
+
+
+def _value(text: str) -> Any:
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_estimators(text: str) -> list[EstimatorSpec]:
+    """``'ekf:mode=2d,block=5+thesis'`` -> specs. ``+`` separates estimators, ``,`` options."""
+    specs = []
+    for part in text.split('+'):
+        part = part.strip()
+        if not part:
+            continue
+        name, _, opts = part.partition(':')
+        options = {}
+        for kv in filter(None, opts.split(',')):
+            k, sep, v = kv.partition('=')
+            if not sep:
+                msg = f'parameter estimator option {kv!r} must be KEY=VALUE'
+                raise ParameterError(msg)
+            options[k.strip()] = _value(v.strip())
+        specs.append(EstimatorSpec(name.strip(), options))
+    if not specs:
+        msg = 'parameter estimator is empty'
+        raise ParameterError(msg)
+    return specs
+
+
+@dataclass
+class Context:
+    """What every experiment receives from the command line."""
+
+    out: Path
+    params: PhysicalParams = field(default_factory=PhysicalParams)
+    sim_options: SimOptions = field(default_factory=SimOptions)
+    estimators: list[EstimatorSpec] = field(default_factory=lambda: [EstimatorSpec('thesis')])
+    jobs: int = 1
+    seed: int = 0
+    quick: bool = False
+    mismatch: bool = False
+    controller: str = 'thesis'
+    gap: float | None = None
+    steps: list[float] | None = None
+    progress: bool = True
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_file(cls, out: Path, params_file: str | None, **kw: Any) -> Context:
+        """Physical parameters and SimOptions fields from a ROS parameter YAML file."""
+        params, opts = PhysicalParams(), SimOptions()
+        if params_file:
+            values = load_params_file(params_file)
+            params = PhysicalParams.from_mapping(values)
+            names = {f.name for f in dataclasses.fields(SimOptions)}
+            opts = SimOptions(**{k: v for k, v in values.items() if k in names})
+        return cls(out=out, params=params, sim_options=opts, **kw)
+
+
+@dataclass(frozen=True)
+class CellSpec:
+    """One cell: its truth, the estimator's belief, and an unmodelled cogging amplitude (N*m)."""
+
+    truth: PhysicalParams
+    belief: PhysicalParams
+    cogging: float = 0.0
+    index: int = 0          #: global cell index, selects the cell's noise stream
+
+
+# ---------------------------------------------------------------------------- scenario helpers
+def coupling_amplitude(prm: PhysicalParams, *, p_y: float = 0.0, samples: int = 720) -> float:
+    """Half peak-to-peak (N*m) of the roller's load torque over one magnet turn, quasi-static.
+
+    The roller is at (0, p_y, -gap) and aligned with the local field (no lag).
+    """
+    th = np.linspace(0.0, 2.0 * math.pi, samples, endpoint=False)
+    p = np.array([0.0, p_y, -prm.gap])
+    psi = umodel.roller_angle(th, 0.0, p, rpm_moment=prm.rpm_moment, umd_moment=prm.umd_moment,
+                              drag=0.0, lag='none')
+    t = umodel.load_torque(th, p, psi, rpm_moment=prm.rpm_moment, umd_moment=prm.umd_moment)
+    return 0.5 * float(np.ptp(t))
+
+
+def mismatch_belief(truth: PhysicalParams) -> PhysicalParams:
+    """The estimator's belief in the mismatch scenario (:data:`MISMATCH`)."""
+    return truth.replace(**{k: getattr(truth, k) * (1.0 + d) for k, d in MISMATCH.items()})
+
+
+def make_cell(truth: PhysicalParams, index: int, *, mismatch: bool) -> CellSpec:
+    if not mismatch:
+        return CellSpec(truth, truth, 0.0, index)
+    return CellSpec(truth, mismatch_belief(truth), MISMATCH_COGGING * coupling_amplitude(truth),
+                    index)
+
+
+def stepout_limit(prm: PhysicalParams, p: Sequence[float] | Array) -> float | None:
+    """Step-out frequency (rad/s) at roller position p, if the step-out model is available."""
+    try:
+        from umd_controller.stepout import StepoutModel
+    except ImportError:  # pragma: no cover - optional
+        return None
+    return float(StepoutModel.from_params(prm).omega_c_at(np.asarray(p, dtype=float)))
+
+
+def crlb_hook(spec: EstimatorSpec, prm: PhysicalParams, *, omega: float, duration: float,
+              sim_options: SimOptions) -> float | None:
+    """Cramer-Rao bound on p_y (m) for one cell, if the estimator's module provides one.
+
+    Looks for ``crlb(params, *, omega, duration, sim_options, **estimator_options)`` in the
+    module that registered the estimator; returns None when there is none.
+    """
+    cls = ESTIMATORS.get(spec.name)
+    if cls is None:
+        return None
+    mod = importlib.import_module(cls.__module__)
+    fn = getattr(mod, 'crlb', None)
+    if fn is None:
+        return None
+    val = fn(prm, omega=omega, duration=duration, sim_options=sim_options, **spec.options)
+    val = np.asarray(val, dtype=float).reshape(-1)
+    return float(val[0]) if val.size else None
+
+
+# --------------------------------------------------------------------------------- the runner
+class _CellSimulator(Simulator):
+    """Simulator with a per-cell cogging amplitude (N*m)."""
+
+    def __init__(self, truth: list[PhysicalParams], options: SimOptions, *, cogging: Array,
+                 magnet_path: Callable[[float], Array] | None) -> None:
+        self._cog = None
+        if np.any(cogging != cogging[0]):
+            self._cog = np.asarray(cogging, dtype=float)
+            options = replace(options, cogging_torque=float(np.max(cogging)))
+        else:
+            options = replace(options, cogging_torque=float(cogging[0]))
+        super().__init__(truth, options, magnet_path=magnet_path)
+        if self._cog is not None:
+            self._scalar_ok = False
+
+    def cogging(self, theta: Array) -> Array:
+        if self._cog is None:
+            return super().cogging(theta)
+        return self._cog * np.sin(self.options.cogging_order * theta)
+
+
+@dataclass
+class CellRun:
+    """Recorded signals of one chunk, arrays (n, k) unless noted; per-estimator dicts."""
+
+    t: Array                                  #: (k,), s
+    p_true: Array                             #: (n, k, 3), m
+    theta: Array                              #: true magnet angle, rad
+    torque_true: Array                        #: true load torque on the shaft, N*m
+    torque_est: Array                         #: DOB output, N*m
+    command: Array                            #: Omega_des applied after each sample, rad/s
+    coupled_true: NDArray[np.bool_]
+    slips: NDArray[np.int64]                  #: (n,)
+    p_est: dict[str, Array] = field(default_factory=dict)      #: label -> (n, k, 3)
+    var: dict[str, Array] = field(default_factory=dict)        #: label -> (n, k, 3) diag cov
+    valid: dict[str, NDArray[np.bool_]] = field(default_factory=dict)
+    coupled_est: dict[str, NDArray[np.bool_]] = field(default_factory=dict)
+    raw: dict[str, Array] = field(default_factory=dict)   #: measured theta, omega, effort
+    cpu_s: float = 0.0
+
+
+class _Noise:
+    """Per-cell standard-normal streams, drawn in blocks."""
+
+    def __init__(self, seed: int, indices: Sequence[int], block: int = 4096) -> None:
+        self._rngs = [np.random.default_rng([seed, int(i)]) for i in indices]
+        self._block = block
+        self._buf = np.zeros((len(indices), 0))
+        self._j = 0
+
+    def draw(self) -> Array:
+        if self._j >= self._buf.shape[1]:
+            self._buf = np.stack([r.standard_normal(self._block) for r in self._rngs])
+            self._j = 0
+        z = self._buf[:, self._j]
+        self._j += 1
+        return z
+
+
+def run_cells(cells: Sequence[CellSpec], *, duration: float,
+              command: Callable[[float], Array],
+              goal: Callable[[float], Array] | None = None,
+              estimators: Sequence[EstimatorSpec] = (),
+              controller: str | None = None, controller_options: dict[str, Any] | None = None,
+              sim_options: SimOptions | None = None,
+              magnet_path: Callable[[float], Array] | None = None,
+              seed: int = 0, record_every: int = 1, record_raw: bool = False,
+              progress: Callable[[float], None] | None = None) -> CellRun:
+    """Run the cells of one chunk in one batched Simulator, for ``duration`` s.
+
+    Parameters
+    ----------
+    cells : sequence of CellSpec, length n
+    command : callable
+        ``t -> (n,)`` open-loop Omega_des (rad/s) applied after the sample at t; NaN hands the
+        cell to the controller.
+    goal : callable, optional
+        ``t -> (n,)`` goal p_y (m) for the controller, NaN: none.
+    estimators : sequence of EstimatorSpec
+        All are fed the same samples and DOB output; the first drives the controller.
+    controller : str, optional
+        Name for :func:`umd_controller.pid.make_controller`.
+    magnet_path : callable, optional
+        ``t -> (n, 3)`` magnet centre in the world frame (m).
+    record_raw : bool
+        Also record the driver's measured angle, velocity and effort (``CellRun.raw``).
+    progress : callable, optional
+        Called with the fraction done, about 100 times over the run.
+    """
+    t_cpu = time.process_time()
+    opts = sim_options or SimOptions()
+    n = len(cells)
+    truth = [c.truth for c in cells]
+    belief = [c.belief for c in cells]
+    sim = _CellSimulator(truth, replace(opts, current_noise=0.0),
+                         cogging=np.array([c.cogging for c in cells]), magnet_path=magnet_path)
+    noise = _Noise(seed, [c.index for c in cells])
+    sigma = opts.current_noise
+    kt = truth[0].torque_constant
+    dob = DisturbanceObserver(DobConfig.from_params(belief[0]), n)
+    ests = [(s.label, make_estimator(s.name, belief, n, **s.options)) for s in estimators]
+    ctl = None
+    if controller is not None:
+        from umd_controller.pid import make_controller
+        ctl = make_controller(controller, n, params=belief, slip_factor=belief[0].slip_factor,
+                              **(controller_options or {}))
+    h = sim.h
+    k_total = int(round(duration / h))
+    m = (k_total + record_every - 1) // record_every
+    run = CellRun(t=np.zeros(m), p_true=np.zeros((n, m, 3)), theta=np.zeros((n, m)),
+                  torque_true=np.zeros((n, m)), torque_est=np.zeros((n, m)),
+                  command=np.zeros((n, m)), coupled_true=np.zeros((n, m), bool),
+                  slips=np.zeros(n, np.int64))
+    for lab, _ in ests:
+        run.p_est[lab] = np.zeros((n, m, 3))
+        run.var[lab] = np.zeros((n, m, 3))
+        run.valid[lab] = np.zeros((n, m), bool)
+        run.coupled_est[lab] = np.zeros((n, m), bool)
+    if record_raw:
+        run.raw = {k: np.zeros((n, m)) for k in ('theta', 'omega', 'effort')}
+    cmd = np.zeros(n)
+    goal3 = np.zeros((n, 3))
+    tick = max(1, k_total // 100)
+    diag = np.arange(3)
+    for k in range(k_total):
+        s = sim.step(cmd)
+        effort = kt * (s.current + sigma * noise.draw()) if sigma > 0.0 else s.effort
+        torque = dob.update(effort, s.omega)
+        outs = [est.update(s.theta, s.omega, torque) for _, est in ests]
+        open_cmd = np.broadcast_to(np.asarray(command(s.t), dtype=float), (n,))
+        closed = np.isnan(open_cmd)
+        cmd = np.where(closed, 0.0, open_cmd)
+        if ctl is not None and closed.any() and outs:
+            out = outs[0]
+            goal_y = (np.broadcast_to(np.asarray(goal(s.t), dtype=float), (n,))
+                      if goal is not None else np.full(n, np.nan))
+            goal3[:, 1] = np.where(np.isnan(goal_y), out.p[:, 1], goal_y)
+            u = ctl.update(dt=h, p_est=out.p, cov=out.cov, coupled=out.coupled, goal=goal3)
+            cmd = np.where(closed & ~np.isnan(goal_y), u, cmd)
+        if k % record_every == 0:
+            j = k // record_every
+            run.t[j] = s.t
+            run.p_true[:, j] = s.p
+            run.theta[:, j] = s.theta_true
+            run.torque_true[:, j] = s.t_dis
+            run.torque_est[:, j] = torque
+            run.command[:, j] = cmd
+            run.coupled_true[:, j] = s.coupled
+            if record_raw:
+                run.raw['theta'][:, j], run.raw['omega'][:, j] = s.theta, s.omega
+                run.raw['effort'][:, j] = effort
+            for (lab, _), out in zip(ests, outs):
+                run.p_est[lab][:, j] = out.p
+                run.var[lab][:, j] = out.cov[:, diag, diag]
+                run.valid[lab][:, j] = out.valid
+                run.coupled_est[lab][:, j] = out.coupled
+        if progress is not None and (k % tick == 0 or k == k_total - 1):
+            progress((k + 1) / k_total)
+    run.slips = sim.state.slips.copy()
+    run.cpu_s = time.process_time() - t_cpu
+    return run
+
+
+# ----------------------------------------------------------------------------- parallel chunks
+def split(items: Sequence[Any], jobs: int) -> list[list[Any]]:
+    """Split into at most ``jobs`` contiguous, nearly equal, non-empty chunks."""
+    jobs = max(1, min(int(jobs), len(items)))
+    bounds = np.linspace(0, len(items), jobs + 1).round().astype(int)
+    return [list(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
+_SHARED: Any = None
+
+
+def _init_worker(shared: Any) -> None:
+    global _SHARED
+    _SHARED = shared
+
+
+def _call(payload: tuple[Callable[..., Any], int, Any]) -> Any:
+    fn, i, task = payload
+
+    def report(frac: float) -> None:
+        _SHARED[i] = frac
+    return fn(task, report)
+
+
+def run_chunks(fn: Callable[[Any, Callable[[float], None]], Any], tasks: Sequence[Any], *,
+               jobs: int, progress: Progress | None = None) -> list[Any]:
+    """``[fn(task, report) for task in tasks]``, over ``jobs`` processes, keeping the order.
+
+    ``fn`` must be a module-level function; it calls ``report(fraction)`` to drive the bar.
+    """
+    n = len(tasks)
+    if n == 0:
+        return []
+    if jobs <= 1 or n == 1:
+        out = []
+        for i, task in enumerate(tasks):
+            def report(frac: float, i: int = i) -> None:
+                if progress is not None:
+                    progress.update((i + frac) / n)
+            out.append(fn(task, report))
+        return out
+    methods = mp.get_all_start_methods()
+    ctx = mp.get_context('fork' if 'fork' in methods else 'spawn')
+    shared = ctx.Array('d', n, lock=False)
+    with ctx.Pool(min(jobs, n), initializer=_init_worker, initargs=(shared,)) as pool:
+        res = pool.map_async(_call, [(fn, i, t) for i, t in enumerate(tasks)], chunksize=1)
+        while not res.ready():
+            res.wait(0.25)
+            if progress is not None:
+                progress.update(sum(shared) / n)
+        out = res.get()
+    if progress is not None:
+        progress.update(1.0)
+    return out
+
+
+class Progress:
+    """A one-line progress bar on stderr (no dependency); silent when disabled."""
+
+    def __init__(self, label: str, *, enabled: bool = True, width: int = 30,
+                 stream: Any = None) -> None:
+        self.label = label
+        self.enabled = enabled
+        self.width = width
+        self.stream = stream or sys.stderr
+        self.t0 = time.monotonic()
+        self._last = -1
+
+    def update(self, frac: float) -> None:
+        if not self.enabled:
+            return
+        frac = min(max(float(frac), 0.0), 1.0)
+        pct = int(frac * 100)
+        tty = getattr(self.stream, 'isatty', lambda: False)()
+        if pct == self._last or (not tty and pct % 10 and pct != 100):
+            return
+        self._last = pct
+        full = int(frac * self.width)
+        bar = '#' * full + '.' * (self.width - full)
+        el = time.monotonic() - self.t0
+        end = '' if tty else '\n'
+        self.stream.write(f'\r{self.label} [{bar}] {pct:3d}% {el:6.1f} s{end}')
+        self.stream.flush()
+
+    def close(self) -> None:
+        tty = getattr(self.stream, 'isatty', lambda: False)()
+        if self.enabled and self._last >= 0 and tty:
+            self.stream.write('\n')
+            self.stream.flush()
+
+
+# ------------------------------------------------------------------------------------- output
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        v = float(x)
+        return v if math.isfinite(v) else None
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def write_results(out: Path, payload: dict[str, Any]) -> Path:
+    """Write ``out/results.json`` (NaN and inf become null)."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / 'results.json'
+    path.write_text(json.dumps(_jsonable(payload), indent=1) + '\n')
+    return path
+
+
+def format_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, str, float]]
+                 ) -> str:
+    """Plain-text table; ``columns`` = (key, header, scale), numbers printed scaled."""
+    heads = [h for _, h, _ in columns]
+    body = []
+    for r in rows:
+        line = []
+        for key, _, scale in columns:
+            v = r.get(key)
+            if v is None:
+                line.append('-')
+            elif isinstance(v, (bool, np.bool_)):
+                line.append('yes' if v else 'no')
+            elif isinstance(v, (int, float, np.floating, np.integer)):
+                line.append(f'{float(v) * scale:.3g}')
+            else:
+                line.append(str(v))
+        body.append(line)
+    widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h)
+              for i, h in enumerate(heads)]
+    fmt = '  '.join('{:>%d}' % w for w in widths)
+    lines = [fmt.format(*heads), fmt.format(*['-' * w for w in widths])]
+    lines += [fmt.format(*b) for b in body]
+    return '\n'.join(lines)
+
+
+def plt() -> Any:
+    """matplotlib.pyplot with the non-interactive Agg back end (imported lazily)."""
+    os.environ.setdefault('MPLBACKEND', 'Agg')
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as pyplot
+    return pyplot
+
+
+def downsample(x: Array, k: int = 400) -> slice:
+    """A slice keeping about ``k`` points along the last axis."""
+    return slice(None, None, max(1, x.shape[-1] // k))

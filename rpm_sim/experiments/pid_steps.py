@@ -1,0 +1,176 @@
+"""pid-steps (thesis Fig. 13): closed-loop position steps of 1, 5 and 10 cm.
+
+Each step is one cell of one batched run: the roller starts at rest at the known initial
+position, the goal is ``start + step`` from t = 0 and the controller (``--controller``, default
+the thesis's unclamped PID) drives the magnet from the localizer's estimate. The metrics use the
+TRUE position:
+
+* ``rise_time``: from 10 % to 90 % of the step (None if 90 % is never reached);
+* ``overshoot``: the largest excursion beyond the goal, in the step's direction (m, >= 0);
+* ``settling_time``: the time after which |p_y - goal| stays within ``SETTLE`` x |step|;
+* ``final_error``: p_y - goal at the end (m); ``reached``: |final_error| within the band and
+  the roller coupled at the end;
+* ``max_command`` against ``stepout_limit``, the step-out frequency at the start position
+  (``umd_controller.stepout``), so the thesis's failure mode (nothing limits the command below
+  step-out) is visible in the row.
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from rpm_sim.experiments import common
+from rpm_sim.experiments.common import CellSpec, Context, EstimatorSpec
+from rpm_sim.model import SimOptions
+
+NAME = 'pid-steps'
+HELP = 'thesis Fig. 13: closed-loop steps of 1, 5, 10 cm with the position controller'
+
+STEPS = (0.01, 0.05, 0.10)
+QUICK_STEPS = (0.01, 0.05)
+DURATION, QUICK_DURATION = 30.0, 10.0
+DEFAULT_GAP = 0.10
+SETTLE = 0.05
+KEEP = 1000
+
+COLUMNS = [('step', 'step cm', 1e2), ('controller', 'controller', 1),
+           ('estimator', 'estimator', 1), ('reached', 'reached', 1),
+           ('rise_time', 'rise s', 1), ('overshoot', 'overshoot mm', 1e3),
+           ('settling_time', 'settle s', 1), ('final_error', 'final err mm', 1e3),
+           ('max_command', 'max cmd rad/s', 1), ('stepout_limit', 'step-out rad/s', 1),
+           ('slips', 'slips', 1)]
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--controller', default='thesis',
+                   help='controller: thesis (unclamped PID, Fig. 13), pid, safe, ...')
+    p.add_argument('--gap', type=float, default=None,
+                   help=f'gap, m (default {DEFAULT_GAP})')
+    p.add_argument('--steps', type=lambda s: [float(v) for v in s.split(',')], default=None,
+                   help='comma-separated step heights, m (default 0.01,0.05,0.10)')
+    p.add_argument('--duration', type=float, default=None, help='run length, s')
+    p.add_argument('--mismatch', action='store_true', help='the mismatch scenario')
+
+
+@dataclass(frozen=True)
+class _Task:
+    cells: list[CellSpec]
+    steps: list[float]
+    duration: float
+    estimator: EstimatorSpec
+    controller: str
+    sim_options: SimOptions
+    seed: int
+
+
+def step_metrics(t: np.ndarray, p: np.ndarray, start: float, step: float
+                 ) -> dict[str, float | bool | None]:
+    """Rise time, overshoot, settling time and final error of one step response (true p)."""
+    goal = start + step
+    sgn = 1.0 if step >= 0 else -1.0
+    x = (p - start) * sgn                     # progress along the step, m
+    size = abs(step)
+
+    def first(level: float) -> float | None:
+        idx = np.nonzero(x >= level)[0]
+        return float(t[idx[0]]) if idx.size else None
+    t10, t90 = first(0.1 * size), first(0.9 * size)
+    rise = (t90 - t10) if (t10 is not None and t90 is not None) else None
+    over = float(max(0.0, (x - size).max()))
+    band = SETTLE * size
+    outside = np.nonzero(np.abs(p - goal) > band)[0]
+    if outside.size == 0:
+        settle: float | None = 0.0
+    elif outside[-1] == p.size - 1:
+        settle = None
+    else:
+        settle = float(t[outside[-1] + 1])
+    return {'rise_time': rise, 'overshoot': over, 'settling_time': settle,
+            'final_error': float(p[-1] - goal)}
+
+
+def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
+    n = len(task.cells)
+    start = np.array([c.truth.umd_initial_position for c in task.cells])
+    goals = start + np.array(task.steps)
+    run = common.run_cells(task.cells, duration=task.duration,
+                           command=lambda t: np.full(n, np.nan), goal=lambda t: goals,
+                           estimators=[task.estimator], controller=task.controller,
+                           sim_options=task.sim_options, seed=task.seed, progress=report)
+    lab = task.estimator.label
+    rows, traces = [], []
+    every = max(1, run.t.size // KEEP)
+    for i, c in enumerate(task.cells):
+        py = run.p_true[i, :, 1]
+        met = step_metrics(run.t, py, float(start[i]), task.steps[i])
+        band = SETTLE * abs(task.steps[i])
+        coupled_end = bool(run.coupled_true[i, -1])
+        limit = common.stepout_limit(c.belief, [0.0, float(start[i]), -c.truth.gap])
+        max_cmd = float(np.abs(run.command[i]).max())
+        rows.append({
+            'step': task.steps[i], 'reached': bool(abs(met['final_error']) <= band
+                                                   and coupled_end),
+            **met, 'max_command': max_cmd, 'stepout_limit': limit,
+            'command_above_stepout': (max_cmd > limit) if limit is not None else None,
+            'slips': int(run.slips[i]), 'coupled_at_end': coupled_end,
+            'final_estimate_error': float(run.p_est[lab][i, -1, 1] - py[-1]),
+            'controller': task.controller, 'estimator': lab, 'gap': c.truth.gap})
+        traces.append({'t': run.t[::every], 'p': py[::every],
+                       'p_est': run.p_est[lab][i, ::every, 1], 'cmd': run.command[i, ::every],
+                       'goal': float(goals[i])})
+    return {'rows': rows, 'traces': traces, 'cpu_s': run.cpu_s,
+            'sim_seconds': task.duration * n}
+
+
+def run(ctx: Context) -> dict[str, Any]:
+    steps = ctx.steps or list(QUICK_STEPS if ctx.quick else STEPS)
+    gap = ctx.gap if ctx.gap is not None else DEFAULT_GAP
+    dur = float(ctx.extra.get('duration') or (QUICK_DURATION if ctx.quick else DURATION))
+    cells = [common.make_cell(ctx.params.replace(gap=gap), i, mismatch=ctx.mismatch)
+             for i in range(len(steps))]
+    chunks = common.split(list(range(len(cells))), ctx.jobs)
+    tasks = [_Task([cells[i] for i in ch], [steps[i] for i in ch], dur, ctx.estimators[0],
+                   ctx.controller, ctx.sim_options, ctx.seed) for ch in chunks]
+    bar = common.Progress(NAME, enabled=ctx.progress)
+    parts = common.run_chunks(_work, tasks, jobs=ctx.jobs, progress=bar)
+    bar.close()
+    return {'rows': [r for p in parts for r in p['rows']],
+            '_traces': [t for p in parts for t in p['traces']], 'gap': gap, 'duration': dur,
+            'controller': ctx.controller, 'settle_band_fraction': SETTLE,
+            'cpu_s': sum(p['cpu_s'] for p in parts),
+            'sim_seconds': sum(p['sim_seconds'] for p in parts)}
+
+
+def plot(res: dict[str, Any], ctx: Context) -> list[str]:
+    plt = common.plt()
+    rows, traces = res['rows'], res['_traces']
+    fig, axes = plt.subplots(2, len(rows), figsize=(2.8 * len(rows), 3.6), dpi=80,
+                             sharex=True, squeeze=False,
+                             gridspec_kw={'height_ratios': [3, 1]})
+    for j, (r, tr) in enumerate(zip(rows, traces)):
+        ax = axes[0][j]
+        ax.axhline(tr['goal'] * 1e2, color='g', ls='--', lw=0.8, label='p_set')
+        ax.plot(tr['t'], tr['p'] * 1e2, 'k', lw=1.0, label='p_y (true)')
+        ax.plot(tr['t'], tr['p_est'] * 1e2, color='tab:orange', lw=0.8, label='p_y estimate')
+        ax.set_title(f"{r['step'] * 1e2:g} cm: " + ('reached' if r['reached'] else 'FAILED'),
+                     fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax2 = axes[1][j]
+        ax2.plot(tr['t'], np.abs(tr['cmd']), lw=0.8)
+        if r['stepout_limit'] is not None:
+            ax2.axhline(r['stepout_limit'], color='r', ls=':', lw=0.8)
+        ax2.set_yscale('symlog', linthresh=1.0)
+        ax2.tick_params(labelsize=6)
+        ax2.set_xlabel('t (s)', fontsize=8)
+    axes[0][0].set_ylabel('p_y (cm)', fontsize=8)
+    axes[1][0].set_ylabel('|cmd| rad/s', fontsize=7)
+    axes[0][0].legend(fontsize=6)
+    fig.suptitle(f"controller {res['controller']}, gap {res['gap'] * 1e3:g} mm (Fig. 13); "
+                 'red: step-out limit', fontsize=8)
+    fig.tight_layout()
+    fig.savefig(ctx.out / 'fig13_pid_steps.png')
+    plt.close(fig)
+    return ['fig13_pid_steps.png']
