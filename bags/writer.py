@@ -15,7 +15,9 @@ No rclpy here; message builders for the offline tools are in :mod:`bags.messages
 from __future__ import annotations
 
 import shutil
+import struct
 import time
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -123,10 +125,26 @@ class BagWriter:
             msg = ('this rosbags version has no MCAP close_chunk(); time-bounded chunks (crash '
                    'safety) are unavailable; install rosbags 0.10-0.11')
             raise BagError(msg)
+        # Every chunk gets its CRC (rosbags writes 0 = "none"), so readers and --salvage can
+        # tell a damaged chunk from a sound one. The wrapper catches rosbags' own 1 MiB chunk
+        # closes too, because McapWriter.write calls self.close_chunk().
+        self._orig_close_chunk = storage.close_chunk
+        storage.close_chunk = self._close_chunk_with_crc  # type: ignore[method-assign]
         self._chunk_open_since: float | None = None
         self.handles: dict[str, Handle] = {}
         self.counts: dict[str, int] = {}
         self.closed = False
+
+    def _close_chunk_with_crc(self) -> None:
+        st = self._w.storage
+        crc = zlib.crc32(st.chunk.bio.getbuffer())
+        start = st.bio.tell()
+        self._orig_close_chunk()
+        end = st.bio.tell()
+        # chunk record: opcode u8, length u64, start u64, end u64, uncompressed size u64, crc
+        st.bio.seek(start + 1 + 8 + 24)
+        st.bio.write(struct.pack('<I', crc))
+        st.bio.seek(end)
 
     # -- topics -------------------------------------------------------------------------------
     def add_topic(self, topic: str, msgtype: str, *, qos: Sequence[Any] = (),

@@ -1,0 +1,462 @@
+"""``umd_reestimate BAG --out OUT``: run the observer and localizer cores offline over a bag.
+
+No rclpy and no ROS message packages: the bag's ``rpm/joint_states`` are decoded with rosbags,
+fed sample by sample through :class:`rpm_observer.dob.DisturbanceObserver` and the estimator of
+:func:`umd_localizer.base.make_estimator`, with exactly the live nodes' semantics
+(``rpm_observer/node.py``, ``umd_localizer/node.py``):
+
+* samples are validated like the nodes do (:func:`msg_defs.validate.check_joint_state`, stamps
+  strictly increasing, in arrival = log-time order); rejected samples are counted and skipped;
+* a stamp step above ``GAP_PERIODS`` nominal periods restarts the DOB and is passed to the
+  estimator's ``notify_gap``;
+* one ``rpm/disturbance_torque`` per accepted sample and one ``umd/pose_estimate`` per valid,
+  finite estimate, stamped with the sample's stamp and logged at the sample's log time.
+
+The output bag holds every original message (the original torque and pose estimates are kept,
+renamed under ``/original/`` unless ``--drop-original``) plus the new estimates. It is written to
+``OUT.partial`` and renamed to ``OUT`` only when complete, so a failure never leaves a partial
+bag that looks finished.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib.util
+import json
+import math
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from msg_defs.errors import BagError, ParameterError, UmdError
+from msg_defs.params import PhysicalParams, load_params_file
+from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
+from msg_defs.validate import check_joint_state
+from rpm_observer.dob import DisturbanceObserver, DobConfig
+
+from bags.messages import pose_estimate_cdr, stamp_ns_of, torque_cdr
+from bags.reader import Bag, check_contract, norm_topic, open_bag, require_topic
+from bags.writer import BagWriter, make_qos, prepare_output
+
+__all__ = ['Settings', 'Estimates', 'settings_from_file', 'run_cores', 'reestimate', 'main',
+           'GAP_PERIODS']
+
+Array = NDArray[np.float64]
+
+#: Same as ``rpm_observer.node.GAP_PERIODS`` and ``umd_localizer.node.GAP_PERIODS``.
+GAP_PERIODS = 3.0
+OBSERVER_NODE = 'rpm_observer'
+LOCALIZER_NODE = 'umd_localizer'
+_PHYS = set(PhysicalParams.__dataclass_fields__) - {'extra'}
+
+
+def default_estimator() -> str:
+    """The live localizer's default: 'ekf' when that module exists, else 'thesis'."""
+    try:
+        found = importlib.util.find_spec('umd_localizer.ekf') is not None
+    except (ImportError, ValueError):
+        found = False
+    return 'ekf' if found else 'thesis'
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What the live observer and localizer nodes would have been configured with."""
+
+    observer: PhysicalParams = field(default_factory=PhysicalParams)
+    localizer: PhysicalParams = field(default_factory=PhysicalParams)
+    estimator: str = field(default_factory=default_estimator)
+    mode: str = '1d'
+    thesis_delta: float = 2e-4
+    thesis_span: int = 500
+    observer_joint_name: str = JOINT_NAME
+    localizer_joint_name: str = JOINT_NAME
+
+    def estimator_options(self) -> dict[str, Any]:
+        """The options ``umd_localizer/node.py`` passes to ``make_estimator``."""
+        opts: dict[str, Any] = {'mode': self.mode}
+        if self.estimator == 'thesis':
+            opts.update(delta=self.thesis_delta, span=self.thesis_span)
+        return opts
+
+
+def settings_from_file(path: str | Path | None, estimator: str | None = None) -> Settings:
+    """Settings from a ROS parameter file (``/**`` plus the nodes' own blocks).
+
+    ``estimator`` (the ``--estimator`` option) overrides the file's ``estimator``.
+    """
+    obs: dict[str, Any] = {}
+    loc: dict[str, Any] = {}
+    if path is not None:
+        obs = load_params_file(path, OBSERVER_NODE)
+        loc = load_params_file(path, LOCALIZER_NODE)
+
+    def phys(d: dict[str, Any]) -> PhysicalParams:
+        vals = {k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
+                for k, v in d.items() if k in _PHYS}
+        return PhysicalParams(**vals)
+
+    span = loc.get('thesis_span', 500)
+    if isinstance(span, bool) or not isinstance(span, (int, float)) or span != int(span) \
+            or span < 1:
+        msg = f'parameter thesis_span = {span!r} must be a positive integer'
+        raise ParameterError(msg)
+    mode = loc.get('mode', '1d')
+    if mode not in ('1d', '2d'):
+        msg = f"parameter mode = {mode!r} is not one of ['1d', '2d']"
+        raise ParameterError(msg)
+    name = estimator or loc.get('estimator') or default_estimator()
+    return Settings(observer=phys(obs), localizer=phys(loc), estimator=str(name), mode=mode,
+                    thesis_delta=float(loc.get('thesis_delta', 2e-4)), thesis_span=int(span),
+                    observer_joint_name=str(obs.get('joint_name', JOINT_NAME)),
+                    localizer_joint_name=str(loc.get('joint_name', JOINT_NAME)))
+
+
+@dataclass
+class Estimates:
+    """Offline results. Arrays over accepted samples (k,) unless noted."""
+
+    stamps: NDArray[np.int64]          #: ns, header stamps of the accepted samples
+    log_ns: NDArray[np.int64]          #: ns, their log times in the bag
+    torque: Array                      #: N*m, DOB output
+    p: Array                           #: (k, 3), m
+    cov: Array                         #: (k, 3, 3), m^2
+    coupled: NDArray[np.bool_]
+    published: NDArray[np.bool_]       #: the live localizer would publish this estimate
+    rejected: dict[str, int]           #: reason (first word) -> count
+    gaps: int
+    compute_s: float
+
+
+def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
+              effort: Sequence[float], names: Sequence[Sequence[str]] | None,
+              settings: Settings, log_ns: Sequence[int] | None = None) -> Estimates:
+    """Observer + localizer over joint-state samples in arrival order (pure).
+
+    Parameters
+    ----------
+    stamps : sequence of int, ns
+    theta, omega, effort : sequences of float, rad, rad/s, N*m (first joint value or NaN)
+    names : joint names per sample, or None for the contract name everywhere
+    """
+    from umd_localizer.base import make_estimator
+
+    t0 = time.perf_counter()
+    dcfg = DobConfig.from_params(settings.observer)
+    dob = DisturbanceObserver(dcfg, 1)
+    try:
+        est = make_estimator(settings.estimator, settings.localizer, 1,
+                             **settings.estimator_options())
+    except (TypeError, ValueError) as exc:
+        if isinstance(exc, ParameterError):
+            raise
+        msg = f'parameter estimator = {settings.estimator!r} cannot be built: {exc}'
+        raise ParameterError(msg) from exc
+    h_obs = 1.0 / dcfg.sample_rate
+    h_loc = 1.0 / settings.localizer.sample_rate
+    n = len(stamps)
+    out_stamp = np.zeros(n, np.int64)
+    out_log = np.zeros(n, np.int64)
+    tq = np.zeros(n)
+    pp = np.zeros((n, 3))
+    cc = np.zeros((n, 3, 3))
+    coupled = np.zeros(n, bool)
+    pub = np.zeros(n, bool)
+    rejected: dict[str, int] = {}
+    last_obs: int | None = None
+    last_loc: int | None = None
+    gaps = 0
+    k = 0
+    for i in range(n):
+        nm = [settings.observer_joint_name] if names is None else list(names[i])
+        vals = ([theta[i]], [omega[i]], [effort[i]])
+        s = check_joint_state(stamp_ns=int(stamps[i]), names=nm, position=vals[0],
+                              velocity=vals[1], effort=vals[2], last_stamp_ns=last_obs,
+                              joint_name=settings.observer_joint_name)
+        if isinstance(s, str):
+            key = s.split(' ')[0]
+            rejected[key] = rejected.get(key, 0) + 1
+            continue
+        if last_obs is not None and (s.stamp_ns - last_obs) * 1e-9 > GAP_PERIODS * h_obs:
+            dob.reset()
+        last_obs = s.stamp_ns
+        t_est = float(dob.update([s.effort], [s.omega])[0])
+        if not math.isfinite(t_est):
+            dob.reset()
+            continue
+        out_stamp[k] = s.stamp_ns
+        out_log[k] = int(log_ns[i]) if log_ns is not None else s.stamp_ns
+        tq[k] = t_est
+        if settings.localizer_joint_name != settings.observer_joint_name:
+            pass  # the localizer would reject every sample the observer accepts; nothing pairs
+        else:
+            if last_loc is not None:
+                step = (s.stamp_ns - last_loc) * 1e-9
+                if step > GAP_PERIODS * h_loc:
+                    gaps += 1
+                    est.notify_gap(np.array([True]), step - h_loc)
+            last_loc = s.stamp_ns
+            try:
+                o = est.update([s.theta], [s.omega], [t_est])
+            except (ValueError, FloatingPointError, ArithmeticError):
+                rejected['estimator'] = rejected.get('estimator', 0) + 1
+                o = None
+            if o is not None:
+                pp[k], cc[k], coupled[k] = o.p[0], o.cov[0], bool(o.coupled[0])
+                pub[k] = bool(o.valid[0]) and bool(np.isfinite(o.p[0]).all()) and bool(
+                    np.isfinite(o.cov[0]).all())
+        k += 1
+    return Estimates(stamps=out_stamp[:k], log_ns=out_log[:k], torque=tq[:k], p=pp[:k],
+                     cov=cc[:k], coupled=coupled[:k], published=pub[:k], rejected=rejected,
+                     gaps=gaps, compute_s=time.perf_counter() - t0)
+
+
+def _first(seq: Any) -> float:
+    return float(seq[0]) if len(seq) else math.nan
+
+
+def read_joint_states(bag: Bag, topic: str) -> tuple[list[int], list[int], list[float],
+                                                     list[float], list[float], list[list[str]]]:
+    """(log_ns, stamps, theta, omega, effort, names) of every message on ``topic``."""
+    log, st, th, w, tau, names = [], [], [], [], [], []
+    for m in bag.messages([topic]):
+        msg = bag.decode(m)
+        log.append(m.log_ns)
+        st.append(stamp_ns_of(msg))
+        th.append(_first(msg.position))
+        w.append(_first(msg.velocity))
+        tau.append(_first(msg.effort))
+        names.append(list(msg.name))
+    return log, st, th, w, tau, names
+
+
+def _stamped(bag: Bag, topic: str, what: str) -> tuple[NDArray[np.int64], Array]:
+    """Stamps and values (position (k,3) for poses, torque.x (k,1) for wrenches)."""
+    st, vals = [], []
+    for m in bag.messages([topic]):
+        msg = bag.decode(m)
+        st.append(stamp_ns_of(msg))
+        if what == 'torque':
+            vals.append([msg.wrench.torque.x])
+        elif what == 'pose_cov':
+            q = msg.pose.pose.position
+            vals.append([q.x, q.y, q.z])
+        else:
+            q = msg.pose.position
+            vals.append([q.x, q.y, q.z])
+    width = 1 if what == 'torque' else 3
+    return np.asarray(st, np.int64), np.asarray(vals, float).reshape(len(st), width)
+
+
+def _match(a: NDArray[np.int64], b: NDArray[np.int64]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Indices (ia, ib) of equal stamps."""
+    _, ia, ib = np.intersect1d(a, b, assume_unique=False, return_indices=True)
+    return ia, ib
+
+
+def _errors(d: Array) -> dict[str, float]:
+    norm = np.linalg.norm(d, axis=1)
+    return {'rms_m': float(np.sqrt(np.mean(norm**2))), 'max_m': float(norm.max()),
+            'mean_m': float(norm.mean()), 'final_m': float(norm[-1]),
+            'rms_y_m': float(np.sqrt(np.mean(d[:, 1] ** 2)))}
+
+
+def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settings,
+               salvage: bool = False, overwrite: bool = False, drop_original: bool = False,
+               namespace: str | None = None) -> dict[str, Any]:
+    """Re-estimate ``bag_path``; write ``out`` (unless None); return the JSON summary."""
+    t_start = time.perf_counter()
+    with open_bag(bag_path, salvage=salvage) as bag:
+        found = check_contract(bag, namespace)
+        js = require_topic(bag, JOINT_STATES, namespace)
+        log, st, th, w, tau, names = read_joint_states(bag, js.name)
+        t_read = time.perf_counter()
+        est = run_cores(st, th, w, tau, names, settings, log)
+        prefix = js.name[:-len(JOINT_STATES)]          # '/' or '/ns/'
+        if not prefix.startswith('/'):
+            prefix = '/' + prefix
+        summary = _summary(bag, found, est, settings, prefix)
+        if out is not None:
+            _write(bag, Path(out), est, prefix, overwrite=overwrite, drop_original=drop_original,
+                   salvaged=bag.salvage is not None)
+            summary['out'] = str(out)
+    total = time.perf_counter() - t_start
+    summary['timing'] = {'read_s': t_read - t_start, 'compute_s': est.compute_s,
+                         'total_s': total,
+                         'speed_x_compute': summary['duration_s'] / max(est.compute_s, 1e-9),
+                         'speed_x_total': summary['duration_s'] / max(total, 1e-9)}
+    return summary
+
+
+def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings,
+             prefix: str) -> dict[str, Any]:
+    n_acc = int(est.stamps.size)
+    dur = float(est.stamps[-1] - est.stamps[0]) * 1e-9 if n_acc > 1 else 0.0
+    dt = np.diff(est.stamps) * 1e-9
+    pub = est.published
+    s: dict[str, Any] = {
+        'bag': str(bag.path), 'estimator': settings.estimator,
+        'estimator_options': settings.estimator_options(),
+        'samples': n_acc + sum(est.rejected.values()), 'accepted': n_acc,
+        'rejected': dict(est.rejected), 'gaps': est.gaps, 'duration_s': dur,
+        'sample_rate_param_hz': settings.observer.sample_rate,
+        'sample_rate_measured_hz': float(1.0 / np.median(dt)) if dt.size else 0.0,
+        'torque_messages': n_acc, 'estimates': int(pub.sum()),
+        'coupled_fraction': float(est.coupled[pub].mean()) if pub.any() else 0.0,
+        'final_estimate_m': est.p[pub][-1].tolist() if pub.any() else None,
+        'salvaged': bag.salvage.summary() if bag.salvage is not None else None,
+        'warnings': [],
+    }
+    if dt.size and abs(s['sample_rate_measured_hz'] / settings.observer.sample_rate - 1) > 0.05:
+        s['warnings'].append(
+            f'the bag\'s sample rate ({s["sample_rate_measured_hz"]:.1f} Hz) differs from the '
+            f'parameter sample_rate ({settings.observer.sample_rate:g} Hz); pass the right '
+            f'--params-file')
+    if bag.salvage is not None:
+        s['warnings'].append(f'input bag was damaged: {bag.salvage.summary()}')
+    ps, pv = est.stamps[pub], est.p[pub]
+    if POSE_TRUE in found:
+        ts, tv = _stamped(bag, found[POSE_TRUE].name, 'pose')
+        ia, ib = _match(ps, ts)
+        if ia.size:
+            s['error_vs_true'] = {'matched': int(ia.size), **_errors(pv[ia] - tv[ib])}
+        else:
+            s['warnings'].append('umd/pose_true has no stamps in common with the samples')
+    cmp: dict[str, Any] = {}
+    if DISTURBANCE_TORQUE in found:
+        ts, tv = _stamped(bag, found[DISTURBANCE_TORQUE].name, 'torque')
+        ia, ib = _match(est.stamps, ts)
+        if ia.size:
+            cmp['torque'] = {'matched': int(ia.size), 'recorded': int(ts.size),
+                             'max_abs_diff_nm': float(np.max(np.abs(est.torque[ia] - tv[ib, 0])))}
+    if POSE_ESTIMATE in found:
+        ts, tv = _stamped(bag, found[POSE_ESTIMATE].name, 'pose_cov')
+        ia, ib = _match(ps, ts)
+        if ia.size:
+            cmp['pose'] = {'matched': int(ia.size), 'recorded': int(ts.size),
+                           **{k.replace('_m', '_diff_m'): v
+                              for k, v in _errors(pv[ia] - tv[ib]).items()}}
+    if cmp:
+        s['vs_recorded'] = cmp
+    _ = prefix
+    return s
+
+
+def _write(bag: Bag, out: Path, est: Estimates, prefix: str, *, overwrite: bool,
+           drop_original: bool, salvaged: bool) -> None:
+    prepare_output(out, overwrite=overwrite)
+    partial = out.with_name(out.name + '.partial')
+    if partial.exists():
+        shutil.rmtree(partial)
+    new_torque = prefix + DISTURBANCE_TORQUE
+    new_pose = prefix + POSE_ESTIMATE
+    try:
+        with BagWriter(partial, chunk_seconds=0.0) as w:
+            w._w.set_custom_data('umd_reestimate', 'true')
+            if salvaged:
+                w._w.set_custom_data('umd_reestimate.input_salvaged', 'true')
+            handles: dict[str, Any] = {}
+            for name, t in bag.topics.items():
+                dst = name
+                if norm_topic(name) in (norm_topic(new_torque), norm_topic(new_pose)):
+                    if drop_original:
+                        continue
+                    dst = '/original' + (name if name.startswith('/') else '/' + name)
+                handles[name] = w.add_topic(dst, t.msgtype, qos=t.qos, msgdef=t.msgdef or None,
+                                            digest=t.digest or None)
+            ht = w.add_topic(new_torque, 'geometry_msgs/msg/WrenchStamped', qos=[make_qos()])
+            hp = w.add_topic(new_pose, 'geometry_msgs/msg/PoseWithCovarianceStamped',
+                             qos=[make_qos()])
+            ts = w.typestore
+            js_topic = prefix + JOINT_STATES
+            js_name = next(n for n in bag.topics if norm_topic(n) == norm_topic(js_topic))
+            k = 0
+            kmax = est.stamps.size
+            for m in bag.messages():
+                h = handles.get(m.topic)
+                if h is not None:
+                    w.write(h, m.log_ns, m.data)
+                if m.topic == js_name:
+                    while k < kmax and est.log_ns[k] <= m.log_ns:
+                        _emit(w, ts, ht, hp, est, k)
+                        k += 1
+            while k < kmax:
+                _emit(w, ts, ht, hp, est, k)
+                k += 1
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    partial.rename(out)
+    inner = out / f'{partial.name}.mcap'
+    if inner.exists():
+        # keep the storage file name in line with the directory name (metadata lists it)
+        meta = (out / 'metadata.yaml').read_text().replace(inner.name, f'{out.name}.mcap')
+        inner.rename(out / f'{out.name}.mcap')
+        (out / 'metadata.yaml').write_text(meta)
+
+
+def _emit(w: BagWriter, ts: Any, ht: Any, hp: Any, est: Estimates, k: int) -> None:
+    t = int(est.log_ns[k])
+    w.write(ht, t, torque_cdr(ts, int(est.stamps[k]), float(est.torque[k])))
+    if est.published[k]:
+        w.write(hp, t, pose_estimate_cdr(ts, int(est.stamps[k]), est.p[k], est.cov[k]))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(
+        prog='umd_reestimate',
+        description='Run the observer and localizer cores offline over a bag\'s '
+                    'rpm/joint_states and write a new bag with fresh rpm/disturbance_torque and '
+                    'umd/pose_estimate.')
+    ap.add_argument('bag', help='input bag directory, .mcap or .db3 file')
+    ap.add_argument('--out', required=False, default=None,
+                    help='output bag directory (omit with --json to only summarise)')
+    ap.add_argument('--params-file', default=None,
+                    help="ROS parameter YAML (the '/**', rpm_observer and umd_localizer blocks)")
+    ap.add_argument('--estimator', default=None, help='estimator name (default: the file\'s '
+                    "'estimator' or the live default)")
+    ap.add_argument('--namespace', default=None, help='namespace of the graph in the bag')
+    ap.add_argument('--json', action='store_true', help='print a JSON summary on stdout')
+    ap.add_argument('--salvage', action='store_true', help='read a damaged input bag chunk by '
+                    'chunk, keeping every intact chunk (the output says so)')
+    ap.add_argument('--overwrite', action='store_true', help='replace an existing OUT')
+    ap.add_argument('--drop-original', action='store_true',
+                    help='leave out the bag\'s own torque and pose estimates (default: kept '
+                    'under /original/...)')
+    args = ap.parse_args(sys.argv[1:] if argv is None else argv)
+    if args.out is None and not args.json:
+        ap.error('give --out OUT, or --json to only print the summary')
+    try:
+        settings = settings_from_file(args.params_file, args.estimator)
+        s = reestimate(args.bag, args.out, settings=settings, salvage=args.salvage,
+                       overwrite=args.overwrite, drop_original=args.drop_original,
+                       namespace=args.namespace)
+    except UmdError as exc:
+        print(f'umd_reestimate: error: {exc}', file=sys.stderr)
+        sys.exit(2)
+    for wmsg in s['warnings']:
+        print(f'umd_reestimate: warning: {wmsg}', file=sys.stderr)
+    if args.json:
+        print(json.dumps(s, indent=2, default=_json_default))
+    else:
+        err = s.get('error_vs_true')
+        tail = f', RMS error vs pose_true {err["rms_m"] * 1e3:.3f} mm' if err else ''
+        print(f'umd_reestimate: {s["accepted"]} samples ({s["duration_s"]:.2f} s) -> '
+              f'{s["estimates"]} estimates in {args.out} at '
+              f'{s["timing"]["speed_x_total"]:.0f}x real time{tail}', file=sys.stderr)
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if dataclasses.is_dataclass(o):
+        return dataclasses.asdict(o)  # type: ignore[arg-type]
+    return str(o)
