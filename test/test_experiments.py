@@ -1,0 +1,208 @@
+"""umd_experiment: every experiment on its reduced grid, the JSON fields, the figures, and the
+batched runner's equivalence with rpm_sim.pipeline.run_pipeline."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from numpy.testing import assert_array_equal
+
+from msg_defs.params import PhysicalParams
+from rpm_sim import experiments
+from rpm_sim.experiments import common
+from rpm_sim.experiments.common import CellSpec, Context, EstimatorSpec
+from rpm_sim.experiments.pid_steps import step_metrics
+from rpm_sim.model import SimOptions
+from rpm_sim.pipeline import run_pipeline
+
+GRID_FIELDS = {'gap', 'omega_hz', 'coupled', 'v_over_omega', 'mae', 'std', 'max', 'estimator',
+               'crlb', 'mae_over_crlb'}
+PID_FIELDS = {'step', 'reached', 'rise_time', 'overshoot', 'settling_time', 'final_error',
+              'max_command', 'stepout_limit'}
+
+
+def _run(name: str, out: Path, *extra: str) -> dict:
+    rc = experiments.main([name, '--out', str(out), '--quick', '--no-progress', *extra])
+    assert rc == 0
+    data = json.loads((out / 'results.json').read_text())
+    assert data['experiment'] == name
+    assert data['figures'], 'no figures'
+    for f in data['figures']:
+        path = out / f
+        assert path.is_file() and path.stat().st_size > 1000, f
+        assert path.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
+    return data
+
+
+def test_thesis_grid_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    data = _run('thesis-grid', tmp_path)
+    rows = data['rows']
+    assert len(rows) == 3
+    for r in rows:
+        assert GRID_FIELDS <= set(r), set(r) ^ GRID_FIELDS
+        assert r['estimator'] == 'thesis'
+        assert isinstance(r['coupled'], bool)
+        for k in ('mae', 'std', 'max'):
+            assert r[k] is not None and r[k] >= 0.0
+    coupled = {(r['gap'], r['omega_hz']): r['coupled'] for r in rows}
+    assert coupled == {(0.1, 2.0): True, (0.2, 2.0): True, (0.2, 4.0): False}
+    for r in rows:
+        if r['coupled']:
+            assert 1.66e-4 <= r['v_over_omega'] <= 1.86e-4
+    assert data['summary']['thesis']['coupled_cells'] == 2
+    assert {'fig11_bubbles_thesis.png', 'fig8_trajectories.png'} <= set(data['figures'])
+    out = capsys.readouterr().out
+    assert 'MAE mm' in out and 'thesis (Fig. 11)' in out
+
+
+def test_torque_estimation_quick(tmp_path: Path) -> None:
+    data = _run('torque-estimation', tmp_path)
+    rows = data['rows']
+    assert len(rows) == 4
+    for r in rows:
+        assert {'v_z', 'omega_hz', 'rms_error', 'rms_error_q', 'rms_true'} <= set(r)
+        assert 0.0 < r['rms_error'] < r['rms_true']
+        assert r['coupled']
+        # the DOB reproduces the cubic rise (Fig. 6)
+        assert -3.3 < r['slope_est'] < -2.7
+    assert {'fig5_torque_grid.png', 'fig6_torque_vs_gap.png'} <= set(data['figures'])
+
+
+def test_tuning_quick(tmp_path: Path) -> None:
+    data = _run('tuning', tmp_path)
+    assert len(data['rows']) == 4
+    best = data['best']
+    assert {'observer_cutoff', 'span', 'mae'} <= set(best)
+    assert best['mae'] == min(r['mae'] for r in data['rows'])
+    assert data['figures'] == ['fig4_tuning.png']
+
+
+def test_pid_steps_quick(tmp_path: Path) -> None:
+    data = _run('pid-steps', tmp_path, '--controller', 'pid', '--gap', '0.12')
+    assert [r['step'] for r in data['rows']] == [0.01, 0.05]
+    for r in data['rows']:
+        assert PID_FIELDS <= set(r)
+        assert isinstance(r['reached'], bool)
+        assert r['controller'] == 'pid' and r['gap'] == 0.12
+        assert r['stepout_limit'] is not None and r['stepout_limit'] > 0.0
+    assert data['figures'] == ['fig13_pid_steps.png']
+
+
+def test_jobs_do_not_change_results(tmp_path: Path) -> None:
+    rows = []
+    for jobs in (1, 2):
+        ctx = Context(out=tmp_path / str(jobs), jobs=jobs, seed=3, quick=True, progress=False,
+                      extra={'duration': 1.5, 'no_figures': True})
+        rows.append(experiments.run_experiment('thesis-grid', ctx)['rows'])
+    assert rows[0] == rows[1]
+
+
+def test_seed_changes_noise(tmp_path: Path) -> None:
+    maes = []
+    for seed in (0, 1):
+        ctx = Context(out=tmp_path / str(seed), seed=seed, quick=True, progress=False,
+                      extra={'duration': 1.0, 'no_figures': True})
+        maes.append([r['mae'] for r in experiments.run_experiment('thesis-grid', ctx)['rows']])
+    assert maes[0] != maes[1]
+
+
+@pytest.mark.parametrize('closed_loop', [False, True])
+def test_run_cells_equals_run_pipeline(closed_loop: bool) -> None:
+    # with the simulator's own noise off, the cell runner is run_pipeline's loop exactly
+    opts = SimOptions(current_noise=0.0)
+    truth = [PhysicalParams(gap=0.1), PhysicalParams(gap=0.16)]
+    w = 2.0 * math.pi * 2.0
+    duration = 1.0
+    if closed_loop:
+        from umd_controller.pid import make_controller
+        schedule = lambda t: (np.full(2, np.nan), np.full(2, 0.005))  # noqa: E731
+        ctl = make_controller('pid', 2, slip_factor=truth[0].slip_factor)
+        kw = {'command': lambda t: np.full(2, np.nan), 'goal': lambda t: np.full(2, 0.005),
+              'controller': 'pid'}
+    else:
+        schedule = lambda t: (np.full(2, -w if t >= 0.5 else w), np.full(2, np.nan))  # noqa
+        ctl = None
+        kw = {'command': lambda t: np.full(2, -w if t >= 0.5 else w)}
+    ref = run_pipeline(truth=truth, sim_options=opts, estimator='thesis', controller=ctl,
+                       schedule=schedule, duration=duration)
+    cells = [CellSpec(p, p, 0.0, i) for i, p in enumerate(truth)]
+    got = common.run_cells(cells, duration=duration, estimators=[EstimatorSpec('thesis')],
+                           sim_options=opts, **kw)
+    assert_array_equal(got.t, ref.t)
+    assert_array_equal(got.p_true, ref.p_true)
+    assert_array_equal(got.torque_est, ref.torque_est)
+    assert_array_equal(got.p_est['thesis'], ref.p_est)
+    assert_array_equal(got.command, ref.command)
+
+
+def test_mismatch_cell() -> None:
+    truth = PhysicalParams(gap=0.14)
+    cell = common.make_cell(truth, 0, mismatch=True)
+    for k, d in common.MISMATCH.items():
+        assert getattr(cell.belief, k) == pytest.approx(getattr(truth, k) * (1 + d), rel=1e-12)
+        assert abs(d) == pytest.approx(0.05)
+    amp = common.coupling_amplitude(truth)
+    assert cell.cogging == pytest.approx(0.02 * amp)
+    # coupling amplitude ~ 1/r^3, order mN*m at 100-200 mm (PHYSICS.md §2)
+    assert common.coupling_amplitude(truth.replace(gap=0.1)) == pytest.approx(
+        amp * 1.4**3, rel=1e-9)
+    assert 1e-4 < amp < 1e-2
+
+
+def test_per_cell_cogging_reaches_the_shaft() -> None:
+    # far away (1 m) the coupling is negligible: the load difference is the cogging alone
+    far = [CellSpec(PhysicalParams(gap=1.0), PhysicalParams(gap=1.0), c, i)
+           for i, c in enumerate((0.0, 1e-4))]
+    run = common.run_cells(far, duration=0.2, command=lambda t: np.full(2, 10.0),
+                           sim_options=SimOptions(current_noise=0.0))
+    resid = run.torque_true[1] - run.torque_true[0]
+    assert 0.9e-4 < np.abs(resid).max() <= 1.0001e-4
+
+
+def test_crlb_hook_uses_the_estimator_module() -> None:
+    from umd_localizer.base import ESTIMATORS
+    ESTIMATORS['_fake_crlb'] = _FakeEstimator
+    try:
+        val = common.crlb_hook(EstimatorSpec('_fake_crlb', {'k': 2}), PhysicalParams(gap=0.1),
+                               omega=3.0, duration=4.0, sim_options=SimOptions())
+        assert val == pytest.approx(0.1 * 3.0 * 4.0 * 2)
+    finally:
+        del ESTIMATORS['_fake_crlb']
+
+
+class _FakeEstimator:
+    name = '_fake_crlb'
+
+
+def crlb(prm: PhysicalParams, *, omega: float, duration: float, sim_options: SimOptions,
+         k: int = 1) -> float:
+    return prm.gap * omega * duration * k
+
+
+def test_step_metrics() -> None:
+    t = np.linspace(0.0, 10.0, 1001)
+    p = 0.02 * (1.0 - np.exp(-t))             # first order, tau = 1 s
+    m = step_metrics(t, p, 0.0, 0.02)
+    assert m['rise_time'] == pytest.approx(math.log(9.0), abs=0.02)
+    assert m['overshoot'] == 0.0
+    assert m['settling_time'] == pytest.approx(-math.log(0.05), abs=0.02)
+    assert m['final_error'] == pytest.approx(-0.02 * math.exp(-10.0), abs=1e-9)
+    m = step_metrics(t, -p * 1.2, 0.0, -0.02)  # negative step, overshoots by 20 %
+    assert m['overshoot'] == pytest.approx(0.004, rel=1e-3)
+    assert m['settling_time'] is None
+
+
+def test_cli_help_and_errors(tmp_path: Path) -> None:
+    out = subprocess.run([sys.executable, '-m', 'rpm_sim.experiments', '--help'],
+                         capture_output=True, text=True)
+    assert out.returncode == 0
+    for name in experiments.EXPERIMENTS:
+        assert name in out.stdout
+    rc = experiments.main(['thesis-grid', '--out', str(tmp_path), '--quick', '--no-progress',
+                           '--estimator', 'nonexistent'])
+    assert rc == 2
