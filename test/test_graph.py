@@ -1,0 +1,303 @@
+"""Graph tests: the real entry points as OS processes, talking over DDS.
+
+* ``umd_graph --scenario short`` in one process and with ``--processes``: the estimate tracks the
+  truth within :data:`ERROR_MEAN_BOUND` / :data:`ERROR_MAX_BOUND` over the open-loop phase, the
+  roller ends within 5 mm of the goal, and the joint-state rate the *test* measures from the
+  stamps it receives is >= 95 % of ``sample_rate``.
+* The four entry points started directly, with no test code in between: messages on every
+  contract topic.
+* Bad input is rejected, counted and reported; the nodes keep running and publish no NaN.
+* Invalid parameters are refused at start (exit code 2, message naming the parameter) and at
+  run time through the set_parameters service.
+"""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import BIN, REPO, ros_env, spin_for
+
+from msg_defs import convert
+from msg_defs.ros_io import PUB_QOS, SUB_QOS
+from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
+                             POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
+
+#: Bounds stated in the README (default estimator, 'short' scenario, open-loop phase), m.
+ERROR_MEAN_BOUND = 1e-3
+ERROR_MAX_BOUND = 3e-3
+#: The roller must end this close to the goal, m (issue 2).
+GOAL_BOUND = 5e-3
+RATE_FRACTION = 0.95
+SAMPLE_RATE = 500.0
+
+
+def _exe(name: str) -> str:
+    p = BIN / name
+    return str(p) if p.exists() else name
+
+
+# ---------------------------------------------------------------------------- helpers
+class Listener:
+    """Counts messages per contract topic on the probe node; keeps what the tests need."""
+
+    def __init__(self, node: object, topics: tuple[str, ...] | None = None) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import (PointStamped, PoseStamped, PoseWithCovarianceStamped,
+                                       WrenchStamped)
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+
+        self.counts: dict[str, int] = {}
+        self.js_stamps: list[int] = []
+        self.nan = 0
+        self.diag: dict[str, dict[str, str]] = {}
+        self.diag_msgs: dict[str, list[str]] = {}
+        self.torque_stamps: list[int] = []
+        types = {JOINT_STATES: JointState, VELOCITY_COMMAND: Float64MultiArray,
+                 DISTURBANCE_TORQUE: WrenchStamped, POSE_ESTIMATE: PoseWithCovarianceStamped,
+                 POSE_TRUE: PoseStamped, GOAL: PointStamped, CLOCK: Clock,
+                 DIAGNOSTICS: DiagnosticArray}
+        self.subs = [node.create_subscription(  # type: ignore[attr-defined]
+            t, topic, self._cb(topic), SUB_QOS) for topic, t in types.items()
+            if topics is None or topic in topics]
+
+    def _cb(self, topic: str):  # noqa: ANN202
+        def cb(msg: object) -> None:
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            if topic == JOINT_STATES:
+                self.js_stamps.append(convert.stamp_to_ns(msg.header.stamp))  # type: ignore
+            elif topic == DISTURBANCE_TORQUE:
+                self.torque_stamps.append(convert.stamp_to_ns(msg.header.stamp))  # type: ignore
+                if not math.isfinite(msg.wrench.torque.x):  # type: ignore[attr-defined]
+                    self.nan += 1
+            elif topic == POSE_ESTIMATE:
+                if not all(math.isfinite(v) for v in msg.pose.covariance) or not all(  # type: ignore
+                        math.isfinite(v) for v in (msg.pose.pose.position.x,  # type: ignore
+                                                   msg.pose.pose.position.y,  # type: ignore
+                                                   msg.pose.pose.position.z)):  # type: ignore
+                    self.nan += 1
+            elif topic == VELOCITY_COMMAND:
+                if not all(math.isfinite(v) for v in msg.data):  # type: ignore[attr-defined]
+                    self.nan += 1
+            elif topic == DIAGNOSTICS:
+                for st in msg.status:  # type: ignore[attr-defined]
+                    name = st.name.lstrip('/')
+                    self.diag[name] = {kv.key: kv.value for kv in st.values}
+                    self.diag_msgs.setdefault(name, []).append(st.message)
+        return cb
+
+    def rate_from_stamps(self, skip: int = 0) -> float:
+        s = self.js_stamps[skip:]
+        if len(s) < 2 or s[-1] <= s[0]:
+            return 0.0
+        return (len(s) - 1) / ((s[-1] - s[0]) * 1e-9)
+
+
+def _wait_nodes(node: object, names: list[str], seconds: float = 20.0) -> bool:
+    return spin_for(node, seconds, lambda: set(names) <= set(node.get_node_names()))  # type: ignore
+
+
+# ---------------------------------------------------------------------------- (1) whole graph
+@pytest.mark.parametrize('processes', [False, True], ids=['one-process', 'four-processes'])
+def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: bool) -> None:
+    """umd_graph runs the short scenario; the estimate tracks the truth, the goal is reached,
+    and the joint-state rate from the stamps this test receives holds >= 95 %."""
+    listener = Listener(rclpy_node, (JOINT_STATES,))
+    cmd = [_exe('umd_graph'), '--scenario', 'short', '--json']
+    if processes:
+        cmd.append('--processes')
+    out_path = tmp_path / 'out.json'
+    err_path = tmp_path / 'err.log'
+    with open(out_path, 'wb') as out, open(err_path, 'wb') as err:
+        p = subprocess.Popen(cmd, stdout=out, stderr=err, env=ros_env(), cwd=str(REPO))
+        try:
+            spin_for(rclpy_node, 150.0, lambda: p.poll() is not None)
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
+    assert p.returncode == 0, err_path.read_text(errors='replace')[-3000:]
+    s = json.loads(out_path.read_text())
+    print(json.dumps(s, indent=1))
+    # the run itself
+    for topic in (JOINT_STATES, VELOCITY_COMMAND, DISTURBANCE_TORQUE, POSE_ESTIMATE, POSE_TRUE,
+                  GOAL, DIAGNOSTICS):
+        assert s['counts'][topic] > 0, topic
+    assert s['nan_published'] == 0
+    e = s['error_open_loop']
+    assert e['n'] > 1000
+    assert e['mean'] < ERROR_MEAN_BOUND, e
+    assert e['max'] < ERROR_MAX_BOUND, e
+    assert abs(s['final_error']) < GOAL_BOUND, s['final_error']
+    # what this test received, independently of the graph's own monitor
+    assert listener.nan == 0
+    assert len(listener.js_stamps) > 0.5 * s['counts'][JOINT_STATES]
+    rate = listener.rate_from_stamps(skip=50)
+    print(f'test-measured joint-state rate {rate:.1f} Hz ({rate / SAMPLE_RATE:.3f})')
+    assert rate >= RATE_FRACTION * SAMPLE_RATE
+    assert s['joint_state_rate_stamps'] >= RATE_FRACTION * SAMPLE_RATE
+
+
+def test_entry_points_every_topic(procs: object, rclpy_node: object) -> None:
+    """The four entry points as separate processes, nothing of the test in between: messages
+    flow on every contract topic (the probe only listens, and publishes a goal as a user)."""
+    listener = Listener(rclpy_node)
+    for exe in ('rpm_observer', 'umd_localizer', 'umd_controller'):
+        procs.start(exe)  # type: ignore[attr-defined]
+    assert _wait_nodes(rclpy_node, ['rpm_observer', 'umd_localizer', 'umd_controller'])
+    procs.start('rpm_sim', '--ros-args', '-p', 'publish_clock:=true')  # type: ignore
+    from geometry_msgs.msg import PointStamped
+    goal_pub = rclpy_node.create_publisher(PointStamped, GOAL, PUB_QOS)  # type: ignore
+
+    def flowing() -> bool:
+        return listener.counts.get(JOINT_STATES, 0) > 500
+    assert spin_for(rclpy_node, 30.0, flowing), listener.counts
+    for _ in range(8):
+        goal_pub.publish(convert.goal_msg(0, (0.0, 0.01, -0.12)))
+        spin_for(rclpy_node, 0.5)
+    for topic in (JOINT_STATES, VELOCITY_COMMAND, DISTURBANCE_TORQUE, POSE_ESTIMATE, POSE_TRUE,
+                  GOAL, CLOCK, DIAGNOSTICS):
+        assert listener.counts.get(topic, 0) > 0, (topic, listener.counts)
+    for node in ('rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller'):
+        assert node in listener.diag, (node, sorted(listener.diag))
+    assert listener.diag['umd_controller']['goal_y'] != 'none'
+    assert listener.counts[POSE_ESTIMATE] > 100
+    assert listener.nan == 0
+    for name, p in procs.procs:  # type: ignore[attr-defined]
+        assert p.poll() is None, (name, procs.log(name))  # type: ignore[attr-defined]
+
+
+# ---------------------------------------------------------------------------- (2) bad input
+def test_bad_joint_states_rejected(procs: object, rclpy_node: object) -> None:
+    """NaN, mismatched lengths, a wrong joint name and an older stamp are rejected and counted
+    on /diagnostics; the nodes keep running and publish no NaN."""
+    from sensor_msgs.msg import JointState
+    listener = Listener(rclpy_node)
+    procs.start('rpm_observer')  # type: ignore[attr-defined]
+    procs.start('umd_localizer', '--ros-args', '-p', 'estimator:=thesis')  # type: ignore
+    assert _wait_nodes(rclpy_node, ['rpm_observer', 'umd_localizer'])
+    pub = rclpy_node.create_publisher(JointState, JOINT_STATES, PUB_QOS)  # type: ignore
+    h = 2_000_000
+    t0 = 10 * 1_000_000_000
+
+    def good(k: int) -> JointState:
+        return convert.joint_state(t0 + k * h, 0.01 * k, 1.0, 1e-3)
+
+    # wait until the subscriptions matched, then a valid run
+    assert spin_for(rclpy_node, 10.0, lambda: pub.get_subscription_count() >= 3)
+    for k in range(20):
+        pub.publish(good(k))
+        spin_for(rclpy_node, 0.005)
+    bad = []
+    m = good(20)
+    m.position = [math.nan]
+    bad.append(m)
+    m = good(21)
+    m.velocity = [1.0, 2.0]
+    bad.append(m)
+    m = good(22)
+    m.name = ['other_joint']
+    bad.append(m)
+    bad.append(good(5))                 # older than the last accepted stamp
+    m = good(23)
+    m.effort = [math.inf]
+    bad.append(m)
+    for m in bad:
+        pub.publish(m)
+        spin_for(rclpy_node, 0.005)
+    for k in range(24, 44):
+        pub.publish(good(k))
+        spin_for(rclpy_node, 0.005)
+
+    def counted() -> bool:
+        return all(int(listener.diag.get(n, {}).get('rejected_total', 0)) >= len(bad)
+                   for n in ('rpm_observer', 'umd_localizer'))
+    assert spin_for(rclpy_node, 5.0, counted), listener.diag
+    obs = listener.diag['rpm_observer']
+    assert int(obs['rejected_total']) == len(bad), obs
+    assert int(obs['rejected_non-finite']) == 2, obs
+    assert int(obs['rejected_array']) == 1, obs
+    assert int(obs['rejected_joint']) == 1, obs
+    assert int(obs['rejected_stamp']) == 1, obs
+    # every valid sample (and only those) produced a torque, in order, with its stamp
+    good_stamps = [t0 + k * h for k in (*range(20), *range(24, 44))]
+    assert listener.torque_stamps == good_stamps
+    assert listener.nan == 0
+    for name, p in procs.procs:  # type: ignore[attr-defined]
+        assert p.poll() is None, (name, procs.log(name))  # type: ignore[attr-defined]
+    # a stall is reported once the input stops, on /diagnostics
+    assert spin_for(rclpy_node, 3.0, lambda: any(
+        'stall' in m for m in listener.diag_msgs.get('rpm_observer', [])[-2:]))
+    # the rejections were logged, rate-limited (one line per period, not one per sample)
+    obs_proc = next(p for name, p in procs.procs if name == 'rpm_observer')  # type: ignore
+    assert procs.stop(obs_proc) == 0  # type: ignore[attr-defined]
+    log = procs.log('rpm_observer')  # type: ignore[attr-defined]
+    assert 'rejected' in log
+    assert log.count('rejected') < len(bad)
+
+
+# ---------------------------------------------------------------------------- (3) parameters
+@pytest.mark.parametrize('exe,param,value', [
+    ('rpm_sim', 'gap', '-0.1'),
+    ('rpm_sim', 'sample_rate', '0'),
+    ('rpm_observer', 'observer_cutoff', '0.0'),
+    ('rpm_observer', 'sample_rate', '0'),
+    ('umd_localizer', 'gap', '-0.05'),
+    ('umd_localizer', 'observer_cutoff', '-1.0'),
+    ('umd_controller', 'omega_max', '0.0'),
+])
+def test_invalid_parameter_refused_at_start(exe: str, param: str, value: str) -> None:
+    r = subprocess.run([_exe(exe), '--ros-args', '-p', f'{param}:={value}'], env=ros_env(),
+                       capture_output=True, timeout=60, cwd=str(REPO))
+    assert r.returncode == 2, r
+    assert param in r.stderr.decode(errors='replace'), r.stderr
+
+
+def test_invalid_parameter_refused_at_run_time(procs: object, rclpy_node: object) -> None:
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import GetParameters, SetParameters
+    procs.start('rpm_observer')  # type: ignore[attr-defined]
+    procs.start('rpm_sim')  # type: ignore[attr-defined]
+
+    def call(node_name: str, srv_type: type, suffix: str, req: object) -> object:
+        cli = rclpy_node.create_client(srv_type, f'/{node_name}/{suffix}')  # type: ignore
+        assert cli.wait_for_service(timeout_sec=20.0), node_name
+        fut = cli.call_async(req)
+        spin_for(rclpy_node, 10.0, fut.done)
+        assert fut.done()
+        return fut.result()
+
+    def set_double(node_name: str, name: str, v: float) -> object:
+        req = SetParameters.Request()
+        req.parameters = [Parameter(name=name, value=ParameterValue(
+            type=ParameterType.PARAMETER_DOUBLE, double_value=v))]
+        return call(node_name, SetParameters, 'set_parameters', req).results[0]  # type: ignore
+
+    for node_name, name, v in (('rpm_observer', 'observer_cutoff', 0.0),
+                               ('rpm_observer', 'observer_cutoff', -5.0),
+                               ('rpm_observer', 'sample_rate', 0.0),
+                               ('rpm_sim', 'gap', -0.1)):
+        res = set_double(node_name, name, v)
+        assert not res.successful, (node_name, name, v)
+        assert name in res.reason, res.reason
+    res = set_double('rpm_observer', 'observer_cutoff', 30.0)
+    assert res.successful, res.reason
+    req = GetParameters.Request()
+    req.names = ['observer_cutoff']
+    got = call('rpm_observer', GetParameters, 'get_parameters', req)
+    assert got.values[0].double_value == 30.0  # type: ignore[attr-defined]
+    res = set_double('rpm_sim', 'gap', 0.11)
+    assert res.successful, res.reason
+    for name, p in procs.procs:  # type: ignore[attr-defined]
+        assert p.poll() is None, (name, procs.log(name))  # type: ignore[attr-defined]
+
+
+if __name__ == '__main__':  # pragma: no cover
+    sys.exit(pytest.main([__file__, '-q']))
