@@ -1,0 +1,409 @@
+"""Recursive localizer: an extended Kalman filter over the roller's state (the default).
+
+Why this works where the per-sample fit of eq. 9 does not (``shared/PHYSICS.md`` §2-§4): the
+filter uses the *shape* of the torque over time. Its process model contains
+
+* the roller's own rotation, overdamped, c_r dpsi/dt = (m x B_M(p))_x, integrated exactly as
+  the truth would be (so the non-uniform lag of §3 is modelled, not assumed constant);
+* the rolling kinematics dp_y = -a dpsi (so the motion between samples is predicted from the
+  encoder, and the slip factor a is estimated);
+* the DOB's own discrete Q-filter applied to the model torque (§4), so the observer's phase lag
+  is compared like with like instead of being read as a bearing error;
+* nuisance states for what the estimator cannot know exactly: the coupling scale log(M m / M0 m0),
+  the lag scale log((c_r / M m) / nominal), and a slowly varying torque bias (friction errors).
+
+State x (9,): p_y, p_z, psi, y (model Q-filter output), A (its running block sum), ls, lc, a, b.
+In 1-D mode p_z is known (the configured gap) and held with zero variance.
+
+The measurement is the DOB torque averaged over blocks of ``block`` samples. The block sum A is
+part of the state, so the measurement equation is linear and exact. Averaging removes the blue
+noise that encoder quantisation puts on the DOB's J g Omega term while keeping the 2 Omega
+signal; R follows from the configured current noise, plus a relative model-error term.
+
+Coupling is monitored with the normalised innovation squared (NIS) over a sliding window: when
+the roller steps out the innovations stop being explained, the filter stops updating, reports
+``coupled = False``, and its covariance grows with the process noise until coherence returns.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from msg_defs.errors import ParameterError
+from msg_defs.params import PhysicalParams, check_range
+from rpm_observer.dob import q_coefficient
+from rpm_sim.physics import MU0_4PI, rotational_drag
+from umd_localizer.base import LocalizerOutput, register
+
+__all__ = ['EkfLocalizer', 'IDX']
+
+Array = NDArray[np.float64]
+IDX = {'py': 0, 'pz': 1, 'psi': 2, 'y': 3, 'A': 4, 'ls': 5, 'lc': 6, 'a': 7, 'b': 8}
+_D = 9
+_NL = (0, 1, 2, 5, 6, 7)                       # states the nonlinear step depends on
+_PERT = np.array([0, 1, 2, 3, 5, 6, 7, 8])     # states perturbed for the block Jacobian
+_EPS = np.array([1e-6, 1e-6, 1e-5, 1e-7, 1e-5, 1e-5, 1e-8, 1e-7])
+_EPS_MAT = np.zeros((len(_PERT), 9))
+_EPS_MAT[np.arange(len(_PERT)), _PERT] = _EPS
+
+
+def _unit_fields(th: Array, ry: Array, rz: Array) -> tuple[Array, ...]:
+    """Field of a unit magnet at angle th at (ry, rz), times 1/(mu0/4pi): (by, bz, inv3, inv5)."""
+    r2 = ry * ry + rz * rz
+    inv3 = 1.0 / (r2 * np.sqrt(r2))
+    inv5 = inv3 / r2
+    c, s = np.cos(th), np.sin(th)
+    rm = ry * c + rz * s
+    by = 3.0 * ry * rm * inv5 - c * inv3
+    bz = 3.0 * rz * rm * inv5 - s * inv3
+    return by, bz, inv3, inv5
+
+
+@register('ekf')
+class EkfLocalizer:
+    """Extended Kalman filter localizer, batched over cells.
+
+    Parameters
+    ----------
+    params : list of PhysicalParams, length n
+        The estimator's belief about the physics (it may differ from the truth).
+    mode : {'1d', '2d'}
+        '1d': p_y estimated, the gap known. '2d': p_y and the gap p_z estimated.
+    block : int
+        Samples averaged per measurement update.
+    current_noise : float, A rms
+        Current-sense noise assumed in R.
+    encoder_counts : int
+        Encoder counts per revolution, for the quantisation part of R.
+    model_error : float
+        Relative model error of the torque (fraction of its 2 Omega amplitude), added to R.
+    substeps : int
+        Roller-rotation sub-steps per sample in the process model.
+    sigma_p0 : float, m
+        Initial standard deviation of p_y (the start position is known to this).
+    sigma_gap0 : float, m
+        Initial standard deviation of the gap in 2-D mode.
+    nis_window : float, s
+        Window of the coupling monitor.
+    """
+
+    name = 'ekf'
+
+    def __init__(self, params: list[PhysicalParams], *, mode: str = '1d', block: int = 15,
+                 current_noise: float = 3e-3, encoder_counts: int = 2000,
+                 model_error: float = 0.02, substeps: int = 2,
+                 sigma_p0: float = 1e-3, sigma_gap0: float = 5e-3, nis_window: float = 0.5,
+                 q_py: float = 2e-9, q_psi: float = 1e-4, q_ls: float = 1e-6,
+                 q_lc: float = 1e-5, q_a: float = 1e-12, q_b: float = 1e-12,
+                 sigma_b0: float = 2e-5, coherence_window: float = 1.0,
+                 coherence_low: float = 0.25, coherence_high: float = 0.5,
+                 accel_gate: float = 2.0, holdoff: float = 0.06,
+                 stepout_detect: bool = True, **_: Any) -> None:
+        if mode not in ('1d', '2d'):
+            msg = f'parameter mode = {mode!r} must be 1d or 2d'
+            raise ParameterError(msg)
+        if int(block) < 1 or int(substeps) < 1:
+            msg = f'parameters block = {block} and substeps = {substeps} must be >= 1'
+            raise ParameterError(msg)
+        check_range('current_noise', current_noise, 0.0, 10.0)
+        check_range('model_error', model_error, 0.0, 1.0)
+        self.n = n = len(params)
+        self.mode = mode
+        self.block = int(block)
+        self.substeps = int(substeps)
+        p0 = params[0]
+        self.h = 1.0 / p0.sample_rate
+        self._alpha = q_coefficient(p0.observer_cutoff, self.h)
+        col = lambda f: np.array([f(p) for p in params], dtype=float)  # noqa: E731
+        self._Mm = col(lambda p: MU0_4PI * p.rpm_moment * p.umd_moment)   # N*m*m^3
+        cr = col(lambda p: rotational_drag(viscosity=p.fluid_viscosity, radius=p.umd_radius,
+                                           film_thickness=p.film_thickness,
+                                           slip_factor=p.slip_factor))
+        self._kappa0 = self._Mm / cr                     # rad/s per unit normalised torque
+        self._gap = col(lambda p: p.gap)
+        kt = p0.torque_constant
+        # R: white current noise through Q, averaged over a block (low-frequency equivalent)
+        # plus encoder quantisation entering through J g Omega_meas: over a block the velocity
+        # differences telescope to the two boundary quantisation errors (sigma_q each)
+        sig_q = 2.0 * math.pi / float(encoder_counts) / math.sqrt(12.0)
+        jg = p0.rotor_inertia * p0.observer_cutoff
+        self._r_noise = ((kt * current_noise) ** 2 / self.block
+                         + 2.0 * (jg * sig_q / (self.block * self.h)) ** 2)
+        self._model_error = float(model_error)
+        self._nis_window = max(1, int(round(nis_window / (self.h * self.block))))
+        qd = np.zeros(_D)
+        qd[IDX['py']] = q_py
+        qd[IDX['pz']] = q_py if mode == '2d' else 0.0
+        qd[IDX['psi']] = q_psi
+        qd[IDX['y']] = 1e-16
+        qd[IDX['ls']], qd[IDX['lc']], qd[IDX['a']], qd[IDX['b']] = q_ls, q_lc, q_a, q_b
+        self._Qc = qd                                    # per second
+        self._sigma_p0, self._sigma_gap0 = float(sigma_p0), float(sigma_gap0)
+        self._sigma_b0 = float(sigma_b0)
+        # coupling monitor: coherence of the 2 Omega torque component with the encoder angle
+        self._coh_beta = math.exp(-self.h / float(coherence_window))
+        self._coh_blk_beta = math.exp(-self.h * self.block / float(coherence_window))
+        self._coh_lo, self._coh_hi = float(coherence_low), float(coherence_high)
+        self._c2 = np.zeros(n, dtype=complex)
+        self._dsum = np.zeros(n, dtype=complex)
+        self._tmean = np.zeros(n)
+        self._tvar = np.zeros(n)
+        self._coh_n = np.zeros(n)
+        self.coherence = np.ones(n)
+        self._accel_gate = float(accel_gate)
+        self._holdoff = max(1, int(math.ceil(holdoff / (self.h * self.block))))
+        self._stepout_detect = bool(stepout_detect)
+        self._wsum = np.zeros(n)
+        self._wprev = np.full(n, np.nan)
+        self._gate = np.full(n, self._holdoff)
+        self._zsum = np.zeros(n)
+        self._zcnt = np.zeros(n)
+        self._zlast = np.zeros(n)
+        self._a0 = col(lambda p: p.slip_factor)
+        self._py0 = col(lambda p: p.umd_initial_position)
+        self.x = np.zeros((n, _D))
+        self.P = np.zeros((n, _D, _D))
+        self._th_prev: Array | None = None
+        self._have_y = np.zeros(n, dtype=bool)
+        self._count = 0
+        self._nis = np.zeros((n, self._nis_window))
+        self._nis_i = 0
+        self.coupled = np.ones(n, dtype=bool)
+        self.amp = np.full(n, np.nan)
+        self.last_nis = np.zeros(n)
+
+    # ----------------------------------------------------------------- model
+    def _roller_eq_angle(self, th: Array, py: Array, pz: Array) -> Array:
+        by, bz, _, _ = _unit_fields(th, py, pz)
+        return np.arctan2(bz, by)
+
+    def _start(self, th: Array, torque: Array) -> None:
+        x = self.x
+        x[:, IDX['py']] = self._py0
+        x[:, IDX['pz']] = -self._gap
+        x[:, IDX['psi']] = self._roller_eq_angle(th, x[:, 0], x[:, 1])
+        x[:, IDX['a']] = self._a0
+        x[:, IDX['ls']] = x[:, IDX['lc']] = x[:, IDX['b']] = 0.0
+        x[:, IDX['A']] = 0.0
+        x[:, IDX['y']] = np.where(np.isfinite(torque), torque, 0.0)
+        self._have_y = np.isfinite(torque)
+        sd = np.zeros(_D)
+        sd[IDX['py']] = self._sigma_p0
+        sd[IDX['pz']] = self._sigma_gap0 if self.mode == '2d' else 0.0
+        sd[IDX['psi']] = 0.3
+        sd[IDX['y']] = 1e-4
+        sd[IDX['ls']] = 0.15
+        sd[IDX['lc']] = 0.3
+        sd[IDX['a']] = 0.1 * float(np.mean(self._a0))
+        sd[IDX['b']] = self._sigma_b0
+        self.P[:] = np.diag(sd**2)
+
+    def _nonlinear(self, xs: Array, th0: Array, th1: Array) -> tuple[Array, Array, Array, Array]:
+        """Propagate (p_y, p_z, psi) over one sample and return the new load torque.
+
+        xs : (..., 6) with columns p_y, p_z, psi, ls, lc, a; th0, th1 broadcastable (...,).
+        Returns p_y+, p_z+, psi+, T+ (model load torque on the shaft at th1, before Q).
+        """
+        py, pz, psi = xs[..., 0], xs[..., 1], xs[..., 2]
+        ls, lc, a = xs[..., 3], xs[..., 4], xs[..., 5]
+        kappa = self._kappa0[:, None] * np.exp(-lc) if xs.ndim == 3 else \
+            self._kappa0 * np.exp(-lc)
+        ns = self.substeps
+        dt = 1.0 / ns
+        for j in range(ns):
+            th = th0 + (th1 - th0) * ((j + 0.5) * dt)
+            by, bz, _, _ = _unit_fields(th, py, pz)
+            c, s = np.cos(psi), np.sin(psi)
+            g = c * bz - s * by                  # (u x b)_x for unit moments
+            stiff = np.maximum(c * by + s * bz, 0.0)
+            dpsi = self.h * dt * kappa * g / (1.0 + self.h * dt * kappa * stiff)
+            psi = psi + dpsi
+            py = py - a * dpsi
+        # load torque at th1: -(M x B_m(-p))_x for unit moments, scaled by Mm e^ls
+        r2 = py * py + pz * pz
+        inv3 = 1.0 / (r2 * np.sqrt(r2))
+        inv5 = inv3 / r2
+        uy, uz = np.cos(psi), np.sin(psi)
+        rm = py * uy + pz * uz
+        cy = 3.0 * py * rm * inv5 - uy * inv3
+        cz = 3.0 * pz * rm * inv5 - uz * inv3
+        my_, mz_ = np.cos(th1), np.sin(th1)
+        mm = self._Mm[:, None] if xs.ndim == 3 else self._Mm
+        t = -(my_ * cz - mz_ * cy) * mm * np.exp(ls)
+        return py, pz, psi, t
+
+    # ----------------------------------------------------------------- API
+    def notify_gap(self, mask: ArrayLike, seconds: float) -> None:
+        """Joint states were missing: inflate the covariance by the elapsed process noise, and
+        re-synchronise the model's Q-filter with the next measurement."""
+        m = np.broadcast_to(np.asarray(mask, dtype=bool), (self.n,))
+        q = np.diag(self._Qc * float(seconds))
+        q[IDX['psi'], IDX['psi']] += 1.0
+        self.P[m] += q
+        self._have_y[m] = False
+
+    def update(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike) -> LocalizerOutput:
+        n = self.n
+        th = np.broadcast_to(np.asarray(theta, dtype=float), (n,)).copy()
+        tau = np.broadcast_to(np.asarray(torque, dtype=float), (n,)).copy()
+        if self._th_prev is None:
+            self._start(th, tau)
+            self._th_prev = th
+            self._begin_block()
+            return self._output()
+        self._propagate(self._th_prev, th)
+        self._th_prev = th
+        have = np.isfinite(tau)
+        resync = have & ~self._have_y
+        if resync.any():   # the DOB restarted (or first torque): align the model's Q state
+            self._X[resync, :, IDX['y']] += (tau[resync] - self._X[resync, 0, IDX['y']])[:, None]
+            self._resync |= resync
+        self._have_y |= have
+        self._dsum += np.where(have, tau, 0.0) * np.exp(-2j * th)
+        self._zsum += np.where(have, tau, 0.0)
+        self._zcnt += have
+        self._zlast = np.where(have, tau, self._zlast)
+        self._wsum += np.broadcast_to(np.asarray(omega, dtype=float), (n,))
+        self._count += 1
+        if self._count % self.block == 0:
+            self._end_block()
+            self._correct()
+            self._begin_block()
+        return self._output()
+
+    def _begin_block(self) -> None:
+        """Start a block: the mean and one finite-difference copy per state (not A)."""
+        x = self.x
+        x[:, IDX['A']] = 0.0
+        X = np.repeat(x[:, None, :], len(_PERT) + 1, axis=1)        # (n, K, D)
+        X[:, 1:, :] += _EPS_MAT[None, :, :]
+        self._X = X
+        self._resync = np.zeros(self.n, dtype=bool)
+
+    def _propagate(self, th0: Array, th1: Array) -> None:
+        """Advance every copy by one sample (vectorised over cells and copies)."""
+        X = self._X
+        xs = X[..., _NL]
+        py, pz, psi, t = self._nonlinear(xs, th0[:, None], th1[:, None])
+        al = self._alpha
+        if self.mode == '1d':
+            pz = X[..., IDX['pz']]
+        X[..., IDX['py']], X[..., IDX['pz']], X[..., IDX['psi']] = py, pz, psi
+        y = al * X[..., IDX['y']] + (1.0 - al) * (t + X[..., IDX['b']])
+        X[..., IDX['y']] = y
+        X[..., IDX['A']] += y
+        amp = np.abs(t[:, 0])
+        self.amp = np.where(np.isnan(self.amp), amp, np.maximum(0.999 * self.amp, amp))
+
+    def _end_block(self) -> None:
+        """Block transition: the mean is the propagated copy 0; F from the copies' spread."""
+        X = self._X
+        n = self.n
+        F = np.zeros((n, _D, _D))
+        dif = (X[:, 1:, :] - X[:, :1, :]) / _EPS[None, :, None]      # (n, K-1, D)
+        F[:, :, _PERT] = dif.transpose(0, 2, 1)
+        if self._resync.any():   # the Q state was re-aligned to a measurement: forget y
+            F[self._resync, IDX['y'], :] = 0.0
+        self.x = X[:, 0, :].copy()
+        q = np.broadcast_to(self._Qc * self.h * self.block, (n, _D)).copy()
+        q[self._resync, IDX['y']] += self._r_noise * self.block
+        if not self.coupled.all():   # stepped out: the kinematics are unknown, let p drift
+            q[~self.coupled, IDX['py']] += ((float(np.mean(self._a0)) * 30.0) ** 2
+                                            * self.h * self.block)
+        self.P = F @ self.P @ F.transpose(0, 2, 1)
+        self.P[:, range(_D), range(_D)] += q
+
+    def _correct(self) -> None:
+        n = self.n
+        cnt = self._zcnt
+        ok = cnt > 0
+        z = np.where(ok, self._zsum / np.maximum(cnt, 1), 0.0)
+        nb = float(self.block)
+        zhat = self.x[:, IDX['A']] / nb
+        # H = e_A / block
+        pa = self.P[:, :, IDX['A']] / nb                      # P H^T, (n, D)
+        r = self._r_noise + (self._model_error * self.amp) ** 2
+        s = pa[:, IDX['A']] / nb + r
+        innov = z - zhat
+        nis = innov**2 / s
+        # gate: the discrete DOB is inexact while the motor accelerates hard (start, reversal);
+        # skip those blocks and a hold-off after them, then re-align the model's Q state.
+        wmean = self._wsum / nb
+        jump = np.abs(wmean - self._wprev) > self._accel_gate
+        self._wprev = wmean
+        self._wsum = np.zeros(n)
+        self._gate = np.where(jump | ~np.isfinite(wmean), self._holdoff, self._gate - 1)
+        # a reversal flips the lag, and so the 2 Omega phase: restart the coherence statistics
+        self._coh_n = np.where(jump, 0.0, self._coh_n)
+        gated = self._gate > 0
+        realign = self._gate == 0
+        if realign.any():
+            self.x[realign, IDX['y']] = self._zlast[realign]
+            self.P[realign, IDX['y'], :] = 0.0
+            self.P[realign, :, IDX['y']] = 0.0
+            self.P[realign, IDX['y'], IDX['y']] = self._r_noise * self.block + 1e-7
+        self.last_nis = nis
+        live = ok & ~gated & ~realign
+        self._nis[:, self._nis_i] = np.where(live, nis, self._nis[:, self._nis_i - 1])
+        self._nis_i = (self._nis_i + 1) % self._nis_window
+        mean_nis = self._nis.mean(axis=1)
+        # chi^2 with W dof: mean > 1 + 6 sd is far outside; hysteresis back at 1 + 2 sd
+        w = self._nis_window
+        hi, lo = 1.0 + 6.0 * math.sqrt(2.0 / w), 1.0 + 2.0 * math.sqrt(2.0 / w)
+        _ = hi, lo   # the NIS is reported, the decision uses the model-free coherence
+        # coherence statistics from live blocks only (transients would swamp the variance)
+        bb = np.where(live, self._coh_blk_beta, 1.0)
+        first = live & (self._coh_n == 0)
+        self._tmean = np.where(first, z, self._tmean)
+        self._tvar = np.where(first, 0.0, self._tvar)
+        self._c2 = np.where(first, self._dsum / np.maximum(cnt, 1), self._c2)
+        self._tmean = bb * self._tmean + (1.0 - bb) * z
+        self._tvar = bb * self._tvar + (1.0 - bb) * (z - self._tmean) ** 2
+        d = self._dsum / np.maximum(cnt, 1)
+        self._c2 = bb * self._c2 + (1.0 - bb) * d
+        self._dsum = np.zeros(n, dtype=complex)
+        self._coh_n = self._coh_n + live
+        self.coherence = 2.0 * np.abs(self._c2) ** 2 / np.maximum(self._tvar, 1e-30)
+        warm = self._coh_n * self.block * self.h > 1.5
+        if self._stepout_detect:
+            was = self.coupled
+            self.coupled = np.where(~warm, was, np.where(was, self.coherence > self._coh_lo,
+                                                         self.coherence > self._coh_hi))
+            back = self.coupled & ~was
+            if back.any():   # re-acquire: the model's roller may have slipped meanwhile
+                self.x[back, IDX['psi']] = self._roller_eq_angle(
+                    self._th_prev[back], self.x[back, IDX['py']], self.x[back, IDX['pz']])
+                self.P[back, IDX['psi'], :] = 0.0
+                self.P[back, :, IDX['psi']] = 0.0
+                self.P[back, IDX['psi'], IDX['psi']] = 0.3
+        use = live & self.coupled
+        gain = pa / s[:, None]
+        dx = gain * np.where(use, innov, 0.0)[:, None]
+        self.x += dx
+        kp = gain[:, :, None] * pa[:, None, :]
+        self.P = np.where(use[:, None, None], self.P - kp, self.P)
+        # reset the block accumulator
+        self.x[:, IDX['A']] = 0.0
+        self.P[:, IDX['A'], :] = 0.0
+        self.P[:, :, IDX['A']] = 0.0
+        self._zsum = np.zeros(n)
+        self._zcnt = np.zeros(n)
+        self.P = 0.5 * (self.P + self.P.transpose(0, 2, 1))
+        self.mean_nis = mean_nis
+
+    def _output(self) -> LocalizerOutput:
+        n = self.n
+        p = np.zeros((n, 3))
+        x = self._X[:, 0, :]   # the mean propagated to this sample, not the block start
+        p[:, 1] = x[:, IDX['py']]
+        p[:, 2] = x[:, IDX['pz']]
+        cov = np.zeros((n, 3, 3))
+        cov[:, 1:, 1:] = self.P[:, :2, :2]
+        cov[:, 0, 0] = 1e-12
+        if self.mode == '1d':
+            cov[:, 2, 2] = 1e-12
+        valid = np.isfinite(p).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
+        return LocalizerOutput(p=p, cov=cov, coupled=self.coupled.copy(), valid=valid)
