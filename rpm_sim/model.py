@@ -246,50 +246,64 @@ class Simulator:
         return self._sample()
 
     def _substeps_vector(self, wd: Array) -> None:
+        # Hot loop: state in locals, written back once per sample; np.minimum/np.maximum instead
+        # of np.clip (same values, less overhead). Bit-identical to the straightforward form.
         o, s = self.options, self.state
-        phi, gam = self._phi, self._gam
+        (p00, p01, _), (p10, p11, _), (p20, p21, _) = self._phi_l
+        (g00, g01), (g10, g11), (g20, g21) = self._gam_l
         dt = self.dt
         vs = o.supply_voltage
+        kp, ki = o.velocity_kp, o.velocity_ki
         inertial = o.roller_model == 'inertial'
         held = o.umd_held
+        cogging = o.cogging_torque != 0.0
+        half = o.tube_half_length
+        cr, a = self._cr, self._a
+        pi, two_pi = math.pi, 2.0 * math.pi
+        cur, w, th, integ, psi, lag0 = s.current, s.omega, s.theta, s.integ, s.psi, s.lag
+        p_rob = s.p_rob
+        t = s.t
+        dpsi = np.zeros(self.n)
         for _ in range(o.substeps):
-            r = self._rel(s.t)
-            t_umd, t_rpm, mdotb, by, bz = self._magnetics(r, s.theta, s.psi)
-            t_load = -t_rpm if o.cogging_torque == 0.0 else -t_rpm + self.cogging(s.theta)
+            r = p_rob if self._magnet_path is None else p_rob - self._p_act(t)
+            t_umd, t_rpm, mdotb, by, bz = self._magnetics(r, th, psi)
+            t_load = -t_rpm if not cogging else -t_rpm + self.cogging(th)
             # PI velocity loop with saturation and conditional integration
-            err = wd - s.omega
-            v_raw = o.velocity_kp * err + o.velocity_ki * s.integ
-            v = np.clip(v_raw, -vs, vs)
+            err = wd - w
+            v_raw = kp * err + ki * integ
+            v = np.minimum(np.maximum(v_raw, -vs), vs)
             unsat = (v == v_raw) | (np.sign(err) != np.sign(v_raw))
-            s.integ = s.integ + np.where(unsat, err * dt, 0.0)
+            integ = integ + np.where(unsat, err * dt, 0.0)
             # exact motor update
-            i0, w0, th0 = s.current, s.omega, s.theta
-            s.current = phi[0, 0] * i0 + phi[0, 1] * w0 + gam[0, 0] * v + gam[0, 1] * t_load
-            s.omega = phi[1, 0] * i0 + phi[1, 1] * w0 + gam[1, 0] * v + gam[1, 1] * t_load
-            s.theta = th0 + phi[2, 0] * i0 + phi[2, 1] * w0 + gam[2, 0] * v + gam[2, 1] * t_load
+            i0, w0 = cur, w
+            cur = p00 * i0 + p01 * w0 + g00 * v + g01 * t_load
+            w = p10 * i0 + p11 * w0 + g10 * v + g11 * t_load
+            th = th + p20 * i0 + p21 * w0 + g20 * v + g21 * t_load
             # roller rotation, linearly implicit in the magnetic stiffness k = m.B >= 0
             stiff = np.maximum(mdotb, 0.0)
             if inertial:
                 ir = self._ir
-                w_new = (s.omega_r + dt * t_umd / ir) / (1.0 + dt * self._cr / ir
+                w_new = (s.omega_r + dt * t_umd / ir) / (1.0 + dt * cr / ir
                                                         + dt * dt * stiff / ir)
                 dpsi = dt * w_new
                 s.omega_r = w_new
             else:
-                dpsi = dt * t_umd / (self._cr + dt * stiff)
-                s.omega_r = dpsi / dt
-            s.psi = s.psi + dpsi
+                dpsi = dt * t_umd / (cr + dt * stiff)
+            psi = psi + dpsi
             if not held:
-                py = s.p_rob[:, 1] - self._a * dpsi
-                s.p_rob[:, 1] = np.clip(py, -o.tube_half_length, o.tube_half_length)
-            s.t += dt
+                p_rob[:, 1] = np.minimum(np.maximum(p_rob[:, 1] - a * dpsi, -half), half)
+            t += dt
             # pole-slip bookkeeping: the wrapped lag jumps by ~2 pi when the roller slips
-            lag = (np.arctan2(bz, by) - s.psi + math.pi) % (2.0 * math.pi) - math.pi
-            slip = np.abs(lag - s.lag) > math.pi
+            lag = (np.arctan2(bz, by) - psi + pi) % two_pi - pi
+            slip = np.abs(lag - lag0) > pi
             if slip.any():
                 s.slips = s.slips + slip
-                s.last_slip_t = np.where(slip, s.t, s.last_slip_t)
-            s.lag = lag
+                s.last_slip_t = np.where(slip, t, s.last_slip_t)
+            lag0 = lag
+        if not inertial:
+            s.omega_r = dpsi / dt
+        s.current, s.omega, s.theta, s.integ, s.psi, s.lag = cur, w, th, integ, psi, lag0
+        s.t = t
 
     def _substeps_scalar(self, wd: float) -> None:
         """The same sub-step as :meth:`_substeps_vector` for one cell, in plain floats.
@@ -383,6 +397,56 @@ class Simulator:
             p=r, psi=s.psi.copy(), theta_true=s.theta.copy(), omega_true=s.omega.copy(),
             t_dis=-t_rpm + self.cogging(s.theta), t_mag=-t_rpm, t_umd=t_umd, force=force,
             coupled=coupled, slips=s.slips.copy())
+
+    def _sample_scalar(self) -> Sample:
+        """:meth:`_sample` for one cell in plain floats (same formulas, see test_model)."""
+        s, o = self.state, self.options
+        th = float(s.theta[0])
+        count = math.floor(th / self._cnt)
+        theta_m = count * self._cnt
+        omega_m = (count - int(s.count[0])) * self._cnt / self.h
+        s.count[0] = count
+        cur = float(s.current[0]) + o.current_noise * float(self._rng.standard_normal(1)[0])
+        if self._magnet_path is None:
+            rx, ry, rz = (float(v) for v in s.p_rob[0])
+        else:
+            pa = np.asarray(self._magnet_path(s.t), dtype=float).reshape(-1)[-3:]
+            rx, ry, rz = (float(s.p_rob[0, i] - pa[i]) for i in range(3))
+        k = physics.MU0_4PI
+        big, small = float(self._M[0]), float(self._m[0])
+        psi = float(s.psi[0])
+        my_, mz_ = big * math.cos(th), big * math.sin(th)
+        uy, uz = small * math.cos(psi), small * math.sin(psi)
+        r2 = rx * rx + ry * ry + rz * rz
+        rn = math.sqrt(r2)
+        inv3 = 1.0 / (r2 * rn)
+        inv5 = inv3 / r2
+        r_m = ry * my_ + rz * mz_
+        r_u = ry * uy + rz * uz
+        by = k * (3.0 * ry * r_m * inv5 - my_ * inv3)
+        bz = k * (3.0 * rz * r_m * inv5 - mz_ * inv3)
+        cy = k * (3.0 * ry * r_u * inv5 - uy * inv3)
+        cz = k * (3.0 * rz * r_u * inv5 - uz * inv3)
+        t_umd = uy * bz - uz * by
+        t_rpm = my_ * cz - mz_ * cy
+        # force, eq. 2, with u = r / |r|
+        ux, uy_, uz_ = rx / rn, ry / rn, rz / rn
+        mu = uy * uy_ + uz * uz_
+        bu = my_ * uy_ + mz_ * uz_
+        mb = uy * my_ + uz * mz_
+        f = 3.0 * k / (r2 * r2)
+        sc = mb - 5.0 * mu * bu
+        force = np.array([[f * sc * ux, f * (my_ * mu + uy * bu + sc * uy_),
+                           f * (mz_ * mu + uz * bu + sc * uz_)]])
+        cog = o.cogging_torque * math.sin(o.cogging_order * th) if o.cogging_torque else 0.0
+        arr = lambda v: np.array([v])  # noqa: E731
+        return Sample(
+            t=s.t, theta=arr(theta_m), omega=arr(omega_m), current=arr(cur),
+            effort=arr(self._kt * cur), p=np.array([[rx, ry, rz]]), psi=arr(psi),
+            theta_true=arr(th), omega_true=arr(float(s.omega[0])), t_dis=arr(-t_rpm + cog),
+            t_mag=arr(-t_rpm), t_umd=arr(t_umd), force=force,
+            coupled=np.array([(s.t - float(s.last_slip_t[0])) > o.stepout_window]),
+            slips=s.slips.copy())
 
     def reset_count(self) -> None:
         """Re-reference the velocity difference to the current count (after a pause)."""

@@ -101,7 +101,8 @@ class EkfLocalizer:
                  sigma_b0: float = 2e-5, coherence_window: float = 1.0,
                  coherence_low: float = 0.25, coherence_high: float = 0.5,
                  accel_gate: float = 2.0, holdoff: float = 0.06,
-                 stepout_detect: bool = True, **_: Any) -> None:
+                 stepout_detect: bool = True, tube_half_length: float = 0.25,
+                 **_: Any) -> None:
         if mode not in ('1d', '2d'):
             msg = f'parameter mode = {mode!r} must be 1d or 2d'
             raise ParameterError(msg)
@@ -154,6 +155,8 @@ class EkfLocalizer:
         self._coh_n = np.zeros(n)
         self.coherence = np.ones(n)
         self._accel_gate = float(accel_gate)
+        self._tube = float(tube_half_length)
+        self._wabs = np.zeros(n)
         self._holdoff = max(1, int(math.ceil(holdoff / (self.h * self.block))))
         self._stepout_detect = bool(stepout_detect)
         self._wsum = np.zeros(n)
@@ -291,7 +294,16 @@ class EkfLocalizer:
         al = self._alpha
         if self.mode == '1d':
             pz = X[..., IDX['pz']]
+        if not self.coupled.all():
+            # stepped out: the roller no longer follows the field, its speed is unknown; hold
+            # the mean (the covariance grows in _end_block) instead of dead-reckoning nonsense
+            held = ~self.coupled[:, None]
+            py = np.where(held, X[..., IDX['py']], py)
+            pz = np.where(held, X[..., IDX['pz']], pz)
+        lim = self._tube
+        py = np.clip(py, -lim, lim)
         X[..., IDX['py']], X[..., IDX['pz']], X[..., IDX['psi']] = py, pz, psi
+        self._wabs += np.abs(th1 - th0)
         y = al * X[..., IDX['y']] + (1.0 - al) * (t + X[..., IDX['b']])
         X[..., IDX['y']] = y
         X[..., IDX['A']] += y
@@ -310,9 +322,12 @@ class EkfLocalizer:
         self.x = X[:, 0, :].copy()
         q = np.broadcast_to(self._Qc * self.h * self.block, (n, _D)).copy()
         q[self._resync, IDX['y']] += self._r_noise * self.block
-        if not self.coupled.all():   # stepped out: the kinematics are unknown, let p drift
-            q[~self.coupled, IDX['py']] += ((float(np.mean(self._a0)) * 30.0) ** 2
-                                            * self.h * self.block)
+        if not self.coupled.all():
+            # stepped out: p_y moves at an unknown speed between 0 and a |Omega|; grow its
+            # variance so that after T seconds sigma ~ a |Omega| sqrt(T * 1 s)
+            speed = self._a0 * self._wabs / (self.h * self.block)
+            q[~self.coupled, IDX['py']] += (speed[~self.coupled] ** 2) * self.h * self.block
+        self._wabs = np.zeros(n)
         self.P = F @ self.P @ F.transpose(0, 2, 1)
         self.P[:, range(_D), range(_D)] += q
 
@@ -383,8 +398,12 @@ class EkfLocalizer:
         gain = pa / s[:, None]
         dx = gain * np.where(use, innov, 0.0)[:, None]
         self.x += dx
-        kp = gain[:, :, None] * pa[:, None, :]
-        self.P = np.where(use[:, None, None], self.P - kp, self.P)
+        # Joseph form: (I - K H) P (I - K H)^T + K R K^T stays symmetric positive semi-definite
+        ikh = np.broadcast_to(np.eye(_D), (n, _D, _D)).copy()
+        ikh[:, :, IDX['A']] -= gain / nb
+        pj = ikh @ self.P @ ikh.transpose(0, 2, 1) + r[:, None, None] * (
+            gain[:, :, None] * gain[:, None, :])
+        self.P = np.where(use[:, None, None], pj, self.P)
         # reset the block accumulator
         self.x[:, IDX['A']] = 0.0
         self.P[:, IDX['A'], :] = 0.0
