@@ -1,0 +1,127 @@
+"""The default localizer (EKF): convergence, calibrated error bars, step-out, and the CRLB.
+
+Scored on a simulator with effects the estimator does not model (issue 4's mismatch: the
+estimator's rpm_moment, umd_moment, fluid_viscosity and slip_factor 5 % below the truth, plus
+an unmodelled cogging torque), at the default sensing (3 mA, 2000 counts/rev, 500 Hz).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from msg_defs.errors import ParameterError
+from msg_defs.params import PhysicalParams
+from rpm_sim.model import SimOptions
+from rpm_sim.pipeline import Trace, run_pipeline
+from rpm_sim.scenarios import triangle_command
+from umd_localizer.base import make_estimator
+from umd_localizer.ekf import crlb
+
+CELLS = [(0.10, 1.0), (0.16, 2.0), (0.20, 0.5), (0.12, 4.0), (0.20, 4.0)]   # last: steps out
+STEPOUT = len(CELLS) - 1
+
+
+def _run(mode: str) -> Trace:
+    belief = [PhysicalParams(gap=g) for g, _ in CELLS]
+    truth = [p.replace(rpm_moment=p.rpm_moment * 1.05, umd_moment=p.umd_moment * 1.05,
+                       fluid_viscosity=p.fluid_viscosity * 1.05,
+                       slip_factor=p.slip_factor * 1.05) for p in belief]
+    w = np.array([2.0 * math.pi * f for _, f in CELLS])
+
+    def schedule(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([triangle_command(t, x) for x in w]), np.full(len(w), np.nan)
+
+    return run_pipeline(truth=truth, belief=belief, schedule=schedule, duration=32.0,
+                        sim_options=SimOptions(cogging_torque=2e-5, seed=7), estimator='ekf',
+                        estimator_options={'mode': mode}, record_every=5)
+
+
+@pytest.fixture(scope='module', params=['1d', '2d'])
+def trace(request: pytest.FixtureRequest) -> tuple[str, Trace]:
+    return request.param, _run(request.param)
+
+
+def test_converges_on_every_coupled_cell(trace: tuple[str, Trace]) -> None:
+    mode, tr = trace
+    for i, (gap, f) in enumerate(CELLS):
+        if i == STEPOUT:
+            continue
+        assert tr.slips[i] == 0, f'cell {gap} m / {f} Hz should stay coupled'
+        err = np.abs(tr.p_est[i, :, 1] - tr.p_true[i, :, 1])
+        last = err[-err.size // 4:]          # the last 8 s
+        assert err.mean() < 2e-3, f'{mode} {gap}/{f}: MAE {err.mean() * 1e3:.2f} mm'
+        assert last.max() < 4e-3, f'{mode} {gap}/{f}: late error {last.max() * 1e3:.2f} mm'
+        if mode == '2d':
+            gerr = np.abs(tr.p_est[i, :, 2] - tr.p_true[i, :, 2])
+            assert gerr[-gerr.size // 4:].mean() < 5e-3, f'gap error {gerr.mean() * 1e3:.1f} mm'
+
+
+def test_error_bars_are_calibrated(trace: tuple[str, Trace]) -> None:
+    """|error| <= 2 sigma at least 90 % of the time, pooled over the coupled cells."""
+    mode, tr = trace
+    inside = []
+    for i in range(len(CELLS)):
+        if i == STEPOUT:
+            continue
+        e = np.abs(tr.p_est[i, :, 1] - tr.p_true[i, :, 1])
+        s = np.sqrt(tr.cov[i, :, 1, 1])
+        assert np.all(np.isfinite(s)) and np.all(s > 0)
+        inside.append(e <= 2.0 * s)
+    frac = float(np.mean(np.concatenate(inside)))
+    assert frac >= 0.90, f'{mode}: only {frac:.1%} within 2 sigma'
+
+
+def test_stepout_flagged_and_estimate_stays_sane(trace: tuple[str, Trace]) -> None:
+    mode, tr = trace
+    i = STEPOUT
+    assert tr.slips[i] > 0                         # the truth: it really stepped out
+    flagged = ~tr.coupled_est[i]
+    assert flagged[tr.t > 5.0].mean() > 0.7, 'step-out not reported'
+    assert not (~tr.coupled_est[:STEPOUT, tr.t > 3.0]).any(), 'false step-out on coupled cells'
+    assert np.all(np.abs(tr.p_est[i, :, 1]) <= 0.25 + 1e-9)      # within the tube
+    sd = np.sqrt(tr.cov[i, :, 1, 1])
+    assert sd[-1] > 3.0 * sd[tr.t > 3.0][0], 'covariance did not grow while stepped out'
+    assert np.all(np.isfinite(tr.p_est[i]))
+
+
+def test_ekf_matches_thesis_baseline_by_far() -> None:
+    """Same input, same cell: the EKF's error is a fraction of the thesis estimator's."""
+    prm = PhysicalParams(gap=0.12)
+    w = 2.0 * math.pi * 2.0
+
+    def schedule(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([triangle_command(t, w, (4.0, 12.0))]), np.array([np.nan])
+
+    out = {}
+    for name in ('ekf', 'thesis'):
+        tr = run_pipeline(truth=[prm], schedule=schedule, duration=16.0, estimator=name,
+                          record_every=5)
+        out[name] = float(np.mean(np.abs(tr.p_est[0, :, 1] - tr.p_true[0, :, 1])))
+    assert out['ekf'] < out['thesis'] / 3.0, out
+
+
+def test_crlb_is_positive_and_below_the_error() -> None:
+    prm = PhysicalParams(gap=0.14)
+    b1 = crlb(prm, omega=2.0 * math.pi * 2.0, duration=8.0, flips=(2.0, 6.0))
+    b2 = crlb(prm, omega=2.0 * math.pi * 2.0, duration=8.0, flips=(2.0, 6.0), mode='2d')
+    assert 0.0 < b1[0] < 2e-3 and b1[1] == 0.0
+    assert b2[0] >= b1[0] * 0.99          # estimating the gap too cannot make p_y easier
+    assert b2[1] > 0.0
+
+
+def test_invalid_options_are_refused() -> None:
+    with pytest.raises(ParameterError, match='mode'):
+        make_estimator('ekf', PhysicalParams(), 1, mode='3d')
+    with pytest.raises(ParameterError, match='block'):
+        make_estimator('ekf', PhysicalParams(), 1, block=0)
+
+
+def test_nan_torque_is_a_prediction_only_step() -> None:
+    est = make_estimator('ekf', PhysicalParams(), 1)
+    th = 0.0
+    for _ in range(40):
+        th += 0.05
+        out = est.update(th, 25.0, np.nan)
+    assert np.all(np.isfinite(out.p)) and np.all(np.isfinite(out.cov))
