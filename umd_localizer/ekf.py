@@ -156,6 +156,8 @@ class EkfLocalizer:
         self.coherence = np.ones(n)
         self._accel_gate = float(accel_gate)
         self._tube = float(tube_half_length)
+        #: a larger angle step between two updates means samples were lost (rad)
+        self._max_step = 0.5
         self._wabs = np.zeros(n)
         self._holdoff = max(1, int(math.ceil(holdoff / (self.h * self.block))))
         self._stepout_detect = bool(stepout_detect)
@@ -257,6 +259,9 @@ class EkfLocalizer:
             self._th_prev = th
             self._begin_block()
             return self._output()
+        jump = np.abs(th - self._th_prev) > self._max_step
+        if jump.any():
+            self._jump(jump, self._th_prev, th)
         self._propagate(self._th_prev, th)
         self._th_prev = th
         have = np.isfinite(tau)
@@ -276,6 +281,25 @@ class EkfLocalizer:
             self._correct()
             self._begin_block()
         return self._output()
+
+    def _jump(self, mask: Array, th0: Array, th1: Array) -> None:
+        """The angle jumped (samples were lost): dead-reckon across the gap.
+
+        While coupled the roller turns once per magnet turn, so p_y moves by a * (th1 - th0);
+        the roller's phase is re-set to the field's and the uncertainty grows with the jump.
+        """
+        d = np.where(mask, th1 - th0, 0.0)
+        X = self._X
+        lim = self._tube
+        X[mask, :, IDX['py']] = np.clip(X[mask, :, IDX['py']]
+                                        + (X[mask, :, IDX['a']] * d[mask, None]), -lim, lim)
+        eq = self._roller_eq_angle(th1, X[:, 0, IDX['py']], X[:, 0, IDX['pz']])
+        X[mask, :, IDX['psi']] = eq[mask, None]
+        self.P[mask, IDX['py'], IDX['py']] += (0.1 * self._a0[mask] * d[mask]) ** 2 + 1e-8
+        self.P[mask, IDX['psi'], :] = 0.0
+        self.P[mask, :, IDX['psi']] = 0.0
+        self.P[mask, IDX['psi'], IDX['psi']] = 0.3
+        self._have_y[mask] = False
 
     def _begin_block(self) -> None:
         """Start a block: the mean and one finite-difference copy per state (not A)."""
