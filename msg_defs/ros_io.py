@@ -5,11 +5,12 @@ This is the only module of msg_defs that imports rclpy.
 from __future__ import annotations
 
 import math
+import os
 import sys
 from typing import Any, Callable, Iterable, Sequence
 
 import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
@@ -24,7 +25,13 @@ from msg_defs.topics import DIAGNOSTICS, QOS_DEPTH
 from msg_defs.validate import RejectionCounter
 
 __all__ = ['PUB_QOS', 'SUB_QOS', 'SENSOR_QOS', 'declare_specs', 'declare_value', 'NodeHelper',
-           'run_nodes', 'main_for']
+           'run_nodes', 'main_for', 'make_executor', 'EXECUTORS', 'NODE_EXECUTOR']
+
+#: Executor kinds: 'single' = rclpy SingleThreadedExecutor; 'events' =
+#: rclpy.experimental.EventsExecutor (also one thread, ~3x less overhead per message).
+EXECUTORS = ('events', 'single')
+#: Executor of the graph's own nodes (env UMD_EXECUTOR overrides; umd_graph --executor too).
+NODE_EXECUTOR = os.environ.get('UMD_EXECUTOR', 'events')
 
 #: Publisher QoS of the contract: reliable, volatile, keep-last 100.
 PUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
@@ -113,9 +120,22 @@ class NodeHelper:
         return SetParametersResult(successful=True)
 
 
-def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None) -> int:
-    """Init rclpy, build nodes, spin them on one SingleThreadedExecutor until shutdown.
+def make_executor(kind: str = 'single') -> Executor:
+    """A single-threaded executor of the given kind (see :data:`EXECUTORS`)."""
+    if kind == 'events':
+        from rclpy.experimental.events_executor import EventsExecutor
+        return EventsExecutor()
+    if kind == 'single':
+        return SingleThreadedExecutor()
+    msg = f'executor {kind!r} is not one of {list(EXECUTORS)}'
+    raise ParameterError(msg)
 
+
+def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None,
+              executor: str = 'single') -> int:
+    """Init rclpy, build nodes, spin them on one single-threaded executor until shutdown.
+
+    ``executor`` is 'single' (SingleThreadedExecutor) or 'events' (EventsExecutor).
     Returns a process exit code: 0 on a normal stop (Ctrl-C, SIGTERM), 2 on a parameter error.
     """
     rclpy.init(args=args)
@@ -124,10 +144,16 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     try:
         for f in factories:
             nodes.append(f())
-        ex = SingleThreadedExecutor()
+        ex = make_executor(executor)
         for n in nodes:
             ex.add_node(n)
-        ex.spin()
+        if executor == 'events':
+            # EventsExecutor.spin() neither yields to Python signal handlers nor sleeps when
+            # idle; short spin_once calls do both.
+            while rclpy.ok():
+                ex.spin_once(timeout_sec=0.1)
+        else:
+            ex.spin()
     except ParameterError as exc:
         print(f'error: {exc}', file=sys.stderr)
         code = 2
@@ -143,8 +169,9 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     return code
 
 
-def main_for(factory: Callable[[], Node]) -> Callable[[list[str] | None], None]:
+def main_for(factory: Callable[[], Node], executor: str = 'single'
+             ) -> Callable[[list[str] | None], None]:
     """Build a console-script ``main(argv)`` that runs one node."""
     def main(argv: list[str] | None = None) -> None:
-        sys.exit(run_nodes([factory], argv if argv is not None else sys.argv))
+        sys.exit(run_nodes([factory], argv if argv is not None else sys.argv, executor))
     return main

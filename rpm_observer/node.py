@@ -18,7 +18,8 @@ from sensor_msgs.msg import JointState
 
 from msg_defs import convert
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec
-from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, declare_value, main_for
+from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declare_specs,
+                             declare_value, main_for)
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES
 from msg_defs.validate import JointSample
 from rpm_observer.dob import DisturbanceObserver, DobConfig
@@ -142,4 +143,4 @@ class ObserverNode(Node):
         })
 
 
-main = main_for(ObserverNode)
+main = main_for(ObserverNode, NODE_EXECUTOR)

@@ -28,7 +28,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 import rclpy
-from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped, WrenchStamped
@@ -39,7 +39,7 @@ from std_msgs.msg import Float64MultiArray
 from msg_defs import convert
 from msg_defs.errors import ParameterError
 from msg_defs.params import load_params_file
-from msg_defs.ros_io import PUB_QOS, SUB_QOS
+from msg_defs.ros_io import EXECUTORS, NODE_EXECUTOR, PUB_QOS, SUB_QOS, make_executor
 from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
                              POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
 from rpm_sim.scenarios import SCENARIOS, Scenario, get_scenario
@@ -307,6 +307,9 @@ def format_summary(s: dict[str, Any]) -> str:
                      f"{(s['final_true_y'] or 0) * 1e3:.3f} mm, final error "
                      f"{_mm(s['final_error'])} mm (max over last 2 s "
                      f"{_mm(s['final_window_max_error'])} mm)")
+    if 'cpu_s' in s:
+        lines.append(f"  CPU of this process {s['cpu_s']:.1f} s = {s['cpu_per_sample_ms']:.3f} ms "
+                     f"per joint-state sample (budget {1e3 / s['sample_rate']:.3f} ms)")
     p50, p99 = s['latency_p50'], s['latency_p99']
     if p50 is not None:
         lines.append(f'  joint state -> estimate latency p50 {p50 * 1e3:.2f} ms, '
@@ -336,9 +339,10 @@ def _parse(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     ap.add_argument('--estimator', help='umd_localizer estimator (thesis, ekf, ...)')
     ap.add_argument('--mode', choices=('1d', '2d'), help='umd_localizer mode')
     ap.add_argument('--json', action='store_true', help='print the summary as JSON')
-    ap.add_argument('--executor', choices=('single', 'events'), default='single',
-                    help="rclpy executor: 'single' (SingleThreadedExecutor) or 'events' "
-                    "(rclpy.experimental.EventsExecutor, also single-threaded)")
+    ap.add_argument('--executor', choices=EXECUTORS, default=NODE_EXECUTOR,
+                    help="rclpy executor of every node: 'events' (rclpy.experimental."
+                    "EventsExecutor, default) or 'single' (SingleThreadedExecutor); both run all "
+                    "callbacks in one thread")
     ap.add_argument('--timeout', type=float, default=None,
                     help='wall-clock limit in s (default: 2 x duration + 30)')
     return ap.parse_args(argv), ros
@@ -390,16 +394,9 @@ def _merged(files: list[Path], ros: list[str], name: str) -> dict[str, Any]:
     return out
 
 
-def _start_children(ros: list[str], log_dir: Path) -> list[tuple[str, subprocess.Popen[bytes]]]:
-    kids = []
-    for name in NODE_NAMES[:-1]:
-        kids.append((name, _spawn(name, ros, log_dir)))
-    return kids
-
-
-def _spawn(name: str, ros: list[str], log_dir: Path) -> subprocess.Popen[bytes]:
+def _spawn(name: str, ros: list[str], log_dir: Path, executor: str) -> subprocess.Popen[bytes]:
     log = open(log_dir / f'{name}.log', 'wb')  # noqa: SIM115
-    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    env = dict(os.environ, PYTHONUNBUFFERED='1', UMD_EXECUTOR=executor)
     return subprocess.Popen([*_exe(_EXECUTABLES[name]), *ros], stdout=log,
                             stderr=subprocess.STDOUT, env=env)
 
@@ -439,7 +436,8 @@ def run(argv: Sequence[str]) -> int:
     t_start = time.monotonic()
     try:
         if args.processes:
-            kids = _start_children(ros, tmpdir)
+            kids = [(name, _spawn(name, ros, tmpdir, args.executor))
+                    for name in NODE_NAMES[:-1]]
         else:
             from rpm_observer.node import ObserverNode
             from rpm_sim.node import SimNode
@@ -450,17 +448,18 @@ def run(argv: Sequence[str]) -> int:
         player = ScenarioNode(scen, goal_z=goal_z)
         mon.time_listeners.append(player.on_time)
         nodes += [mon, player]
-        ex = _executor(args.executor)
+        ex = make_executor(args.executor)
         for n in nodes:
             ex.add_node(n)
         if args.processes:
             _wait_for_nodes(ex, mon, kids, NODE_NAMES[:-1], 20.0)
-            kids.append(('rpm_sim', _spawn('rpm_sim', ros, tmpdir)))
+            kids.append(('rpm_sim', _spawn('rpm_sim', ros, tmpdir, args.executor)))
         else:
             sim = SimNode()
             nodes.append(sim)
             ex.add_node(sim)
         t_start = time.monotonic()
+        cpu_start = time.process_time()
         while rclpy.ok() and not player.done:
             ex.spin_once(timeout_sec=0.05)
             if time.monotonic() - t_start > timeout:
@@ -475,9 +474,13 @@ def run(argv: Sequence[str]) -> int:
                 code = 1
                 break
         wall = time.monotonic() - t_start
+        cpu = time.process_time() - cpu_start
         summary = summarise(mon, mode=('processes' if args.processes else 'in-process')
                             + f', {args.executor} executor',
                             wall_s=wall, sample_rate=sample_rate)
+        n_js = max(summary['counts'][JOINT_STATES], 1)
+        summary['cpu_s'] = cpu
+        summary['cpu_per_sample_ms'] = 1e3 * cpu / n_js
         codes = _stop_children(kids)
         kids = []
         if codes:
@@ -495,13 +498,6 @@ def run(argv: Sequence[str]) -> int:
             n.destroy_node()
         rclpy.try_shutdown()
     return code
-
-
-def _executor(kind: str) -> Executor:
-    if kind == 'events':
-        from rclpy.experimental.events_executor import EventsExecutor
-        return EventsExecutor()
-    return SingleThreadedExecutor()
 
 
 def _wait_for_nodes(ex: Executor, node: Node,

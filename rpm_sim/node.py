@@ -27,7 +27,8 @@ from std_msgs.msg import Float64MultiArray
 from msg_defs import convert
 from msg_defs.errors import ParameterError
 from msg_defs.params import PHYSICAL_SPECS, PhysicalParams
-from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, declare_value, main_for
+from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declare_specs,
+                             declare_value, main_for)
 from msg_defs.topics import CLOCK, JOINT_NAME, JOINT_STATES, POSE_TRUE, VELOCITY_COMMAND
 from rpm_sim.model import Sample, SimOptions, Simulator
 
@@ -226,4 +227,4 @@ class SimNode(Node):
         })
 
 
-main = main_for(SimNode)
+main = main_for(SimNode, NODE_EXECUTOR)

@@ -20,7 +20,8 @@ from std_msgs.msg import Float64MultiArray
 from msg_defs import convert
 from msg_defs.errors import ParameterError
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec
-from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, declare_value, main_for
+from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declare_specs,
+                             declare_value, main_for)
 from msg_defs.topics import GOAL, POSE_ESTIMATE, VELOCITY_COMMAND
 from umd_controller.pid import CONTROLLERS, PidConfig, PositionController, make_controller
 
@@ -194,4 +195,4 @@ class ControllerNode(Node):
         })
 
 
-main = main_for(ControllerNode)
+main = main_for(ControllerNode, NODE_EXECUTOR)

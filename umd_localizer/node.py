@@ -21,7 +21,8 @@ from sensor_msgs.msg import JointState
 from msg_defs import convert
 from msg_defs.errors import ParameterError
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams
-from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, declare_value, main_for
+from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declare_specs,
+                             declare_value, main_for)
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE
 from msg_defs.validate import JointSample
 from umd_localizer.base import Localizer, LocalizerOutput, make_estimator
@@ -289,4 +290,4 @@ class LocalizerNode(Node):
         })
 
 
-main = main_for(LocalizerNode)
+main = main_for(LocalizerNode, NODE_EXECUTOR)
