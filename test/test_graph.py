@@ -299,5 +299,12 @@ def test_invalid_parameter_refused_at_run_time(procs: object, rclpy_node: object
         assert p.poll() is None, (name, procs.log(name))  # type: ignore[attr-defined]
 
 
+def test_default_yaml_is_the_shared_defaults() -> None:
+    from msg_defs.params import PhysicalParams, load_params_file
+    values = load_params_file(REPO / 'config' / 'default.yaml', 'rpm_sim')
+    assert set(values) == set(PhysicalParams.__dataclass_fields__) - {'extra'}
+    assert PhysicalParams.from_mapping(values) == PhysicalParams()
+
+
 if __name__ == '__main__':  # pragma: no cover
     sys.exit(pytest.main([__file__, '-q']))
