@@ -121,16 +121,25 @@ def _vendor_chain(procs: Procs, *, extra_adapter: tuple[str, ...] = ()) -> None:
 
 def _set_params(node: Any, target: str, values: dict[str, Any], timeout: float = 20.0
                 ) -> list[tuple[bool, str]]:
-    """Call ``/<target>/set_parameters`` from the probe node; [(successful, reason)]."""
+    """Call ``/<target>/set_parameters`` from the probe node; [(successful, reason)].
+
+    The first request after discovery can be lost (the server's response writer may not have
+    matched the client's reader yet), so an unanswered request is sent again; setting the same
+    values twice is idempotent.
+    """
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
 
     cli = node.create_client(SetParameters, f'/{target}/set_parameters')
     assert spin_for(node, timeout, until=cli.service_is_ready), f'{target} has no service'
+    spin_for(node, 0.3)
     req = SetParameters.Request()
     req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-    fut = cli.call_async(req)
-    assert spin_for(node, timeout, until=fut.done), f'{target}: set_parameters timed out'
+    for _ in range(4):
+        fut = cli.call_async(req)
+        if spin_for(node, timeout / 4, until=fut.done):
+            break
+    assert fut.done(), f'{target}: set_parameters timed out'
     node.destroy_client(cli)
     return [(r.successful, r.reason) for r in fut.result().results]
 
