@@ -78,10 +78,9 @@ class Listener:
                 if not math.isfinite(msg.wrench.torque.x):  # type: ignore[attr-defined]
                     self.nan += 1
             elif topic == POSE_ESTIMATE:
-                if not all(math.isfinite(v) for v in msg.pose.covariance) or not all(  # type: ignore
-                        math.isfinite(v) for v in (msg.pose.pose.position.x,  # type: ignore
-                                                   msg.pose.pose.position.y,  # type: ignore
-                                                   msg.pose.pose.position.z)):  # type: ignore
+                pos = msg.pose.pose.position  # type: ignore[attr-defined]
+                vals = [*msg.pose.covariance, pos.x, pos.y, pos.z]  # type: ignore[attr-defined]
+                if not all(math.isfinite(v) for v in vals):
                     self.nan += 1
             elif topic == VELOCITY_COMMAND:
                 if not all(math.isfinite(v) for v in msg.data):  # type: ignore[attr-defined]
@@ -101,7 +100,8 @@ class Listener:
 
 
 def _wait_nodes(node: object, names: list[str], seconds: float = 20.0) -> bool:
-    return spin_for(node, seconds, lambda: set(names) <= set(node.get_node_names()))  # type: ignore
+    return spin_for(node, seconds,
+                    lambda: set(names) <= set(node.get_node_names()))  # type: ignore
 
 
 # ---------------------------------------------------------------------------- (1) whole graph

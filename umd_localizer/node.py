@@ -136,9 +136,9 @@ class LocalizerNode(Node):
         if not isinstance(name, str):
             return f'parameter estimator must be a string, got {name!r}'
         self._check_mode(mode)
-        if 'joint_name' in changes and (not isinstance(changes['joint_name'], str)
-                                        or not changes['joint_name']):
-            return f"parameter joint_name must be a non-empty string, got {changes['joint_name']!r}"
+        jn = changes.get('joint_name', self.joint_name)
+        if not isinstance(jn, str) or not jn:
+            return f'parameter joint_name must be a non-empty string, got {jn!r}'
         span = self._span(vals['thesis_span']) if 'thesis_span' in vals else self.thesis_span
         delta = vals.get('thesis_delta', self.thesis_delta)
         phys = {k: v for k, v in vals.items() if k in _PHYS}
