@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--t0', type=float, default=1000.0, help='stamp of sample 0, s')
     ap.add_argument('--subscribers', type=int, default=1)
     ap.add_argument('--wait', type=float, default=10.0)
+    ap.add_argument('--wait-for-node', default=None,
+                    help='also wait until a node of this name subscribes to the topic')
     args = ap.parse_args(argv)
     rclpy.init()
     node = rclpy.create_node('umd_testpub')
@@ -44,7 +46,15 @@ def main(argv: list[str] | None = None) -> None:
     n = 0
     try:
         end = time.monotonic() + args.wait
-        while pub.get_subscription_count() < args.subscribers and time.monotonic() < end:
+        def ready() -> bool:
+            if pub.get_subscription_count() < args.subscribers:
+                return False
+            if args.wait_for_node is None:
+                return True
+            infos = node.get_subscriptions_info_by_topic(pub.topic_name)
+            return any(i.node_name == args.wait_for_node for i in infos)
+
+        while not ready() and time.monotonic() < end:
             time.sleep(0.02)
         time.sleep(0.2)
         start = time.monotonic()

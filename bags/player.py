@@ -112,16 +112,20 @@ class Player(Node):
                 return short
             time.sleep(0.02)
 
-    def play(self, rate: float) -> int:
-        """One pass over the bag; returns the number of messages published."""
+    def play(self, rate: float, start_offset: float = 0.0) -> int:
+        """One pass over the bag, from ``start_offset`` s after its first message; returns the
+        number of messages published."""
         names = [t.name for t in self.topics]
         start_wall: float | None = None
         first: int | None = None
+        skip_before = self.bag.start_ns + round(start_offset * 1e9)
         n = 0
         clock_msg = Clock()
         for m in self.bag.messages(names):
             if not rclpy.ok():
                 break
+            if m.log_ns < skip_before:
+                continue
             if first is None:
                 first, start_wall = m.log_ns, time.monotonic()
             target = start_wall + (m.log_ns - first) * 1e-9 / rate  # type: ignore[operator]
@@ -157,6 +161,8 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument('--topics', nargs='+', default=None, metavar='TOPIC',
                     help='play only these topics')
     ap.add_argument('--loop', action='store_true', help='repeat until interrupted')
+    ap.add_argument('--start-offset', type=float, default=0.0,
+                    help='start this many seconds after the bag\'s first message')
     ap.add_argument('--remap', nargs='+', default=[], metavar='FROM:=TO',
                     help='publish topic FROM as TO')
     ap.add_argument('--min-subscribers', type=int, default=1,
@@ -203,7 +209,7 @@ def main(argv: list[str] | None = None) -> None:
               flush=True)
         t_play = time.monotonic()
         while rclpy.ok():
-            node.play(args.rate)
+            node.play(args.rate, args.start_offset)
             if not args.loop:
                 break
         t_play = time.monotonic() - t_play

@@ -136,7 +136,9 @@ class Estimates:
 
 def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
               effort: Sequence[float], names: Sequence[Sequence[str]] | None,
-              settings: Settings, log_ns: Sequence[int] | None = None) -> Estimates:
+              settings: Settings, log_ns: Sequence[int] | None = None, *,
+              observer_start_ns: int | None = None, localizer_start_ns: int | None = None,
+              localizer_inputs: dict[int, float] | None = None) -> Estimates:
     """Observer + localizer over joint-state samples in arrival order (pure).
 
     Parameters
@@ -144,6 +146,13 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
     stamps : sequence of int, ns
     theta, omega, effort : sequences of float, rad, rad/s, N*m (first joint value or NaN)
     names : joint names per sample, or None for the contract name everywhere
+    observer_start_ns, localizer_start_ns : int, optional, ns
+        Start the observer (localizer) at the first sample stamped at or after this, as a live
+        node that was started during the recording did (see ``--align``).
+    localizer_inputs : dict, optional
+        stamp (ns) -> torque (N*m): feed the localizer exactly these pairs (the live
+        localizer's inputs, known from its recorded estimates) instead of every sample with
+        the offline torque. A NaN torque means: use the offline one.
     """
     from umd_localizer.base import make_estimator
 
@@ -183,6 +192,8 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
             key = s.split(' ')[0]
             rejected[key] = rejected.get(key, 0) + 1
             continue
+        if observer_start_ns is not None and s.stamp_ns < observer_start_ns:
+            continue
         if last_obs is not None and (s.stamp_ns - last_obs) * 1e-9 > GAP_PERIODS * h_obs:
             dob.reset()
         last_obs = s.stamp_ns
@@ -193,8 +204,15 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
         out_stamp[k] = s.stamp_ns
         out_log[k] = int(log_ns[i]) if log_ns is not None else s.stamp_ns
         tq[k] = t_est
-        if settings.localizer_joint_name != settings.observer_joint_name:
-            pass  # the localizer would reject every sample the observer accepts; nothing pairs
+        tau_loc = t_est
+        if localizer_inputs is not None:
+            tau_loc = localizer_inputs.get(s.stamp_ns, math.inf)
+            if math.isnan(tau_loc):
+                tau_loc = t_est
+        if settings.localizer_joint_name != settings.observer_joint_name or (
+                localizer_start_ns is not None and s.stamp_ns < localizer_start_ns) or (
+                math.isinf(tau_loc)):
+            pass  # no pair for the localizer (other joint name, not started, not paired)
         else:
             if last_loc is not None:
                 step = (s.stamp_ns - last_loc) * 1e-9
@@ -203,7 +221,7 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
                     est.notify_gap(np.array([True]), step - h_loc)
             last_loc = s.stamp_ns
             try:
-                o = est.update([s.theta], [s.omega], [t_est])
+                o = est.update([s.theta], [s.omega], [tau_loc])
             except (ValueError, FloatingPointError, ArithmeticError):
                 rejected['estimator'] = rejected.get('estimator', 0) + 1
                 o = None
@@ -269,19 +287,34 @@ def _errors(d: Array) -> dict[str, float]:
 
 def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settings,
                salvage: bool = False, overwrite: bool = False, drop_original: bool = False,
-               namespace: str | None = None) -> dict[str, Any]:
-    """Re-estimate ``bag_path``; write ``out`` (unless None); return the JSON summary."""
+               namespace: str | None = None, align: bool = False) -> dict[str, Any]:
+    """Re-estimate ``bag_path``; write ``out`` (unless None); return the JSON summary.
+
+    With ``align``, each core starts at the first stamp of the bag's own recorded output of
+    that node (torque for the observer, pose estimate for the localizer), as the live node did
+    when it was started after the recording began; the results then equal the live ones.
+    """
     t_start = time.perf_counter()
     with open_bag(bag_path, salvage=salvage) as bag:
         found = check_contract(bag, namespace)
         js = require_topic(bag, JOINT_STATES, namespace)
         log, st, th, w, tau, names = read_joint_states(bag, js.name)
+        starts: dict[str, int | None] = {'observer': None, 'localizer': None}
+        notes: list[str] = []
+        inputs: dict[int, float] | None = None
+        if align:
+            starts, notes, inputs = _live_starts(bag, found, min(st) if st else 0)
         t_read = time.perf_counter()
-        est = run_cores(st, th, w, tau, names, settings, log)
+        est = run_cores(st, th, w, tau, names, settings, log,
+                        observer_start_ns=starts['observer'],
+                        localizer_start_ns=starts['localizer'], localizer_inputs=inputs)
         prefix = js.name[:-len(JOINT_STATES)]          # '/' or '/ns/'
         if not prefix.startswith('/'):
             prefix = '/' + prefix
         summary = _summary(bag, found, est, settings, prefix)
+        summary['warnings'] += notes
+        if align:
+            summary['aligned_starts_ns'] = starts
         if out is not None:
             _write(bag, Path(out), est, prefix, overwrite=overwrite, drop_original=drop_original,
                    salvaged=bag.salvage is not None)
@@ -292,6 +325,42 @@ def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settin
                          'speed_x_compute': summary['duration_s'] / max(est.compute_s, 1e-9),
                          'speed_x_total': summary['duration_s'] / max(total, 1e-9)}
     return summary
+
+
+def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int
+                 ) -> tuple[dict[str, int | None], list[str], dict[int, float] | None]:
+    """--align: where the live observer started, and the live localizer's exact inputs.
+
+    The live localizer published one estimate per (joint state, torque) pair it processed, so
+    the recorded estimate stamps are its input schedule and the recorded torques its torque
+    inputs (the offline torque stands in where the recording has none).
+    """
+    out: dict[str, int | None] = {'observer': None, 'localizer': None}
+    notes: list[str] = []
+    inputs: dict[int, float] | None = None
+    recorded: dict[int, float] = {}
+    if DISTURBANCE_TORQUE in found and found[DISTURBANCE_TORQUE].count:
+        st, tv = _stamped(bag, found[DISTURBANCE_TORQUE].name, 'torque')
+        recorded = dict(zip(st.tolist(), tv[:, 0].tolist()))
+        first = int(st.min())
+        if first <= first_sample:
+            notes.append('--align: the live observer ran before the recording began; its '
+                         'start-up state is not in the bag (the DOB forgets it within ~10/g s)')
+        else:
+            out['observer'] = first
+    else:
+        notes.append('--align: no recorded rpm/disturbance_torque; the observer starts at the '
+                     'first sample')
+    if POSE_ESTIMATE in found and found[POSE_ESTIMATE].count:
+        st, _ = _stamped(bag, found[POSE_ESTIMATE].name, 'pose_cov')
+        inputs = {int(x): recorded.get(int(x), math.nan) for x in st.tolist()}
+        out['localizer'] = int(st.min())
+        if int(st.min()) <= first_sample:
+            notes.append('--align: the live localizer ran before the recording began; its '
+                         'start-up state is not in the bag, so estimates can differ')
+    else:
+        notes.append('--align: no recorded umd/pose_estimate; the localizer uses every sample')
+    return out, notes, inputs
 
 
 def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings,
@@ -321,7 +390,7 @@ def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings
     if bag.salvage is not None:
         s['warnings'].append(f'input bag was damaged: {bag.salvage.summary()}')
     ps, pv = est.stamps[pub], est.p[pub]
-    if POSE_TRUE in found:
+    if POSE_TRUE in found and found[POSE_TRUE].count:
         ts, tv = _stamped(bag, found[POSE_TRUE].name, 'pose')
         ia, ib = _match(ps, ts)
         if ia.size:
@@ -329,13 +398,13 @@ def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings
         else:
             s['warnings'].append('umd/pose_true has no stamps in common with the samples')
     cmp: dict[str, Any] = {}
-    if DISTURBANCE_TORQUE in found:
+    if DISTURBANCE_TORQUE in found and found[DISTURBANCE_TORQUE].count:
         ts, tv = _stamped(bag, found[DISTURBANCE_TORQUE].name, 'torque')
         ia, ib = _match(est.stamps, ts)
         if ia.size:
             cmp['torque'] = {'matched': int(ia.size), 'recorded': int(ts.size),
                              'max_abs_diff_nm': float(np.max(np.abs(est.torque[ia] - tv[ib, 0])))}
-    if POSE_ESTIMATE in found:
+    if POSE_ESTIMATE in found and found[POSE_ESTIMATE].count:
         ts, tv = _stamped(bag, found[POSE_ESTIMATE].name, 'pose_cov')
         ia, ib = _match(ps, ts)
         if ia.size:
@@ -423,6 +492,10 @@ def main(argv: list[str] | None = None) -> None:
                     "'estimator' or the live default)")
     ap.add_argument('--namespace', default=None, help='namespace of the graph in the bag')
     ap.add_argument('--json', action='store_true', help='print a JSON summary on stdout')
+    ap.add_argument('--align', action='store_true',
+                    help='reproduce the live run: start the observer where the recorded torques '
+                    'start and feed the localizer exactly the live inputs (the samples and '
+                    'torques of its recorded estimates)')
     ap.add_argument('--salvage', action='store_true', help='read a damaged input bag chunk by '
                     'chunk, keeping every intact chunk (the output says so)')
     ap.add_argument('--overwrite', action='store_true', help='replace an existing OUT')
@@ -436,7 +509,7 @@ def main(argv: list[str] | None = None) -> None:
         settings = settings_from_file(args.params_file, args.estimator)
         s = reestimate(args.bag, args.out, settings=settings, salvage=args.salvage,
                        overwrite=args.overwrite, drop_original=args.drop_original,
-                       namespace=args.namespace)
+                       namespace=args.namespace, align=args.align)
     except UmdError as exc:
         print(f'umd_reestimate: error: {exc}', file=sys.stderr)
         sys.exit(2)
