@@ -17,6 +17,7 @@ import math
 import os
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -30,6 +31,7 @@ import numpy as np
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
@@ -108,6 +110,89 @@ class ScenarioNode(Node):
                                                 (0.0, goal, self.goal_z)))
 
 
+class _Cdr:
+    """Minimal reader of a serialized (XCDR1) message: the monitor takes the 500 Hz topics raw,
+    which costs far less than building Python message objects. Checked against rclpy's own
+    deserialisation on each topic's first message (:meth:`MonitorNode._raw`)."""
+
+    __slots__ = ('b', 'e', 'o')
+
+    def __init__(self, buf: bytes) -> None:
+        self.b = buf
+        self.e = '<' if buf[1] == 1 else '>'
+        self.o = 0
+
+    def _take(self, fmt: str, size: int, count: int = 1) -> tuple[Any, ...]:
+        self.o = (self.o + size - 1) // size * size
+        v = struct.unpack_from(f'{self.e}{count}{fmt}', self.b, 4 + self.o)
+        self.o += size * count
+        return v
+
+    def u32(self) -> int:
+        return int(self._take('I', 4)[0])
+
+    def stamp_ns(self) -> int:
+        sec, nsec = self._take('i', 4)[0], self._take('I', 4)[0]
+        return int(sec) * 1_000_000_000 + int(nsec)
+
+    def skip_string(self) -> None:
+        n = self.u32()
+        self.o += n
+
+    def f64(self, count: int) -> tuple[float, ...]:
+        return self._take('d', 8, count) if count else ()
+
+    def f64_seq(self) -> tuple[float, ...]:
+        return self.f64(self.u32())
+
+    def header(self) -> int:
+        ns = self.stamp_ns()
+        self.skip_string()
+        return ns
+
+
+def _parse_js(c: _Cdr) -> tuple[int, tuple[float, ...]]:
+    ns = c.header()
+    for _ in range(c.u32()):
+        c.skip_string()
+    return ns, c.f64_seq() + c.f64_seq() + c.f64_seq()
+
+
+def _parse_cmd(c: _Cdr) -> tuple[float, ...]:
+    for _ in range(c.u32()):
+        c.skip_string()
+        c.u32()
+        c.u32()
+    c.u32()
+    return c.f64_seq()
+
+
+def _parse_torque(c: _Cdr) -> tuple[int, float]:
+    ns = c.header()
+    return ns, c.f64(6)[3]
+
+
+def _parse_pose(c: _Cdr) -> tuple[int, tuple[float, ...]]:
+    ns = c.header()
+    return ns, c.f64(3)
+
+
+def _parse_pose_cov(c: _Cdr) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
+    ns = c.header()
+    pos = c.f64(3)
+    c.f64(4)
+    return ns, pos, c.f64(36)
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equal nested tuples of numbers (NaN equals NaN)."""
+    if isinstance(a, tuple) and isinstance(b, tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return bool(a == b)
+
+
 class _Stats:
     """Running mean/std/max of |error|."""
 
@@ -160,23 +245,56 @@ class MonitorNode(Node):
         self.goal_y: float | None = None
         self.diag: dict[str, dict[str, Any]] = {}
         self.t_final_window: list[float] = []
+        self._parsers: dict[str, tuple[type, Callable[[_Cdr], Any], Callable[[Any], Any]]] = {
+            JOINT_STATES: (JointState, _parse_js, lambda m: (
+                convert.stamp_to_ns(m.header.stamp),
+                (*m.position, *m.velocity, *m.effort))),
+            VELOCITY_COMMAND: (Float64MultiArray, _parse_cmd, lambda m: tuple(m.data)),
+            DISTURBANCE_TORQUE: (WrenchStamped, _parse_torque, lambda m: (
+                convert.stamp_to_ns(m.header.stamp), m.wrench.torque.x)),
+            POSE_TRUE: (PoseStamped, _parse_pose, lambda m: (
+                convert.stamp_to_ns(m.header.stamp),
+                (m.pose.position.x, m.pose.position.y, m.pose.position.z))),
+            POSE_ESTIMATE: (PoseWithCovarianceStamped, _parse_pose_cov, lambda m: (
+                convert.stamp_to_ns(m.header.stamp),
+                (m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z),
+                tuple(m.pose.covariance))),
+        }
+        self._verified: dict[str, bool] = {}
         sub = self.create_subscription
-        sub(JointState, JOINT_STATES, self._on_js, SUB_QOS)
-        sub(Float64MultiArray, VELOCITY_COMMAND, self._on_cmd, SUB_QOS)
-        sub(WrenchStamped, DISTURBANCE_TORQUE, self._on_torque, SUB_QOS)
-        sub(PoseWithCovarianceStamped, POSE_ESTIMATE, self._on_est, SUB_QOS)
-        sub(PoseStamped, POSE_TRUE, self._on_true, SUB_QOS)
+        for topic, fn in ((JOINT_STATES, self._on_js), (VELOCITY_COMMAND, self._on_cmd),
+                          (DISTURBANCE_TORQUE, self._on_torque), (POSE_ESTIMATE, self._on_est),
+                          (POSE_TRUE, self._on_true)):
+            sub(self._parsers[topic][0], topic, fn, SUB_QOS, raw=True)
         sub(PointStamped, GOAL, self._on_goal, SUB_QOS)
         sub(Clock, CLOCK, self._on_clock, SUB_QOS)
         sub(DiagnosticArray, DIAGNOSTICS, self._on_diag, SUB_QOS)
 
+    def _decode(self, topic: str, raw: bytes) -> Any:
+        """Raw CDR -> the numbers the monitor needs; verified once per topic against rclpy."""
+        msg_type, parse, extract = self._parsers[topic]
+        ok = self._verified.get(topic)
+        if ok:
+            return parse(_Cdr(raw))
+        full = extract(deserialize_message(raw, msg_type))
+        if ok is None:
+            try:
+                fast = parse(_Cdr(raw))
+            except (struct.error, IndexError):
+                fast = None
+            ok = self._verified[topic] = _same(fast, full)
+            if not ok:
+                self.get_logger().warning(f'raw decoding of {topic} disagrees with rclpy; '
+                                          'using full deserialisation')
+        return full
+
     def _t(self, ns: int) -> float:
         return 0.0 if self.first_js is None else (ns - self.first_js) * 1e-9
 
-    def _on_js(self, msg: JointState) -> None:
+    def _on_js(self, raw: bytes) -> None:
         now = time.monotonic()
         self.counts[JOINT_STATES] += 1
-        ns = convert.stamp_to_ns(msg.header.stamp)
+        ns, values = self._decode(JOINT_STATES, raw)
         if self.first_js is None:
             self.first_js, self.first_js_wall = ns, now
         elif self.h == 0.0 and ns > self.first_js:
@@ -185,37 +303,37 @@ class MonitorNode(Node):
         t = (ns - self.first_js) * 1e-9 + self.h
         for fn in self.time_listeners:
             fn(t)
-        if not all(math.isfinite(v) for v in (*msg.position, *msg.velocity, *msg.effort)):
+        if not all(math.isfinite(v) for v in values):
             self.nan_published += 1
         self._js_wall[ns] = now
         while len(self._js_wall) > 2000:
             self._js_wall.popitem(last=False)
 
-    def _on_cmd(self, msg: Float64MultiArray) -> None:
+    def _on_cmd(self, raw: bytes) -> None:
         self.counts[VELOCITY_COMMAND] += 1
-        if not all(math.isfinite(v) for v in msg.data):
+        if not all(math.isfinite(v) for v in self._decode(VELOCITY_COMMAND, raw)):
             self.nan_published += 1
 
-    def _on_torque(self, msg: WrenchStamped) -> None:
+    def _on_torque(self, raw: bytes) -> None:
         self.counts[DISTURBANCE_TORQUE] += 1
-        if not math.isfinite(msg.wrench.torque.x):
+        if not math.isfinite(self._decode(DISTURBANCE_TORQUE, raw)[1]):
             self.nan_published += 1
 
-    def _on_true(self, msg: PoseStamped) -> None:
+    def _on_true(self, raw: bytes) -> None:
         self.counts[POSE_TRUE] += 1
-        ns = convert.stamp_to_ns(msg.header.stamp)
-        self._truth[ns] = (msg.pose.position.y, msg.pose.position.z)
+        ns, p = self._decode(POSE_TRUE, raw)
+        self._truth[ns] = (p[1], p[2])
         while len(self._truth) > 2000:
             self._truth.popitem(last=False)
         self.final_true = self._truth[ns]
         if self.goal_y is not None and self._t(ns) >= self.scenario.duration - 2.0:
-            self.t_final_window.append(abs(msg.pose.position.y - self.goal_y))
+            self.t_final_window.append(abs(p[1] - self.goal_y))
 
-    def _on_est(self, msg: PoseWithCovarianceStamped) -> None:
+    def _on_est(self, raw: bytes) -> None:
         now = time.monotonic()
         self.counts[POSE_ESTIMATE] += 1
-        ns, p, cov = convert.pose_estimate_of(msg)
-        if not (np.isfinite(p).all() and np.isfinite(cov).all()):
+        ns, p, cov = self._decode(POSE_ESTIMATE, raw)
+        if not (all(math.isfinite(v) for v in p) and all(math.isfinite(v) for v in cov)):
             self.nan_published += 1
             return
         t_js = self._js_wall.get(ns)

@@ -299,6 +299,27 @@ def test_invalid_parameter_refused_at_run_time(procs: object, rclpy_node: object
         assert p.poll() is None, (name, procs.log(name))  # type: ignore[attr-defined]
 
 
+def test_monitor_raw_decoding_matches_rclpy() -> None:
+    """The monitor's raw CDR readers give what rclpy's deserialisation gives."""
+    import numpy as np
+    from rclpy.serialization import serialize_message
+    from rpm_sim import graph as g
+
+    def cdr(msg: object) -> object:
+        return g._Cdr(serialize_message(msg))
+    js = convert.joint_state(123_456_789_012, 1.5, -2.0, math.nan)
+    ns, vals = g._parse_js(cdr(js))
+    assert ns == 123_456_789_012 and vals[:2] == (1.5, -2.0) and math.isnan(vals[2])
+    assert g._parse_cmd(cdr(convert.velocity_command_msg(4.5))) == (4.5,)
+    assert g._parse_torque(cdr(convert.torque_msg(99, -1.25e-3))) == (99, -1.25e-3)
+    assert g._parse_pose(cdr(convert.pose_true_msg(7, [0.0, 0.01, -0.12], 0.3))) == (
+        7, (0.0, 0.01, -0.12))
+    cov = np.diag([1e-6, 2e-6, 3e-6])
+    ns, p, c = g._parse_pose_cov(cdr(convert.pose_estimate_msg(8, [0.0, 0.02, -0.12], cov)))
+    assert (ns, p) == (8, (0.0, 0.02, -0.12))
+    assert np.array_equal(np.reshape(c, (6, 6))[:3, :3], cov)
+
+
 def test_default_yaml_is_the_shared_defaults() -> None:
     from msg_defs.params import PhysicalParams, load_params_file
     values = load_params_file(REPO / 'config' / 'default.yaml', 'rpm_sim')
