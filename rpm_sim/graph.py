@@ -570,7 +570,7 @@ def run(argv: Sequence[str]) -> int:
         for n in nodes:
             ex.add_node(n)
         if args.processes:
-            _wait_for_nodes(ex, mon, kids, NODE_NAMES[:-1], 20.0)
+            _wait_for_nodes(ex, mon, kids, NODE_NAMES[:-1], 90.0)
             kids.append(('rpm_sim', _spawn('rpm_sim', ros, tmpdir, args.executor)))
         else:
             sim = SimNode()

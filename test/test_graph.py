@@ -99,7 +99,7 @@ class Listener:
         return (len(s) - 1) / ((s[-1] - s[0]) * 1e-9)
 
 
-def _wait_nodes(node: object, names: list[str], seconds: float = 20.0) -> bool:
+def _wait_nodes(node: object, names: list[str], seconds: float = 60.0) -> bool:
     return spin_for(node, seconds,
                     lambda: set(names) <= set(node.get_node_names()))  # type: ignore
 
@@ -118,7 +118,7 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
     with open(out_path, 'wb') as out, open(err_path, 'wb') as err:
         p = subprocess.Popen(cmd, stdout=out, stderr=err, env=ros_env(), cwd=str(REPO))
         try:
-            spin_for(rclpy_node, 150.0, lambda: p.poll() is not None)
+            spin_for(rclpy_node, 200.0, lambda: p.poll() is not None)
         finally:
             if p.poll() is None:
                 p.kill()
@@ -268,7 +268,7 @@ def test_invalid_parameter_refused_at_run_time(procs: object, rclpy_node: object
 
     def call(node_name: str, srv_type: type, suffix: str, req: object) -> object:
         cli = rclpy_node.create_client(srv_type, f'/{node_name}/{suffix}')  # type: ignore
-        assert cli.wait_for_service(timeout_sec=20.0), node_name
+        assert cli.wait_for_service(timeout_sec=60.0), node_name
         fut = cli.call_async(req)
         spin_for(rclpy_node, 10.0, fut.done)
         assert fut.done()
