@@ -272,7 +272,8 @@ def test_hil_vendor_driver_through_adapter_reaches_goal(procs: Procs, rclpy_node
     # the vendor saw the controller's commands in turns/s: |Omega| <= omega_max = 4 pi rad/s
     assert cmds and max(abs(c) for c in cmds) <= 2.0 + 1e-9
     common = sorted(set(truth) & set(est))
-    assert common, f'no estimate shares a stamp with the truth {len(truth)} {len(est)} {min(truth, default=0)} {min(est, default=0)} {max(truth, default=0)} {max(est, default=0)}'
+    assert common, (f'no estimate shares a stamp with the truth: {len(truth)} true, {len(est)} '
+                    'estimated')
     last = common[-1]
     final = [k for k in common if k > last - 1_500_000_000]
     p_true = np.array([truth[k] for k in final])

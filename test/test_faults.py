@@ -151,7 +151,8 @@ def test_observer_killed_and_restarted_localizer_recovers(procs: Procs, rclpy_no
     bad = after[after[:, 1] > normal]
     recovered_s = 0.0 if len(bad) == 0 else (bad[-1, 0] - first_torque) * 1e-9
     print(f'observer SIGKILL: error before {float(np.median(base[:, 1])) * 1e3:.2f} mm median, '
-          f'{float(np.max(base[:, 1])) * 1e3:.2f} mm max; normal |error| <= {normal * 1e3:.2f} mm; gap in stamps '
+          f'{float(np.max(base[:, 1])) * 1e3:.2f} mm max; normal |error| <= '
+          f'{normal * 1e3:.2f} mm; gap in stamps '
           f'{(first_torque - last_before) * 1e-9:.2f} s; back within it {recovered_s:.3f} s '
           f'(stamp time) after the first new torque; max error after 2 s '
           f'{float(np.max(late[:, 1])) * 1e3:.2f} mm')
