@@ -70,11 +70,23 @@ class SalvageReport:
                 f'({self.chunks_bad} damaged chunks skipped{lost}; file {state})')
 
 
-def jazzy_typestore() -> Any:
-    """A fresh rosbags typestore with the ROS 2 Jazzy message types (common_interfaces)."""
+_JAZZY: Any = None
+
+
+def jazzy_typestore(*, fresh: bool = True) -> Any:
+    """A rosbags typestore with the ROS 2 Jazzy message types (common_interfaces).
+
+    ``fresh=False`` returns a shared instance (building one takes ~0.1 s); never register
+    types into the shared one.
+    """
+    global _JAZZY
     from rosbags.typesys import Stores, get_typestore
 
-    return get_typestore(Stores.ROS2_JAZZY)
+    if fresh:
+        return get_typestore(Stores.ROS2_JAZZY)
+    if _JAZZY is None:
+        _JAZZY = get_typestore(Stores.ROS2_JAZZY)
+    return _JAZZY
 
 
 def norm_topic(name: str) -> str:
@@ -175,7 +187,7 @@ class Bag:
         if self._typestore is None:
             from rosbags.typesys import get_types_from_idl, get_types_from_msg
 
-            ts = jazzy_typestore()
+            ts = jazzy_typestore(fresh=False)
             extra: dict[str, Any] = {}
             for t in self.topics.values():
                 if t.msgtype in ts.fielddefs or not t.msgdef:
@@ -188,6 +200,7 @@ class Bag:
                 except Exception:  # noqa: BLE001 - an undecodable extra type is not fatal
                     continue
             if extra:
+                ts = jazzy_typestore()
                 ts.register(extra)
             self._typestore = ts
         return self._typestore

@@ -38,9 +38,9 @@ from msg_defs.errors import BagError, ParameterError, UmdError
 from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
 from msg_defs.validate import check_joint_state
-from rpm_observer.dob import DisturbanceObserver, DobConfig
+from rpm_observer.dob import DobConfig, q_coefficient
 
-from bags.messages import pose_estimate_cdr, stamp_ns_of, torque_cdr
+from bags.messages import FastEncoders, decode_joint_state, stamp_ns_of
 from bags.reader import Bag, check_contract, norm_topic, open_bag, require_topic
 from bags.writer import BagWriter, make_qos, prepare_output
 
@@ -158,7 +158,6 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
 
     t0 = time.perf_counter()
     dcfg = DobConfig.from_params(settings.observer)
-    dob = DisturbanceObserver(dcfg, 1)
     try:
         est = make_estimator(settings.estimator, settings.localizer, 1,
                              **settings.estimator_options())
@@ -169,70 +168,103 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
         raise ParameterError(msg) from exc
     h_obs = 1.0 / dcfg.sample_rate
     h_loc = 1.0 / settings.localizer.sample_rate
-    n = len(stamps)
-    out_stamp = np.zeros(n, np.int64)
-    out_log = np.zeros(n, np.int64)
-    tq = np.zeros(n)
-    pp = np.zeros((n, 3))
-    cc = np.zeros((n, 3, 3))
-    coupled = np.zeros(n, bool)
-    pub = np.zeros(n, bool)
+    # -- pass 1: the observer node's validation and gap logic; which samples, which restarts
+    acc: list[int] = []
+    restart: list[int] = []          # positions in acc where the DOB (re)initialises
     rejected: dict[str, int] = {}
     last_obs: int | None = None
-    last_loc: int | None = None
-    gaps = 0
-    k = 0
-    for i in range(n):
-        nm = [settings.observer_joint_name] if names is None else list(names[i])
-        vals = ([theta[i]], [omega[i]], [effort[i]])
-        s = check_joint_state(stamp_ns=int(stamps[i]), names=nm, position=vals[0],
-                              velocity=vals[1], effort=vals[2], last_stamp_ns=last_obs,
-                              joint_name=settings.observer_joint_name)
+    jn = settings.observer_joint_name
+    for i in range(len(stamps)):
+        st = int(stamps[i])
+        s = check_joint_state(stamp_ns=st, names=[jn] if names is None else names[i],
+                              position=(theta[i],), velocity=(omega[i],), effort=(effort[i],),
+                              last_stamp_ns=last_obs, joint_name=jn)
         if isinstance(s, str):
             key = s.split(' ')[0]
             rejected[key] = rejected.get(key, 0) + 1
             continue
-        if observer_start_ns is not None and s.stamp_ns < observer_start_ns:
+        if observer_start_ns is not None and st < observer_start_ns:
             continue
-        if last_obs is not None and (s.stamp_ns - last_obs) * 1e-9 > GAP_PERIODS * h_obs:
-            dob.reset()
-        last_obs = s.stamp_ns
-        t_est = float(dob.update([s.effort], [s.omega])[0])
-        if not math.isfinite(t_est):
-            dob.reset()
-            continue
-        out_stamp[k] = s.stamp_ns
-        out_log[k] = int(log_ns[i]) if log_ns is not None else s.stamp_ns
-        tq[k] = t_est
-        tau_loc = t_est
+        if last_obs is None or (st - last_obs) * 1e-9 > GAP_PERIODS * h_obs:
+            restart.append(len(acc))
+        last_obs = st
+        acc.append(i)
+    idx = np.asarray(acc, dtype=np.intp)
+    k = idx.size
+    out_stamp = np.asarray(stamps, dtype=np.int64)[idx] if k else np.zeros(0, np.int64)
+    out_log = (np.asarray(log_ns, dtype=np.int64)[idx] if log_ns is not None and k
+               else out_stamp.copy())
+    th = np.asarray(theta, dtype=float)[idx] if k else np.zeros(0)
+    om = np.asarray(omega, dtype=float)[idx] if k else np.zeros(0)
+    ef = np.asarray(effort, dtype=float)[idx] if k else np.zeros(0)
+    # -- the DOB, vectorised per segment (bit-identical to DisturbanceObserver.update)
+    tq = np.zeros(k)
+    bounds = [*restart, k]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        tq[a:b] = _dob_segment(dcfg, ef[a:b], om[a:b])
+    # -- pass 2: the localizer node, one pair at a time
+    pp = np.zeros((k, 3))
+    cc = np.zeros((k, 3, 3))
+    coupled = np.zeros(k, bool)
+    pub = np.zeros(k, bool)
+    last_loc: int | None = None
+    gaps = 0
+    same_joint = settings.localizer_joint_name == settings.observer_joint_name
+    stamps_l = out_stamp.tolist()
+    tq_l = tq.tolist()
+    th_l = th.tolist()
+    om_l = om.tolist()
+    mask = np.array([True])
+    isfinite = math.isfinite
+    for j in range(k if same_joint else 0):
+        st = stamps_l[j]
+        tau_loc = tq_l[j]
         if localizer_inputs is not None:
-            tau_loc = localizer_inputs.get(s.stamp_ns, math.inf)
+            tau_loc = localizer_inputs.get(st, math.inf)
             if math.isnan(tau_loc):
-                tau_loc = t_est
-        if settings.localizer_joint_name != settings.observer_joint_name or (
-                localizer_start_ns is not None and s.stamp_ns < localizer_start_ns) or (
-                math.isinf(tau_loc)):
-            pass  # no pair for the localizer (other joint name, not started, not paired)
-        else:
-            if last_loc is not None:
-                step = (s.stamp_ns - last_loc) * 1e-9
-                if step > GAP_PERIODS * h_loc:
-                    gaps += 1
-                    est.notify_gap(np.array([True]), step - h_loc)
-            last_loc = s.stamp_ns
-            try:
-                o = est.update([s.theta], [s.omega], [tau_loc])
-            except (ValueError, FloatingPointError, ArithmeticError):
-                rejected['estimator'] = rejected.get('estimator', 0) + 1
-                o = None
-            if o is not None:
-                pp[k], cc[k], coupled[k] = o.p[0], o.cov[0], bool(o.coupled[0])
-                pub[k] = bool(o.valid[0]) and bool(np.isfinite(o.p[0]).all()) and bool(
-                    np.isfinite(o.cov[0]).all())
-        k += 1
-    return Estimates(stamps=out_stamp[:k], log_ns=out_log[:k], torque=tq[:k], p=pp[:k],
-                     cov=cc[:k], coupled=coupled[:k], published=pub[:k], rejected=rejected,
-                     gaps=gaps, compute_s=time.perf_counter() - t0)
+                tau_loc = tq_l[j]
+            elif math.isinf(tau_loc):
+                continue                   # the live localizer did not process this sample
+        if localizer_start_ns is not None and st < localizer_start_ns:
+            continue
+        if last_loc is not None:
+            step = (st - last_loc) * 1e-9
+            if step > GAP_PERIODS * h_loc:
+                gaps += 1
+                est.notify_gap(mask, step - h_loc)
+        last_loc = st
+        try:
+            o = est.update([th_l[j]], [om_l[j]], [tau_loc])
+        except (ValueError, FloatingPointError, ArithmeticError):
+            rejected['estimator'] = rejected.get('estimator', 0) + 1
+            continue
+        p0, c0 = o.p[0], o.cov[0]
+        pp[j], cc[j], coupled[j] = p0, c0, bool(o.coupled[0])
+        pub[j] = bool(o.valid[0]) and all(isfinite(v) for v in p0.tolist()) and bool(
+            np.isfinite(c0).all())
+    return Estimates(stamps=out_stamp, log_ns=out_log, torque=tq, p=pp, cov=cc,
+                     coupled=coupled, published=pub, rejected=rejected, gaps=gaps,
+                     compute_s=time.perf_counter() - t0)
+
+
+def _dob_segment(c: DobConfig, tau: Array, w: Array) -> Array:
+    """DisturbanceObserver.update over one restart-free segment, vectorised.
+
+    The first sample initialises the filter (y_0 = u_0), as ``update`` does; the recursion
+    y_k = a y_{k-1} + (1 - a) u_k is then run by ``lfilter`` with the same two products.
+    """
+    from scipy.signal import lfilter
+
+    jg = c.rotor_inertia * c.observer_cutoff
+    u = tau - c.viscous_friction * w + jg * w
+    if u.size == 0:
+        return u
+    a = q_coefficient(c.observer_cutoff, 1.0 / c.sample_rate)
+    y = np.empty_like(u)
+    y[0] = u[0]
+    if u.size > 1:
+        y[1:], _ = lfilter([1.0 - a], [1.0, -a], u[1:], zi=[a * u[0]])
+    return y - jg * w
 
 
 def _first(seq: Any) -> float:
@@ -244,13 +276,17 @@ def read_joint_states(bag: Bag, topic: str) -> tuple[list[int], list[int], list[
     """(log_ns, stamps, theta, omega, effort, names) of every message on ``topic``."""
     log, st, th, w, tau, names = [], [], [], [], [], []
     for m in bag.messages([topic]):
-        msg = bag.decode(m)
+        fast = decode_joint_state(m.data)
+        if fast is None:
+            msg = bag.decode(m)
+            fast = (stamp_ns_of(msg), list(msg.name), _first(msg.position),
+                    _first(msg.velocity), _first(msg.effort))
         log.append(m.log_ns)
-        st.append(stamp_ns_of(msg))
-        th.append(_first(msg.position))
-        w.append(_first(msg.velocity))
-        tau.append(_first(msg.effort))
-        names.append(list(msg.name))
+        st.append(fast[0])
+        names.append(fast[1])
+        th.append(fast[2])
+        w.append(fast[3])
+        tau.append(fast[4])
     return log, st, th, w, tau, names
 
 
@@ -295,6 +331,7 @@ def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settin
     when it was started after the recording began; the results then equal the live ones.
     """
     t_start = time.perf_counter()
+    c_start = time.process_time()
     with open_bag(bag_path, salvage=salvage) as bag:
         found = check_contract(bag, namespace)
         js = require_topic(bag, JOINT_STATES, namespace)
@@ -320,8 +357,10 @@ def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settin
                    salvaged=bag.salvage is not None)
             summary['out'] = str(out)
     total = time.perf_counter() - t_start
+    cpu = time.process_time() - c_start
     summary['timing'] = {'read_s': t_read - t_start, 'compute_s': est.compute_s,
-                         'total_s': total,
+                         'total_s': total, 'cpu_s': cpu,
+                         'speed_x_cpu': summary['duration_s'] / max(cpu, 1e-9),
                          'speed_x_compute': summary['duration_s'] / max(est.compute_s, 1e-9),
                          'speed_x_total': summary['duration_s'] / max(total, 1e-9)}
     return summary
@@ -442,7 +481,7 @@ def _write(bag: Bag, out: Path, est: Estimates, prefix: str, *, overwrite: bool,
             ht = w.add_topic(new_torque, 'geometry_msgs/msg/WrenchStamped', qos=[make_qos()])
             hp = w.add_topic(new_pose, 'geometry_msgs/msg/PoseWithCovarianceStamped',
                              qos=[make_qos()])
-            ts = w.typestore
+            ts = FastEncoders(w.typestore)
             js_topic = prefix + JOINT_STATES
             js_name = next(n for n in bag.topics if norm_topic(n) == norm_topic(js_topic))
             k = 0
@@ -470,11 +509,11 @@ def _write(bag: Bag, out: Path, est: Estimates, prefix: str, *, overwrite: bool,
         (out / 'metadata.yaml').write_text(meta)
 
 
-def _emit(w: BagWriter, ts: Any, ht: Any, hp: Any, est: Estimates, k: int) -> None:
+def _emit(w: BagWriter, enc: FastEncoders, ht: Any, hp: Any, est: Estimates, k: int) -> None:
     t = int(est.log_ns[k])
-    w.write(ht, t, torque_cdr(ts, int(est.stamps[k]), float(est.torque[k])))
+    w.write(ht, t, enc.torque(int(est.stamps[k]), float(est.torque[k])))
     if est.published[k]:
-        w.write(hp, t, pose_estimate_cdr(ts, int(est.stamps[k]), est.p[k], est.cov[k]))
+        w.write(hp, t, enc.pose(int(est.stamps[k]), est.p[k], est.cov[k]))
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -108,7 +108,8 @@ class BagWriter:
         self.chunk_seconds = float(chunk_seconds)
         if typestore is None:
             from bags.reader import jazzy_typestore
-            typestore = jazzy_typestore()
+            typestore = jazzy_typestore(fresh=False)
+        self._own_typestore = False
         self.typestore = typestore
         self._w = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         if compress:
@@ -164,6 +165,12 @@ class BagWriter:
         elif msgdef:
             from rosbags.typesys import get_types_from_msg
 
+            if not self._own_typestore:      # never register into a shared store
+                from bags.reader import jazzy_typestore
+                fresh = jazzy_typestore()
+                fresh.register({k: v for k, v in self.typestore.fielddefs.items()
+                                if k not in fresh.fielddefs})
+                self.typestore, self._own_typestore = fresh, True
             try:
                 self.typestore.register(get_types_from_msg(msgdef, msgtype))
             except Exception as exc:  # noqa: BLE001 - rosbags raises several types here

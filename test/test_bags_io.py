@@ -346,7 +346,7 @@ def test_reestimate_equals_pipeline_cores(pipeline_bag: tuple[Path, object],
                        for m in b.messages(['/rpm/disturbance_torque'])])
         poses = [b.decode(m) for m in b.messages(['/umd/pose_estimate'])]
         assert b.topic('/umd/pose_true').count == tr.t.size  # type: ignore[attr-defined]
-    assert_allclose(tq, tr.torque_est[0], rtol=0, atol=1e-15)  # type: ignore[attr-defined]
+    assert_array_equal(tq, tr.torque_est[0])  # bit-identical  # type: ignore[attr-defined]
     p = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]
                   for m in poses])
     assert_allclose(p, tr.p_est[0], rtol=0, atol=1e-12)  # type: ignore[attr-defined]
@@ -370,3 +370,54 @@ def test_run_cores_rejects_and_gaps_like_the_nodes() -> None:
     e = run_cores(st, th, w, tau, None, settings_from_file(None, 'thesis'))
     assert sum(e.rejected.values()) == 2 and e.gaps == 1
     assert e.stamps.size == n - 2
+
+
+def test_fast_codecs_equal_the_typestore() -> None:
+    from bags.messages import FastEncoders, decode_joint_state
+    from bags.reader import jazzy_typestore
+
+    ts = jazzy_typestore()
+    enc = FastEncoders(ts)
+    rng = np.random.default_rng(3)
+    for k in range(50):
+        st = int(rng.integers(0, 2**30 * 10**9))
+        cov = rng.normal(size=(3, 3))
+        p = rng.normal(size=3)
+        assert enc.pose(st, p, cov) == pose_estimate_cdr(ts, st, p, cov)
+        assert enc.torque(st, float(p[0])) == torque_cdr(ts, st, float(p[0]))
+    t = ts.types
+    for frame, names, arrays in [('', ['rpm_joint'], ([1.0], [2.0], [3.0])),
+                                 ('base_link_x', ['a', 'rpm_joint'], ([1.0, 5.0], [2.0, 6.0],
+                                                                       [3.0, 7.0])),
+                                 ('ab', ['rpm_joint'], ([0.5], [], [])),
+                                 ('abc', [], ([], [], [-1.0]))]:
+        msg = t['sensor_msgs/msg/JointState'](
+            header=t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
+                sec=12, nanosec=34), frame_id=frame), name=names,
+            position=np.array(arrays[0]), velocity=np.array(arrays[1]),
+            effort=np.array(arrays[2]))
+        raw = bytes(ts.serialize_cdr(msg, 'sensor_msgs/msg/JointState'))
+        got = decode_joint_state(raw)
+        assert got is not None
+        want = [a[0] if a else math.nan for a in arrays]
+        assert got[0] == 12 * 10**9 + 34 and got[1] == names
+        assert_array_equal(got[2:], want)
+
+
+def test_vectorised_dob_is_bit_identical_to_update() -> None:
+    from rpm_observer.dob import DisturbanceObserver, DobConfig
+
+    rng = np.random.default_rng(1)
+    n = 400
+    st = [T0 + k * H for k in range(n)]
+    st[200:] = [x + 10 * H for x in st[200:]]           # a gap: the DOB restarts
+    w = (4.0 + rng.normal(size=n)).tolist()
+    tau = (1e-3 * rng.normal(size=n)).tolist()
+    e = run_cores(st, [0.0] * n, w, tau, None, settings_from_file(None, 'thesis'))
+    dob = DisturbanceObserver(DobConfig.from_params(PhysicalParams()), 1)
+    ref = []
+    for k in range(n):
+        if k == 200:
+            dob.reset()
+        ref.append(float(dob.update([tau[k]], [w[k]])[0]))
+    assert_array_equal(e.torque, ref)

@@ -1,0 +1,147 @@
+"""Benchmarks of the bag tools (prints counts and ratios; asserts nothing).
+
+``python -m bags.bench_record`` (``make bench`` runs it):
+
+1. records ``rpm/joint_states`` published at ``--rate`` Hz (1 kHz) for ``--seconds`` (60 s) by
+   ``bags.node_testpub`` and prints published / recorded / lost / duplicated counts and whether
+   the recorded stamps are complete and in order;
+2. re-estimates a synthetic ``--reestimate-seconds`` (60 s) 500 Hz bag with each estimator and
+   prints the real-time factor (the issue asks for >= 50x).
+
+ROS processes get ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and ``ROS_DOMAIN_ID`` from the
+environment (default: derived from the pid, as the tests do).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+BIN = Path(sys.executable).parent
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 100))
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def bench_record(rate: float, seconds: float, tmp: Path) -> None:
+    from bags.messages import stamp_ns_of
+    from bags.reader import open_bag
+
+    bag = tmp / 'rec'
+    count = int(round(rate * seconds))
+    env = _env()
+    rec = subprocess.Popen([str(BIN / 'umd_bag_record'), str(bag), '--topics',
+                            'rpm/joint_states'], env=env, stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    pub = subprocess.run([sys.executable, '-m', 'bags.node_testpub', '--rate', str(rate),
+                          '--count', str(count), '--subscribers', '1', '--wait', '60',
+                          '--wait-for-node', 'umd_bag_recorder'], env=env,
+                         capture_output=True, text=True)
+    wall = time.monotonic() - t0
+    time.sleep(1.0)
+    rec.send_signal(signal.SIGINT)
+    _, rec_err = rec.communicate(timeout=60)
+    m = re.search(r'published (\d+)(?: late_by_s ([-\d.]+))?', pub.stdout)
+    published = int(m.group(1)) if m else -1
+    late = float(m.group(2)) if m and m.group(2) else math.nan
+    with open_bag(bag) as b:
+        msgs = list(b.messages())
+        stamps = [stamp_ns_of(b.decode(x)) for x in msgs]
+        span = (msgs[-1].log_ns - msgs[0].log_ns) * 1e-9 if len(msgs) > 1 else 0.0
+    t_first = 1000 * 10**9
+    period = 1e9 / rate
+    expected = [t_first + round(k * period) for k in range(published)]
+    got = set(stamps)
+    lost = sum(1 for s in expected if s not in got)
+    dup = len(stamps) - len(got)
+    in_order = stamps == sorted(stamps)
+    print(f'record {rate:g} Hz x {seconds:g} s: published {published}, recorded {len(stamps)}, '
+          f'lost {lost}, duplicated {dup}, in order {in_order}; publisher late by {late:.2f} s '
+          f'(achieved {published / max(span, 1e-9):.0f} Hz over {span:.1f} s of log time), '
+          f'wall {wall:.1f} s; recorder exit {rec.returncode}')
+    if rec.returncode != 0:
+        print(rec_err[-2000:])
+
+
+def bench_reestimate(seconds: float, tmp: Path) -> None:
+    from bags.messages import joint_state_cdr
+    from bags.reestimate import reestimate, settings_from_file
+    from bags.writer import BagWriter
+
+    bag = tmp / 're_in'
+    n = int(seconds * 500)
+    with BagWriter(bag, chunk_seconds=0.0) as w:
+        h = w.add_topic('/rpm/joint_states', 'sensor_msgs/msg/JointState')
+        for k in range(n):
+            t = k / 500.0
+            st = 10**12 + k * 2_000_000
+            w.write(h, st, joint_state_cdr(w.typestore, st, 4 * math.pi * t, 4 * math.pi,
+                                           2e-3 + 1e-4 * math.sin(3 * t)))
+    from umd_localizer.base import ESTIMATORS, _load_builtin
+
+    _load_builtin()
+    for name in sorted(ESTIMATORS):
+        out = tmp / f're_out_{name}'
+        s = reestimate(bag, out, settings=settings_from_file(None, name))
+        tm = s['timing']
+        print(f'reestimate {seconds:g} s at 500 Hz, estimator {name}: '
+              f'{tm["speed_x_total"]:.1f}x real time by wall clock, {tm["speed_x_cpu"]:.1f}x '
+              f'by process CPU time (read {tm["read_s"]:.2f} s, cores {tm["compute_s"]:.2f} s, '
+              f'total {tm["total_s"]:.2f} s, CPU {tm["cpu_s"]:.2f} s)')
+    # the bag side alone: the same run with an estimator that costs nothing
+    from umd_localizer.base import LocalizerOutput, register
+
+    @register('_bench_null')
+    class _Null:
+        name = '_bench_null'
+
+        def __init__(self, params: list[object], **_: object) -> None:
+            self.n = len(params)
+            self._out = LocalizerOutput(p=np.zeros((self.n, 3)), cov=np.zeros((self.n, 3, 3)),
+                                        coupled=np.ones(self.n, bool),
+                                        valid=np.ones(self.n, bool))
+
+        def notify_gap(self, mask: object, seconds: float) -> None:
+            pass
+
+        def update(self, theta: object, omega: object, torque: object) -> LocalizerOutput:
+            return self._out
+
+    s = reestimate(bag, tmp / 're_out_null', settings=settings_from_file(None, '_bench_null'))
+    tm = s['timing']
+    print(f'reestimate {seconds:g} s at 500 Hz, zero-cost estimator (bag I/O + DOB + loop): '
+          f'{tm["speed_x_total"]:.1f}x real time by wall clock, {tm["speed_x_cpu"]:.1f}x by '
+          f'CPU time')
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(prog='python -m bags.bench_record', description=__doc__)
+    ap.add_argument('--rate', type=float, default=1000.0)
+    ap.add_argument('--seconds', type=float, default=60.0)
+    ap.add_argument('--reestimate-seconds', type=float, default=60.0)
+    ap.add_argument('--skip-record', action='store_true')
+    ap.add_argument('--skip-reestimate', action='store_true')
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix='umd_bench_bags_') as d:
+        if not args.skip_record:
+            bench_record(args.rate, args.seconds, Path(d))
+        if not args.skip_reestimate:
+            bench_reestimate(args.reestimate_seconds, Path(d))
+
+
+if __name__ == '__main__':
+    main()
