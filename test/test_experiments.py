@@ -170,7 +170,7 @@ def test_crlb_hook_uses_the_estimator_module() -> None:
     try:
         val = common.crlb_hook(EstimatorSpec('_fake_crlb', {'k': 2}), PhysicalParams(gap=0.1),
                                omega=3.0, duration=4.0, sim_options=SimOptions())
-        assert val == pytest.approx(0.1 * 3.0 * 4.0 * 2)
+        assert val == (pytest.approx(0.1 * 3.0 * 4.0 * 2), None)
     finally:
         del ESTIMATORS['_fake_crlb']
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import inspect
 import json
 import math
 import multiprocessing as mp
@@ -177,22 +178,32 @@ def stepout_limit(prm: PhysicalParams, p: Sequence[float] | Array) -> float | No
 
 
 def crlb_hook(spec: EstimatorSpec, prm: PhysicalParams, *, omega: float, duration: float,
-              sim_options: SimOptions) -> float | None:
-    """Cramer-Rao bound on p_y (m) for one cell, if the estimator's module provides one.
+              sim_options: SimOptions, flips: tuple[float, float] | None = None
+              ) -> tuple[float | None, float | None]:
+    """Cramer-Rao bounds on (p_y, p_z) (m) for one cell, if the estimator's module has one.
 
-    Looks for ``crlb(params, *, omega, duration, sim_options, **estimator_options)`` in the
-    module that registered the estimator; returns None when there is none.
+    Looks for ``crlb(params, *, omega, duration, sim_options, [flips,] **estimator_options)``
+    in the module that registered the estimator; it returns the bound on p_y or an array
+    (p_y, p_z). Returns (None, None) when there is none; p_z is None when not given or 0.
     """
     cls = ESTIMATORS.get(spec.name)
     if cls is None:
-        return None
+        return None, None
     mod = importlib.import_module(cls.__module__)
     fn = getattr(mod, 'crlb', None)
     if fn is None:
-        return None
-    val = fn(prm, omega=omega, duration=duration, sim_options=sim_options, **spec.options)
-    val = np.asarray(val, dtype=float).reshape(-1)
-    return float(val[0]) if val.size else None
+        return None, None
+    kw: dict[str, Any] = dict(omega=omega, duration=duration, sim_options=sim_options)
+    if flips is not None:
+        sig = inspect.signature(fn)
+        if 'flips' in sig.parameters or any(
+                p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
+            kw['flips'] = flips
+    val = np.asarray(fn(prm, **kw, **spec.options), dtype=float).reshape(-1)
+    if val.size == 0:
+        return None, None
+    z = float(val[1]) if val.size > 1 and val[1] > 0.0 else None
+    return float(val[0]), z
 
 
 # --------------------------------------------------------------------------------- the runner

@@ -44,6 +44,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help='issue 4 mismatch scenario: rpm_moment, umd_moment, fluid_viscosity, '
                         'slip_factor off by 5 %% in the belief, cogging 2 %% of the coupling')
     p.add_argument('--duration', type=float, default=None, help='override the run length, s')
+    p.add_argument('--no-crlb', action='store_true',
+                   help="skip the Cramer-Rao bounds (estimators whose module has crlb())")
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,7 @@ class _Task:
     estimators: list[EstimatorSpec]
     sim_options: SimOptions
     seed: int
+    crlb: bool = True
 
 
 def _metrics(gap: float, t_err: np.ndarray, valid: np.ndarray) -> tuple[float, float, float]:
@@ -99,6 +102,16 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
                 'cell': c.index})
     for spec in task.estimators:
         traces['p_est'][spec.label] = run.p_est[spec.label][:, ::every, 1]
+    for r in rows:
+        # the bound is computed with the TRUE parameters: the physical limit of the cell
+        spec = next(s for s in task.estimators if s.label == r['estimator'])
+        bound, bound_z = ((None, None) if not task.crlb else common.crlb_hook(
+            spec, task.cells[[c.index for c in task.cells].index(r['cell'])].truth,
+            omega=2.0 * math.pi * r['omega_hz'], duration=task.duration,
+            sim_options=task.sim_options, flips=task.flips))
+        r['crlb'] = bound
+        r['mae_over_crlb'] = (r['mae'] / bound) if bound else None
+        r['crlb_z'] = bound_z
     return {'rows': rows, 'traces': traces, 'cpu_s': run.cpu_s,
             'sim_seconds': task.duration * len(task.cells)}
 
@@ -121,19 +134,12 @@ def run(ctx: Context) -> dict[str, Any]:
     cells, omegas, dur, flips = cells_for(ctx)
     chunks = common.split(list(range(len(cells))), ctx.jobs)
     tasks = [_Task([cells[i] for i in ch], [omegas[i] for i in ch], dur, flips, ctx.estimators,
-                   ctx.sim_options, ctx.seed) for ch in chunks]
+                   ctx.sim_options, ctx.seed, not ctx.extra.get('no_crlb')) for ch in chunks]
     bar = common.Progress(NAME, enabled=ctx.progress)
     parts = common.run_chunks(_work, tasks, jobs=ctx.jobs, progress=bar)
     bar.close()
     rows = [r for part in parts for r in part['rows']]
     rows.sort(key=lambda r: ([s.label for s in ctx.estimators].index(r['estimator']), r['cell']))
-    for r in rows:
-        spec = next(s for s in ctx.estimators if s.label == r['estimator'])
-        prm = cells[r['cell']].belief
-        bound = common.crlb_hook(spec, prm, omega=2.0 * math.pi * r['omega_hz'], duration=dur,
-                                 sim_options=ctx.sim_options)
-        r['crlb'] = bound
-        r['mae_over_crlb'] = (r['mae'] / bound) if bound else None
     summary = {}
     for spec in ctx.estimators:
         sel = [r for r in rows if r['estimator'] == spec.label and r['coupled']]
@@ -184,8 +190,9 @@ def plot(res: dict[str, Any], ctx: Context) -> list[str]:
         sc = ax.scatter(np.array(x)[ok], np.array(y)[ok], s=size[ok], c=std[ok], cmap='viridis',
                         edgecolors='k', linewidths=0.5)
         for xi, yi, mi, oi in zip(x, y, mae, ok):
-            ax.annotate(f'{mi:.2g}' if oi else 'step-out', (xi, yi), fontsize=7, ha='center',
-                        va='center', color='k' if oi else 'r')
+            ax.annotate(f'{mi:.2g}' if oi else 'step-out', (xi, yi), xytext=(0, 9),
+                        textcoords='offset points', fontsize=6, ha='center', va='bottom',
+                        color='k' if oi else 'r')
         fig.colorbar(sc, ax=ax, label='std of |error| (mm)')
         ax.set_xscale('log', base=2)
         ax.set_xticks(sorted(set(x)))
