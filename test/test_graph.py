@@ -190,34 +190,46 @@ def test_bad_joint_states_rejected(procs: object, rclpy_node: object) -> None:
     def good(k: int) -> JointState:
         return convert.joint_state(t0 + k * h, 0.01 * k, 1.0, 1e-3)
 
-    # wait until the subscriptions matched, then a valid run
-    assert spin_for(rclpy_node, 10.0, lambda: pub.get_subscription_count() >= 3)
-    for k in range(20):
+    # a valid run until the localizer pairs samples (all subscriptions matched)
+    assert spin_for(rclpy_node, 20.0, lambda: pub.get_subscription_count() >= 3)
+    k = 0
+    end = time.monotonic() + 30.0
+    while time.monotonic() < end and int(listener.diag.get('umd_localizer', {}).get(
+            'estimates', 0)) == 0:
         pub.publish(good(k))
+        k += 1
         spin_for(rclpy_node, 0.005)
+    assert int(listener.diag['umd_localizer']['estimates']) > 0, listener.diag
+    for _ in range(20):
+        pub.publish(good(k))
+        k += 1
+        spin_for(rclpy_node, 0.005)
+    last_good = k - 1
     bad = []
-    m = good(20)
+    m = good(k)
     m.position = [math.nan]
     bad.append(m)
-    m = good(21)
+    m = good(k + 1)
     m.velocity = [1.0, 2.0]
     bad.append(m)
-    m = good(22)
+    m = good(k + 2)
     m.name = ['other_joint']
     bad.append(m)
-    bad.append(good(5))                 # older than the last accepted stamp
-    m = good(23)
+    bad.append(good(last_good - 3))     # older than the last accepted stamp
+    m = good(k + 3)
     m.effort = [math.inf]
     bad.append(m)
     for m in bad:
         pub.publish(m)
         spin_for(rclpy_node, 0.005)
-    for k in range(24, 44):
-        pub.publish(good(k))
+    resume = k + 4
+    for j in range(resume, resume + 20):
+        pub.publish(good(j))
         spin_for(rclpy_node, 0.005)
 
     def counted() -> bool:
         return all(int(listener.diag.get(n, {}).get('rejected_total', 0)) >= len(bad)
+                   and listener.diag[n].get('gaps') == '1'
                    for n in ('rpm_observer', 'umd_localizer'))
     assert spin_for(rclpy_node, 5.0, counted), listener.diag
     obs = listener.diag['rpm_observer']
@@ -226,9 +238,14 @@ def test_bad_joint_states_rejected(procs: object, rclpy_node: object) -> None:
     assert int(obs['rejected_array']) == 1, obs
     assert int(obs['rejected_joint']) == 1, obs
     assert int(obs['rejected_stamp']) == 1, obs
+    # the valid samples resume 5 periods after the last accepted one: one data gap each
+    assert obs['gaps'] == '1', obs
+    assert listener.diag['umd_localizer']['gaps'] == '1', listener.diag['umd_localizer']
     # every valid sample (and only those) produced a torque, in order, with its stamp
-    good_stamps = [t0 + k * h for k in (*range(20), *range(24, 44))]
-    assert listener.torque_stamps == good_stamps
+    good_stamps = [t0 + j * h for j in (*range(last_good - 19, last_good + 1),
+                                        *range(resume, resume + 20))]
+    assert listener.torque_stamps[-40:] == good_stamps
+    assert all(b > a for a, b in zip(listener.torque_stamps, listener.torque_stamps[1:]))
     assert listener.nan == 0
     for name, p in procs.procs:  # type: ignore[attr-defined]
         assert p.poll() is None, (name, procs.log(name))  # type: ignore[attr-defined]
@@ -241,6 +258,26 @@ def test_bad_joint_states_rejected(procs: object, rclpy_node: object) -> None:
     log = procs.log('rpm_observer')  # type: ignore[attr-defined]
     assert 'rejected' in log
     assert log.count('rejected') < len(bad)
+
+
+def test_controller_refuses_goals_and_stops_on_stale_estimates(procs: object,
+                                                               rclpy_node: object) -> None:
+    """A goal outside the workspace is refused and counted; with a goal but no estimates the
+    watchdog reports 'stale' and publishes a (zero) command ramp; no NaN."""
+    from geometry_msgs.msg import PointStamped
+    listener = Listener(rclpy_node, (VELOCITY_COMMAND, DIAGNOSTICS))
+    procs.start('umd_controller')  # type: ignore[attr-defined]
+    assert _wait_nodes(rclpy_node, ['umd_controller'])
+    pub = rclpy_node.create_publisher(PointStamped, GOAL, PUB_QOS)  # type: ignore
+    assert spin_for(rclpy_node, 10.0, lambda: pub.get_subscription_count() >= 1)
+    pub.publish(convert.goal_msg(0, (0.0, 0.5, -0.12)))        # |p_y| > 0.15 m
+    assert spin_for(rclpy_node, 5.0, lambda: listener.diag.get('umd_controller', {}).get(
+        'refused_goals') == '1'), listener.diag
+    assert listener.counts.get(VELOCITY_COMMAND, 0) == 0       # silent without a goal
+    pub.publish(convert.goal_msg(0, (0.0, 0.01, -0.12)))
+    assert spin_for(rclpy_node, 5.0, lambda: listener.counts.get(VELOCITY_COMMAND, 0) > 10)
+    assert any('stale' in m for m in listener.diag_msgs['umd_controller']), listener.diag_msgs
+    assert listener.nan == 0
 
 
 # ---------------------------------------------------------------------------- (3) parameters
