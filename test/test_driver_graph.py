@@ -193,7 +193,10 @@ def test_adapter_converts_both_ways_and_validates_at_run_time(procs: Procs, rclp
         spin_for(node, 0.1)
     assert sim_cmd, 'command did not reach the sim'
     assert sim_cmd[-1] == pytest.approx(6.0, rel=1e-12)
-    spin_for(node, 0.5)
+    # keep commanding: the probe hearing the vendor's command does not prove the simulator has
+    # matched the vendor's publisher yet
+    node.create_timer(0.1, lambda: cmd.publish(velocity_command_msg(6.0)))
+    spin_for(node, 1.0)
     # sample side: the adapter's output equals the simulator's contract output, sample by sample
     sim, out = _collect(node, 1.0)
     common = sorted(set(sim) & set(out))
@@ -215,8 +218,6 @@ def test_adapter_converts_both_ways_and_validates_at_run_time(procs: Procs, rclp
     assert len(later) > 200
     ratio = np.array([out[k][2] / sim[k][2] for k in later if abs(sim[k][2]) > 1e-6])
     np.testing.assert_allclose(ratio, 2.0, rtol=1e-9)
-    cmd.publish(velocity_command_msg(0.0))
-    spin_for(node, 0.3)
 
 
 # ---------------------------------------------------------------------------------- HIL

@@ -260,7 +260,16 @@ def test_bad_messages_counted_rejected_and_no_nan_out(procs: Procs, rclpy_node: 
     goal = node.create_publisher(PointStamped, 'umd/goal', PUB_QOS)
     raw_cmd = node.create_publisher(Float64MultiArray, 'rpm/velocity_command', PUB_QOS)
     last: list[Any] = []
-    js_sub = node.create_subscription(JointState, 'rpm/joint_states', last.append, SUB_QOS)
+
+    def keep(m: Any) -> None:
+        # the probe hears its own injections too: keep only well-formed samples as templates
+        ok = (list(m.name) == ['rpm_joint'] and len(m.position) == len(m.velocity) ==
+              len(m.effort) == 1 and all(math.isfinite(v) and abs(v) < 1e4 for v in
+                                          (*m.position, *m.velocity, *m.effort)))
+        if ok:
+            last.append(m)
+
+    js_sub = node.create_subscription(JointState, 'rpm/joint_states', keep, SUB_QOS)
     assert spin_for(node, 30.0, until=lambda: js_pub.get_subscription_count() >= 3 and
                     bool(last))
     for _ in range(10):
