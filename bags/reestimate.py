@@ -34,7 +34,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from msg_defs.errors import BagError, ParameterError, UmdError
+from msg_defs.errors import ParameterError, UmdError
 from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
 from msg_defs.validate import check_joint_state
@@ -308,7 +308,8 @@ def _stamped(bag: Bag, topic: str, what: str) -> tuple[NDArray[np.int64], Array]
     return np.asarray(st, np.int64), np.asarray(vals, float).reshape(len(st), width)
 
 
-def _match(a: NDArray[np.int64], b: NDArray[np.int64]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+def _match(a: NDArray[np.int64], b: NDArray[np.int64]
+           ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Indices (ia, ib) of equal stamps."""
     _, ia, ib = np.intersect1d(a, b, assume_unique=False, return_indices=True)
     return ia, ib

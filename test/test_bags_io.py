@@ -421,3 +421,13 @@ def test_vectorised_dob_is_bit_identical_to_update() -> None:
             dob.reset()
         ref.append(float(dob.update([tau[k]], [w[k]])[0]))
     assert_array_equal(e.torque, ref)
+
+
+def test_offline_tools_import_no_ros() -> None:
+    """reestimate, info and the reader run where no ROS is installed (rosbags only)."""
+    code = ('import sys, bags.reestimate, bags.info, bags.reader, bags.writer; '
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs', "
+            "'geometry_msgs', 'builtin_interfaces', 'std_msgs', 'rosidl_runtime_py')]; "
+            'print(bad); sys.exit(1 if bad else 0)')
+    r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr
