@@ -512,8 +512,20 @@ def _merged(files: list[Path], ros: list[str], name: str) -> dict[str, Any]:
     return out
 
 
+_LOGS: dict[str, Path] = {}
+
+
+def _log_tail(name: str, lines: int = 3) -> str:
+    path = _LOGS.get(name)
+    if path is None or not path.exists():
+        return '(no log)'
+    tail = [ln for ln in path.read_text(errors='replace').splitlines() if ln.strip()]
+    return ' | '.join(tail[-lines:]) or '(empty log)'
+
+
 def _spawn(name: str, ros: list[str], log_dir: Path, executor: str) -> subprocess.Popen[bytes]:
-    log = open(log_dir / f'{name}.log', 'wb')  # noqa: SIM115
+    _LOGS[name] = log_dir / f'{name}.log'
+    log = open(_LOGS[name], 'wb')  # noqa: SIM115
     env = dict(os.environ, PYTHONUNBUFFERED='1', UMD_EXECUTOR=executor)
     return subprocess.Popen([*_exe(_EXECUTABLES[name]), *ros], stdout=log,
                             stderr=subprocess.STDOUT, env=env)
@@ -628,7 +640,9 @@ def _wait_for_nodes(ex: Executor, node: Node,
             return
         dead = [n for n, p in kids if p.poll() is not None]
         if dead:
-            msg = f'node process(es) {dead} exited at start (see their logs)'
+            time.sleep(0.2)
+            logs = '; '.join(f'{n}: {_log_tail(n)}' for n in dead)
+            msg = f'node process(es) {dead} exited at start: {logs}'
             raise ParameterError(msg)
     msg = f'nodes {list(names)} did not all appear within {timeout:.0f} s'
     raise ParameterError(msg)

@@ -131,6 +131,9 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
                   GOAL, DIAGNOSTICS):
         assert s['counts'][topic] > 0, topic
     assert s['nan_published'] == 0
+    if processes:   # the children stopped cleanly on SIGINT
+        assert s['exit_codes'] == dict.fromkeys(
+            ('rpm_observer', 'umd_localizer', 'umd_controller', 'rpm_sim'), 0), s['exit_codes']
     e = s['error_open_loop']
     assert e['n'] > 1000
     assert e['mean'] < ERROR_MEAN_BOUND, e
