@@ -214,3 +214,24 @@ def test_diagnose_ratio(ratio: float, words: str) -> None:
     ok, why = diagnose_ratio(ratio, tolerance=0.1)
     assert not ok and words in why
     assert diagnose_ratio(1.05, tolerance=0.1) == (True, 'consistent')
+
+
+def test_endpoint_facts_from_rclpy_qos() -> None:
+    from types import SimpleNamespace
+
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from msg_defs.node_driver_check import endpoint_facts, parse_args
+
+    q = QoSProfile(depth=7, reliability=ReliabilityPolicy.BEST_EFFORT,
+                   durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
+    infos = [SimpleNamespace(node_name='drv', node_namespace='/', topic_type='t', qos_profile=q),
+             SimpleNamespace(node_name='umd_driver_check', node_namespace='/', topic_type='t',
+                             qos_profile=q)]
+    facts = endpoint_facts(infos, exclude='/umd_driver_check')
+    assert facts == [EndpointQos('/drv', 't', 'best_effort', 'transient_local', 'keep_last', 7)]
+    a = parse_args(['--duration', '2', '--rate', '1000', '--command-velocity', '3'])
+    assert (a.duration, a.rate, a.command_velocity, a.topic) == (2.0, 1000.0, 3.0,
+                                                                'rpm/joint_states')
+    with pytest.raises(SystemExit):
+        parse_args(['--duration', '0'])
