@@ -627,6 +627,10 @@ def run(argv: Sequence[str]) -> int:
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown()
+        if code == 0:
+            shutil.rmtree(tmpdir, ignore_errors=True)
+        else:
+            print(f'parameter files and child logs kept in {tmpdir}', file=sys.stderr)
     return code
 
 
