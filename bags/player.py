@@ -107,8 +107,15 @@ class Player(Node):
         if self.clock_pub is not None:
             pubs.append((CLOCK, self.clock_pub))
         while True:
-            short = [n for n, p in pubs if p.get_subscription_count() < minimum]
-            if not short or time.monotonic() >= end or not rclpy.ok():
+            if not rclpy.ok():
+                return []
+            try:
+                short = [n for n, p in pubs if p.get_subscription_count() < minimum]
+            except Exception:  # noqa: BLE001 - RCLError once Ctrl-C has shut rclpy down
+                if rclpy.ok():
+                    raise
+                return []
+            if not short or time.monotonic() >= end:
                 return short
             time.sleep(0.02)
 
@@ -136,10 +143,16 @@ class Player(Node):
                 time.sleep(min(delay, 0.05))
                 if not rclpy.ok():
                     return n
-            if self.clock_pub is not None:
-                clock_msg.clock.sec, clock_msg.clock.nanosec = divmod(m.log_ns, 1_000_000_000)
-                self.clock_pub.publish(clock_msg)
-            self.pubs[m.topic].publish(m.data)
+            try:
+                if self.clock_pub is not None:
+                    clock_msg.clock.sec, clock_msg.clock.nanosec = divmod(m.log_ns,
+                                                                          1_000_000_000)
+                    self.clock_pub.publish(clock_msg)
+                self.pubs[m.topic].publish(m.data)
+            except Exception:  # noqa: BLE001 - rclpy raises RCLError once Ctrl-C shut it down
+                if rclpy.ok():
+                    raise
+                break
             n += 1
         self.published += n
         return n
@@ -208,7 +221,7 @@ def main(argv: list[str] | None = None) -> None:
               f'subscribers)', file=sys.stderr,
               flush=True)
         t_play = time.monotonic()
-        while rclpy.ok():
+        while rclpy.ok():  # (skipped when Ctrl-C arrived during the wait)
             node.play(args.rate, args.start_offset)
             if not args.loop:
                 break
@@ -222,6 +235,9 @@ def main(argv: list[str] | None = None) -> None:
     except BagError as exc:
         print(f'umd_bag_play: error: {exc}', file=sys.stderr)
         code = 2
+    except Exception:  # noqa: BLE001 - RCLError when Ctrl-C lands while rclpy starts up
+        if rclpy.ok():
+            raise
     finally:
         n = node.published if node is not None else 0
         if node is not None:

@@ -238,6 +238,9 @@ def main(argv: list[str] | None = None) -> None:
     except BagError as exc:
         print(f'umd_bag_record: error: {exc}', file=sys.stderr)
         code = 2
+    except Exception:  # noqa: BLE001 - RCLError when a signal lands while rclpy starts up
+        if rclpy.ok():
+            raise
     finally:
         old = {s: signal.signal(s, signal.SIG_IGN) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
