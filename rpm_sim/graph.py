@@ -428,6 +428,9 @@ def format_summary(s: dict[str, Any]) -> str:
     if 'cpu_s' in s:
         lines.append(f"  CPU of this process {s['cpu_s']:.1f} s = {s['cpu_per_sample_ms']:.3f} ms "
                      f"per joint-state sample (budget {1e3 / s['sample_rate']:.3f} ms)")
+    if s.get('child_cpu_per_sample_ms'):
+        lines.append('  CPU per sample of each node process [ms]: ' + ', '.join(
+            f'{k} {v:.3f}' for k, v in s['child_cpu_per_sample_ms'].items() if v is not None))
     p50, p99 = s['latency_p50'], s['latency_p99']
     if p50 is not None:
         lines.append(f'  joint state -> estimate latency p50 {p50 * 1e3:.2f} ms, '
@@ -515,6 +518,15 @@ def _merged(files: list[Path], ros: list[str], name: str) -> dict[str, Any]:
 _LOGS: dict[str, Path] = {}
 
 
+def _cpu_s(pid: int) -> float | None:
+    """CPU time (user + system, s) used so far by a running child, from /proc."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def _log_tail(name: str, lines: int = 3) -> str:
     path = _LOGS.get(name)
     if path is None or not path.exists():
@@ -590,8 +602,11 @@ def run(argv: Sequence[str]) -> int:
             ex.add_node(sim)
         t_start = time.monotonic()
         cpu_start = time.process_time()
+        child_cpu0: dict[str, float | None] = {}
         while rclpy.ok() and not player.done:
             ex.spin_once(timeout_sec=0.05)
+            if kids and not child_cpu0 and mon.first_js is not None:
+                child_cpu0 = {name: _cpu_s(p.pid) for name, p in kids}
             if time.monotonic() - t_start > timeout:
                 print(f'error: the scenario did not finish within {timeout:.0f} s wall '
                       f'(sim time {player.t:.1f} s of {scen.duration:.1f} s)', file=sys.stderr)
@@ -611,6 +626,11 @@ def run(argv: Sequence[str]) -> int:
         n_js = max(summary['counts'][JOINT_STATES], 1)
         summary['cpu_s'] = cpu
         summary['cpu_per_sample_ms'] = 1e3 * cpu / n_js
+        if kids:   # CPU of each node process during the run (start-up excluded)
+            cpu_of = {name: (_cpu_s(p.pid), child_cpu0.get(name)) for name, p in kids}
+            summary['child_cpu_per_sample_ms'] = {
+                k: None if a is None or b is None else 1e3 * (a - b) / n_js
+                for k, (a, b) in cpu_of.items()}
         codes = _stop_children(kids)
         kids = []
         if codes:
