@@ -26,7 +26,6 @@ from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.utilities import remove_ros_args
 from rosgraph_msgs.msg import Clock
 
 from msg_defs.errors import BagError
@@ -192,7 +191,11 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv if argv is None else argv)
-    args = _parse(remove_ros_args(argv)[1:])
+    # Split at --ros-args by hand: rclpy's remove_ros_args would also strip our own
+    # 'from:=to' items (it takes them for legacy remaps).
+    cut = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    args = _parse(argv[1:cut])
+    argv = [argv[0], *argv[cut:]]
     try:
         bag = open_bag(args.bag, salvage=args.salvage)
         check_contract(bag)

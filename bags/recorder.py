@@ -24,7 +24,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.utilities import remove_ros_args
 
 from msg_defs.errors import BagError
 from msg_defs.topics import TOPIC_TYPES
@@ -212,7 +211,11 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> None:
     argv = list(sys.argv if argv is None else argv)
-    args = _parse(remove_ros_args(argv)[1:])
+    # Split at --ros-args by hand: rclpy's remove_ros_args would also strip our own
+    # 'from:=to' items (it takes them for legacy remaps).
+    cut = argv.index('--ros-args') if '--ros-args' in argv else len(argv)
+    args = _parse(argv[1:cut])
+    argv = [argv[0], *argv[cut:]]
     topics = args.topics if args.topics is not None else list(TOPIC_TYPES)
     try:
         writer = BagWriter(args.out, overwrite=args.overwrite, chunk_seconds=args.chunk_seconds,

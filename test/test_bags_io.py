@@ -431,3 +431,22 @@ def test_offline_tools_import_no_ros() -> None:
             'print(bad); sys.exit(1 if bad else 0)')
     r = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_namespaced_bag_and_player_refuses_wrong_type(tmp_path: Path) -> None:
+    bag = tmp_path / 'ns'
+    write_synthetic(bag, 300, topic='/robot1/rpm/joint_states', extra=False)
+    s = reestimate(bag, tmp_path / 'out', settings=settings_from_file(None, 'thesis'))
+    assert s['accepted'] == 300
+    with open_bag(tmp_path / 'out') as b:
+        assert b.topic('/robot1/rpm/disturbance_torque').count == 300
+        assert b.topic('/robot1/umd/pose_estimate').count == 300
+    bad = tmp_path / 'bad'
+    with BagWriter(bad) as w:
+        h = w.add_topic('/umd/pose_true', 'geometry_msgs/msg/PointStamped')
+    r = subprocess.run([str(BIN / 'umd_bag_play'), str(bad)], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 2
+    assert all(x in r.stderr for x in ('/umd/pose_true', 'geometry_msgs/msg/PointStamped',
+                                       'geometry_msgs/msg/PoseStamped'))
+    del h

@@ -368,3 +368,34 @@ def test_sigkill_then_salvage_loses_at_most_one_second(tmp_path: Path) -> None:
           f'published before the kill; lost the last {lost:.3f} s; {b.salvage.summary()}')
     assert 0 <= lost <= 1.0
     assert scan_mcap(next(bag.glob('*.mcap'))).chunks_ok == b.salvage.chunks_ok
+
+
+def test_player_rate_remap_and_clock_before_every_message(tmp_path: Path) -> None:
+    from rosgraph_msgs.msg import Clock
+    from sensor_msgs.msg import JointState
+
+    from bags.messages import joint_state_cdr
+    from bags.writer import BagWriter
+
+    bag = tmp_path / 'small'
+    n = 400
+    with BagWriter(bag) as w:
+        h = w.add_topic('/rpm/joint_states', 'sensor_msgs/msg/JointState')
+        for k in range(n):
+            st = 5 * 10**9 + k * 2_000_000
+            w.write(h, st + 777, joint_state_cdr(w.typestore, st, 0.01 * k, 1.0, 0.0))
+    tap = Tap({'/replayed/joint_states': JointState, '/clock': Clock})
+    try:
+        r = subprocess.run([str(BIN / 'umd_bag_play'), str(bag), '--rate', '2', '--clock',
+                            '--remap', 'rpm/joint_states:=/replayed/joint_states',
+                            '--wait-timeout', '60'], env=ros_env(), capture_output=True,
+                           text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        wait_until(lambda: tap.count('/replayed/joint_states') >= n, 20, 'all messages')
+        got = tap.got
+    finally:
+        tap.close()
+    stamps = [stamp_ns_of(m) for _, m in got['/replayed/joint_states']]
+    assert stamps == [5 * 10**9 + k * 2_000_000 for k in range(n)]
+    clocks = [m.clock.sec * 10**9 + m.clock.nanosec for _, m in got['/clock']]
+    assert sorted(clocks) == [s + 777 for s in stamps]   # one /clock per message, its log time
