@@ -502,6 +502,8 @@ def format_table(rows: Sequence[dict[str, Any]], columns: Sequence[tuple[str, st
                 line.append('-')
             elif isinstance(v, (bool, np.bool_)):
                 line.append('yes' if v else 'no')
+            elif isinstance(v, (int, np.integer)) and scale == 1:
+                line.append(str(int(v)))
             elif isinstance(v, (int, float, np.floating, np.integer)):
                 line.append(f'{float(v) * scale:.3g}')
             else:
