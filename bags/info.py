@@ -101,6 +101,9 @@ def repair(bag: Bag, out: str | Path, *, overwrite: bool = False) -> int:
 
     n = 0
     with BagWriter(out, overwrite=overwrite, chunk_seconds=0.0) as w:
+        if bag.salvage is not None:   # the output says it is partial
+            w._w.set_custom_data('umd_bag_info.salvaged_from', str(bag.path))
+            w._w.set_custom_data('umd_bag_info.salvage', bag.salvage.summary())
         handles = {name: w.add_topic(name, t.msgtype, qos=t.qos, msgdef=t.msgdef or None,
                                      digest=t.digest or None)
                    for name, t in bag.topics.items() if t.msgtype}

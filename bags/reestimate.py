@@ -383,7 +383,7 @@ def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int
         st, tv = _stamped(bag, found[DISTURBANCE_TORQUE].name, 'torque')
         recorded = dict(zip(st.tolist(), tv[:, 0].tolist()))
         first = int(st.min())
-        if first <= first_sample:
+        if first < first_sample:
             notes.append('--align: the live observer ran before the recording began; its '
                          'start-up state is not in the bag (the DOB forgets it within ~10/g s)')
         else:
@@ -395,7 +395,7 @@ def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int
         st, _ = _stamped(bag, found[POSE_ESTIMATE].name, 'pose_cov')
         inputs = {int(x): recorded.get(int(x), math.nan) for x in st.tolist()}
         out['localizer'] = int(st.min())
-        if int(st.min()) <= first_sample:
+        if int(st.min()) < first_sample:
             notes.append('--align: the live localizer ran before the recording began; its '
                          'start-up state is not in the bag, so estimates can differ')
     else:

@@ -223,6 +223,7 @@ def test_info_cli_and_repair(tmp_path: Path) -> None:
     r = subprocess.run([str(BIN / 'umd_bag_info'), str(bag), '--salvage', '--repair',
                         str(tmp_path / 'fixed')], capture_output=True, text=True)
     assert r.returncode == 0 and 'SALVAGED' in r.stdout and 'warning' in r.stderr
+    assert 'salvaged' in (tmp_path / 'fixed' / 'metadata.yaml').read_text()
     with open_bag(tmp_path / 'fixed') as b:
         assert b.salvage is None and b.message_count == scan_mcap(
             next(bag.glob('*.mcap'))).messages.__len__()

@@ -11,6 +11,7 @@ tests of this module. Tolerances (see /work/notes/bags_README.md):
 """
 from __future__ import annotations
 
+import functools
 import json
 import signal
 import subprocess
@@ -44,6 +45,8 @@ SETTLE_NS = 500_000_000
 class Tap:
     """A subscriber on a private rclpy Context, spinning in a thread; keeps decoded values."""
 
+    _n = 0
+
     def __init__(self, topics: dict[str, Any]) -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
@@ -52,7 +55,8 @@ class Tap:
 
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx)
-        self.node = rclpy.create_node('bag_test_tap', context=self.ctx)
+        Tap._n += 1
+        self.node = rclpy.create_node(f'bag_test_tap_{Tap._n}', context=self.ctx)
         self.types = dict(topics)
         self.raw: dict[str, list[tuple[float, bytes]]] = {t: [] for t in topics}
         self._decoded: dict[str, list[tuple[float, Any]]] = {}
@@ -124,7 +128,9 @@ def _stop(p: subprocess.Popen[bytes], sig: int = signal.SIGINT) -> int:
     return p.returncode
 
 
+@functools.lru_cache(maxsize=32)
 def _bag_values(path: Path, topic: str) -> dict[int, Any]:
+    """stamp -> decoded message (cached: a finished bag does not change; do not mutate)."""
     with open_bag(path) as b:
         t = b.topic(topic)
         if t is None:
