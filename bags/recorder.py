@@ -129,8 +129,7 @@ class Recorder(Node):
         graph = dict(self.get_topic_names_and_types())
         still: list[str] = []
         for name in self._pending:
-            contract = TOPIC_TYPES.get(norm_topic(name)) if not name.startswith('/') else \
-                TOPIC_TYPES.get(name)
+            contract = TOPIC_TYPES.get(name) or TOPIC_TYPES.get(norm_topic(name))
             resolved = self._resolve(name)
             if contract is not None:
                 self._subscribe(name, contract)
@@ -188,6 +187,9 @@ class Recorder(Node):
         for topic, sub in self._subs.items():
             if sub is not None and topic not in self._handles:
                 self._add_topic(topic)
+        if self._pending:
+            print(f'umd_bag_record: warning: requested topic(s) {self._pending} never appeared '
+                  f'in the graph (type unknown), so they are not in the bag', file=sys.stderr)
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:
