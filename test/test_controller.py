@@ -7,6 +7,7 @@ frequency of the *true* physics at the *true* position, and the simulator's coup
 """
 from __future__ import annotations
 
+import importlib.util
 import math
 
 import numpy as np
@@ -232,8 +233,20 @@ def test_anti_windup() -> None:
     assert clamp._i[0] == pytest.approx(1e-4)
 
 
+def test_fine_zone_proportional_part_is_continuous() -> None:
+    ctl = _safe(kp=0.5, kp_fine=0.1, fine_zone=0.004, ki=0.0, accel_limit=1e6, margin=1.0)
+    raws = []
+    for gy in (0.004 - 1e-9, 0.004 + 1e-9, 0.002, 0.010):
+        ctl.reset()
+        ctl.update(dt=H, p_est=_p(0.0), cov=_cov(1e-5), coupled=[True], goal=_goal(gy))
+        raws.append(float(ctl.last_raw[0]) * PRM.slip_factor)
+    assert raws[0] == pytest.approx(raws[1], abs=1e-8)
+    assert raws[2] == pytest.approx(0.1 * 0.002)
+    assert raws[3] == pytest.approx(0.1 * 0.004 + 0.5 * 0.006)
+
+
 def test_derivative_on_measurement_not_on_goal() -> None:
-    a = _safe(kp=0.0, kd=1.0, ki=0.0, accel_limit=1e6)
+    a = _safe(kp=0.0, kp_fine=0.0, kd=1.0, ki=0.0, accel_limit=1e6)
     a.update(dt=H, p_est=_p(0.0), cov=_cov(1e-4), coupled=[True], goal=_goal(0.0))
     a.update(dt=H, p_est=_p(0.0), cov=_cov(1e-4), coupled=[True], goal=_goal(0.05))
     assert a.last_raw[0] == 0.0                 # a goal step gives no derivative kick
@@ -262,7 +275,7 @@ def test_stepout_and_invalid_estimate_ramp_to_zero() -> None:
 
 def test_braking_curve_stops_without_overshoot_on_an_integrator() -> None:
     """Ideal integrator plant, slew-limited: the braking curve lands on the goal."""
-    ctl = _safe(kp=5.0, ki=0.0, accel_limit=10.0, margin=1.0)
+    ctl = _safe(kp=5.0, ki=0.0, accel_limit=10.0, margin=1.0, fine_zone=0.0)
     y = 0.0
     peak = 0.0
     for _ in range(int(30.0 / H)):
@@ -271,3 +284,110 @@ def test_braking_curve_stops_without_overshoot_on_an_integrator() -> None:
         y += PRM.slip_factor * u * H
         peak = max(peak, y)
     assert abs(y - 0.05) < 1e-4 and peak - 0.05 < 5e-4
+
+
+# ---------------------------------------------------------------------------- closed loop
+class _Truth:
+    """Estimator stand-in that reports the simulator's true position (controller-only check)."""
+
+    name = 'truth'
+
+    def __init__(self, sim: Simulator) -> None:
+        self.sim = sim
+        self.n = sim.n
+
+    def notify_gap(self, mask: object, seconds: float) -> None:
+        """Nothing to do."""
+
+    def update(self, theta: object, omega: object, torque: object) -> object:
+        from umd_localizer.base import LocalizerOutput
+        s = self.sim.state
+        cov = np.zeros((self.n, 3, 3))
+        cov[:, 1, 1] = 1e-8
+        return LocalizerOutput(p=s.p_rob.copy(), cov=cov, coupled=np.ones(self.n, bool),
+                               valid=np.ones(self.n, bool))
+
+
+class _PerCell:
+    """Cell 0 driven by ``a``, cell 1 by ``b`` (both built for n = 1)."""
+
+    name = 'per-cell'
+    n = 2
+
+    def __init__(self, a: object, b: object) -> None:
+        self.a, self.b = a, b
+
+    def update(self, **kw: np.ndarray) -> np.ndarray:
+        one = [{k: (v if k == 'dt' else np.asarray(v)[i:i + 1]) for k, v in kw.items()}
+               for i in range(2)]
+        return np.concatenate([self.a.update(**one[0]), self.b.update(**one[1])])
+
+
+def _mismatched(belief: PhysicalParams) -> PhysicalParams:
+    """Truth 5 % off the belief, in the direction that lowers the true step-out frequency."""
+    return belief.replace(rpm_moment=belief.rpm_moment * 0.95,
+                          umd_moment=belief.umd_moment * 0.95,
+                          fluid_viscosity=belief.fluid_viscosity * 1.05,
+                          slip_factor=belief.slip_factor * 1.05)
+
+
+def _closed_loop(*, estimator: str, steps: tuple[float, float], gap: float, duration: float,
+                 second: str = 'safe') -> dict[str, np.ndarray]:
+    """Cell 0: safe controller, cell 1: ``second``; mismatch and 2 % cogging on."""
+    from rpm_observer.dob import DisturbanceObserver, DobConfig
+    from umd_localizer.base import make_estimator
+    belief = PRM.replace(gap=gap)
+    truth = _mismatched(belief)
+    amp = 1e-7 * truth.rpm_moment * truth.umd_moment / gap**3
+    sim = Simulator([truth, truth], SimOptions(cogging_torque=0.02 * amp, seed=1))
+    dob = DisturbanceObserver(DobConfig.from_params(belief), 2)
+    est = _Truth(sim) if estimator == 'truth' else make_estimator(estimator, [belief] * 2, 2)
+    safe = make_controller('safe', 1, params=belief)
+    ctl = _PerCell(safe, make_controller(second, 1, params=belief))
+    true_model = StepoutModel.from_params(truth)
+    goal = np.zeros((2, 3))
+    goal[:, 1] = steps
+    cmd = np.zeros(2)
+    k = int(duration / H)
+    rec = {key: np.zeros((k, 2)) for key in ('py', 'omega', 'oc_true', 'cmd', 'coupled')}
+    rec['limit'] = np.zeros(k)
+    for j in range(k):
+        s = sim.step(cmd)
+        out = est.update(s.theta, s.omega, dob.update(s.effort, s.omega))
+        cmd = ctl.update(dt=H, p_est=out.p, cov=out.cov, coupled=out.coupled, goal=goal)
+        rec['py'][j], rec['omega'][j], rec['cmd'][j] = s.p[:, 1], s.omega_true, cmd
+        rec['oc_true'][j] = true_model.omega_c_at(s.p)
+        rec['coupled'][j] = s.coupled
+        rec['limit'][j] = safe.last_limit[0]
+    rec['slips'] = s.slips.copy()
+    return rec
+
+
+def test_closed_loop_reaches_goal_without_stepout_truth_fed() -> None:
+    """Controller logic alone: 5 cm reaches +-1 mm with <= 10 % overshoot; 'thesis' on 10 cm
+    steps out. The safe cell never exceeds its own limit nor the TRUE step-out frequency."""
+    r = _closed_loop(estimator='truth', steps=(0.05, 0.10), gap=0.12, duration=18.0,
+                     second='thesis')
+    py = r['py'][:, 0]
+    assert abs(py[-1] - 0.05) < 1e-3
+    assert py.max() - 0.05 <= 0.1 * 0.05
+    assert np.abs(r['cmd'][:, 0]).max() <= r['limit'].max()
+    assert (np.abs(r['cmd'][:, 0]) <= r['limit'] + 1e-9).all()
+    assert (np.abs(r['omega'][:, 0]) < r['oc_true'][:, 0]).all()
+    assert r['slips'][0] == 0 and r['coupled'][:, 0].all()
+    # the thesis's unlimited PID on 10 cm: above step-out, pole slips
+    assert np.abs(r['omega'][:, 1]).max() > r['oc_true'][:, 1].min()
+    assert r['slips'][1] > 0
+
+
+@pytest.mark.skipif(importlib.util.find_spec('umd_localizer.ekf') is None,
+                    reason='ekf estimator not available')
+def test_closed_loop_with_ekf_never_exceeds_true_stepout() -> None:
+    """With the EKF in the loop (mismatch, cogging, default noise): never steps out, moves to
+    the goal. The step-out limit is checked against the truth at the true position."""
+    r = _closed_loop(estimator='ekf', steps=(0.05, 0.01), gap=0.12, duration=20.0)
+    for i in range(2):
+        assert r['slips'][i] == 0 and r['coupled'][:, i].all()
+        assert (np.abs(r['omega'][:, i]) < r['oc_true'][:, i]).all()
+    assert (np.abs(r['cmd'][:, 0]) <= r['limit'] + 1e-9).all()
+    assert abs(r['py'][-1, 0] - 0.05) < 5e-3 and abs(r['py'][-1, 1] - 0.01) < 3e-3

@@ -3,8 +3,10 @@
 Per control step and cell (all batched, pure numpy):
 
 1. PID on the estimate (``shared/PHYSICS.md``: the plant is dp_y/dt = a Omega): velocity
-   v = kp e + ki I - kd dy_f, with e = goal_y - p_y_est, the derivative on the *measurement*
-   (first-order filtered, ``derivative_tau``), and the raw command u = v / a (rad/s).
+   v = P(e) + ki I - kd dy_f, with e = goal_y - p_y_est, the derivative on the *measurement*
+   (first-order filtered, ``derivative_tau``), and the raw command u = v / a (rad/s). P(e) has
+   slope kp, or kp_fine within ``fine_zone`` of the goal (a slower final approach gives the
+   localizer more samples per turn where the final error is decided), and is continuous.
 2. Step-out limit: the pessimistic distance d = |p_est| + k_sigma sigma_d, where
    sigma_d^2 = p_hat^T Sigma p_hat is the estimate's variance along the line of sight (so in 1-D
    mode it carries the p_y uncertainty and in 2-D mode also the estimated gap's), and
@@ -32,10 +34,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
-from msg_defs.params import PhysicalParams, check_range
+from msg_defs.params import ParamSpec, PhysicalParams, check_range
 from umd_controller.stepout import EPS_C, StepoutModel
 
-__all__ = ['SafeConfig', 'SafeController', 'STATES']
+__all__ = ['SafeConfig', 'SafeController', 'STATES', 'SAFE_SPECS', 'SAFE_PHYSICAL', 'make_safe']
 
 Array = NDArray[np.float64]
 
@@ -48,6 +50,8 @@ class SafeConfig:
     """Parameters of :class:`SafeController` (SI units)."""
 
     kp: float = 0.5                    #: 1/s, (m/s) per m of error
+    kp_fine: float = 0.15              #: 1/s, proportional gain within fine_zone of the goal
+    fine_zone: float = 0.004           #: m, slow final approach zone (0: off)
     ki: float = 0.05                   #: 1/s^2
     kd: float = 0.0                    #: -, on the filtered measurement
     derivative_tau: float = 0.05       #: s, first-order filter of the measured derivative
@@ -55,8 +59,8 @@ class SafeConfig:
     integral_zone: float = 0.005       #: m, integrate only when |error| < this
     margin: float = 0.6                #: command <= margin * Omega_c(pessimistic distance)
     k_sigma: float = 3.0               #: pessimistic distance = |p| + k_sigma * sigma_d
-    accel_limit: float = 20.0          #: rad/s^2, slew limit of the command
-    brake_fraction: float = 0.5        #: braking curve uses this fraction of accel_limit
+    accel_limit: float = 5.0           #: rad/s^2, slew limit of the command
+    brake_fraction: float = 0.8        #: braking curve uses this fraction of accel_limit
     stop_decel: float = 100.0          #: rad/s^2, ramp to zero on step-out / invalid estimate
     omega_max: float = 40.0 * math.pi  #: rad/s, absolute clamp (hardware), 20 Hz
     min_distance: float = 0.01         #: m, floor of the distance used in the limit
@@ -64,6 +68,8 @@ class SafeConfig:
 
     def __post_init__(self) -> None:
         check_range('kp', self.kp, 0.0, 1e3)
+        check_range('kp_fine', self.kp_fine, 0.0, 1e3)
+        check_range('fine_zone', self.fine_zone, 0.0, 10.0)
         check_range('ki', self.ki, 0.0, 1e3)
         check_range('kd', self.kd, 0.0, 1e3)
         check_range('derivative_tau', self.derivative_tau, 0.0, 100.0)
@@ -83,6 +89,36 @@ class SafeConfig:
         """Build from a mapping; keys that are not fields are ignored."""
         names = {f.name for f in fields(cls)}
         return cls(**{k: v for k, v in values.items() if k in names})
+
+
+_D = SafeConfig()
+#: the node's parameter declarations for 'safe' (defaults, units, descriptions, ranges)
+SAFE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec('kp', _D.kp, '1/s', 'proportional gain on p_y (velocity per metre)', 0.0, 1e3),
+    ParamSpec('kp_fine', _D.kp_fine, '1/s', 'proportional gain within fine_zone of the goal',
+              0.0, 1e3),
+    ParamSpec('fine_zone', _D.fine_zone, 'm', 'slow final approach zone (0: off)', 0.0, 10.0),
+    ParamSpec('ki', _D.ki, '1/s^2', 'integral gain', 0.0, 1e3),
+    ParamSpec('kd', _D.kd, '-', 'derivative gain, on the filtered measurement', 0.0, 1e3),
+    ParamSpec('derivative_tau', _D.derivative_tau, 's', 'filter of the measured derivative',
+              0.0, 100.0),
+    ParamSpec('integral_limit', _D.integral_limit, 'm*s', 'integrator clamp', 0.0, 10.0),
+    ParamSpec('integral_zone', _D.integral_zone, 'm', 'integrate only within this of the goal',
+              0.0, 10.0),
+    ParamSpec('margin', _D.margin, '-', 'command <= margin * predicted step-out frequency', 0.0,
+              1.0, True),
+    ParamSpec('k_sigma', _D.k_sigma, '-', 'limit at distance |p| + k_sigma * sigma', 0.0, 100.0),
+    ParamSpec('accel_limit', _D.accel_limit, 'rad/s^2', 'slew limit of the command', 0.0, 1e6,
+              True),
+    ParamSpec('brake_fraction', _D.brake_fraction, '-', 'braking curve: this fraction of '
+              'accel_limit', 0.0, 1.0, True),
+    ParamSpec('stop_decel', _D.stop_decel, 'rad/s^2', 'ramp to zero on step-out or invalid '
+              'estimate', 0.0, 1e6, True),
+    ParamSpec('omega_max', _D.omega_max, 'rad/s', 'absolute |Omega_des| clamp', 0.0, 1e4, True),
+)
+#: shared physical parameters the safe controller reads (belief: plant gain and step-out)
+SAFE_PHYSICAL = ('rpm_moment', 'umd_moment', 'umd_radius', 'fluid_viscosity', 'slip_factor',
+                 'film_thickness', 'gap')
 
 
 class SafeController:
@@ -178,7 +214,11 @@ class SafeController:
         self._dy = self._dy + alpha * (raw_dy - self._dy)
         self._prev_y = y.copy()
         a = self._a
-        u_raw = (c.kp * e + c.ki * self._i - c.kd * self._dy) / a
+        # proportional part: slope kp_fine within fine_zone, kp outside, continuous
+        ae = np.abs(e)
+        prop = np.sign(e) * (c.kp_fine * np.minimum(ae, c.fine_zone)
+                             + c.kp * np.maximum(ae - c.fine_zone, 0.0))
+        u_raw = (prop + c.ki * self._i - c.kd * self._dy) / a
         # limits
         lim, oc, d, sigma = self.limit_for(p, sv)
         brake = np.sqrt(2.0 * c.brake_fraction * c.accel_limit * np.abs(e) / a)
