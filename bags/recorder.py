@@ -2,8 +2,8 @@
 
 Subscriptions are generic and raw: the serialized CDR bytes the middleware delivers are written
 into the bag unchanged (no deserialisation, no re-serialisation). The log time of a message is
-its middleware receive time (as ``ros2 bag record``), or the node's ROS time with
-``--ros-args -p use_sim_time:=true``.
+the wall time at which the executor hands it over (``ros2 bag record`` uses the receive time),
+or the node's ROS time with ``--ros-args -p use_sim_time:=true``.
 
 Guarantees: reliable, keep-last 10000 subscriptions (no loss at 1 kHz while the process keeps
 up); the pending chunk is flushed every ``--chunk-seconds`` (0.5 s), so after a SIGKILL at most
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 import time
@@ -21,11 +22,12 @@ from typing import Any
 
 import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from msg_defs.errors import BagError
+from msg_defs.ros_io import make_executor
 from msg_defs.topics import TOPIC_TYPES
 
 from bags.reader import norm_topic
@@ -35,6 +37,10 @@ __all__ = ['Recorder', 'main', 'qos_to_rosbags']
 
 #: Reader history depth: 10 s at 1 kHz.
 RECORD_DEPTH = 10000
+#: rclpy's EventsExecutor costs ~3x less CPU per message than the SingleThreadedExecutor; a
+#: recorder that falls behind by more than the publishers' history (100 samples = 0.2 s at
+#: 500 Hz) loses messages even over reliable QoS. UMD_EXECUTOR=single selects the other one.
+RECORD_EXECUTOR = os.environ.get('UMD_EXECUTOR', 'events')
 
 
 def qos_to_rosbags(q: Any) -> Any:
@@ -119,8 +125,8 @@ class Recorder(Node):
                                       else ReliabilityPolicy.BEST_EFFORT),
                          durability=(DurabilityPolicy.TRANSIENT_LOCAL if transient_local
                                      else DurabilityPolicy.VOLATILE))
-        sub = self.create_subscription(cls, name, lambda data, info, r=resolved:
-                                       self._on_msg(r, data, info), qos, raw=True)
+        sub = self.create_subscription(cls, name, lambda data, r=resolved:
+                                       self._on_msg(r, data), qos, raw=True)
         self._subs[resolved] = sub
         self._types[resolved] = msgtype
         return True
@@ -156,15 +162,13 @@ class Recorder(Node):
             self._subs[name] = None
 
     # -- data ---------------------------------------------------------------------------------
-    def _on_msg(self, topic: str, data: bytes, info: Any) -> None:
+    def _on_msg(self, topic: str, data: bytes) -> None:
+        # (rclpy's EventsExecutor cannot pass MessageInfo with raw data, so the log time is
+        # taken here, when the executor hands the message over.)
+        t = self.get_clock().now().nanoseconds if self.sim_time else time.time_ns()
         h = self._handles.get(topic)
         if h is None:
             h = self._add_topic(topic)
-        if self.sim_time:
-            t = self.get_clock().now().nanoseconds
-        else:
-            t = int(info['received_timestamp']) if info and info.get('received_timestamp') \
-                else time.time_ns()
         self.writer.write(h, t, data)
 
     def _add_topic(self, topic: str) -> Any:
@@ -230,7 +234,7 @@ def main(argv: list[str] | None = None) -> None:
     code = 0
     try:
         node = Recorder(writer, topics, record_all=args.all)
-        ex = SingleThreadedExecutor()
+        ex = make_executor(RECORD_EXECUTOR)
         ex.add_node(node)
         print(f'umd_bag_record: recording {len(node._subs)} topics to {args.out} '
               f'(chunks every {args.chunk_seconds} s); Ctrl-C to stop', file=sys.stderr,

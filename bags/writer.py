@@ -147,6 +147,20 @@ class BagWriter:
         st.bio.write(struct.pack('<I', crc))
         st.bio.seek(end)
 
+    def _top_level_copy(self, n_schemas: int) -> None:
+        """Also write the new schema/channel records outside any chunk (valid MCAP: identical
+        duplicates), so a salvage can decode later chunks even if the chunk holding the
+        originals is lost."""
+        try:
+            from rosbags.rosbag2 import storage_mcap as sm
+
+            st = self._w.storage
+            for schema in st.schemas[n_schemas:]:
+                sm.write_schema(st.bio, schema)
+            sm.write_channel(st.bio, st.channels[-1], st.schemas)
+        except (ImportError, AttributeError, TypeError):  # pragma: no cover - other rosbags
+            pass
+
     # -- topics -------------------------------------------------------------------------------
     def add_topic(self, topic: str, msgtype: str, *, qos: Sequence[Any] = (),
                   msgdef: str | None = None, digest: str | None = None) -> Handle:
@@ -181,7 +195,10 @@ class BagWriter:
             msg = (f'{self.path}: no message definition known for {msgtype!r} (topic '
                    f'{topic!r}); it is not a ROS 2 Jazzy standard type')
             raise BagError(msg)
+        st = self._w.storage
+        n_schemas = len(st.schemas)
         conn = self._w.add_connection(topic, msgtype, offered_qos_profiles=list(qos), **kw)
+        self._top_level_copy(n_schemas)
         h = Handle(topic, msgtype, conn)
         self.handles[topic] = h
         self.counts[topic] = 0

@@ -204,6 +204,20 @@ def test_missing_metadata_and_damaged_middle_chunk(tmp_path: Path) -> None:
         assert b.salvage.chunks_ok == 5 and b.salvage.chunks_bad == 1
         assert b.message_count == sum(chunks) - chunks[2]
         assert any('chunk 3' in p for p in b.salvage.problems)
+    # the first chunk (which holds the schema and channel records) lost too: the top-level
+    # copies of those records still let every later chunk be decoded
+    pos = 8
+    while True:
+        op, ln = raw[pos], int.from_bytes(raw[pos + 1:pos + 9], 'little')
+        if op == 0x06:
+            raw[pos + 9 + ln // 2:pos + 9 + ln // 2 + 16] = b'\xff' * 16
+            break
+        pos += 9 + ln
+    f.write_bytes(bytes(raw))
+    with open_bag(bag, salvage=True) as b:
+        assert b.salvage is not None and b.salvage.chunks_bad == 2
+        assert b.message_count == sum(chunks) - chunks[0] - chunks[2]
+        assert not any('definition was lost' in p for p in b.salvage.problems)
 
 
 def test_info_cli_and_repair(tmp_path: Path) -> None:
