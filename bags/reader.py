@@ -219,7 +219,7 @@ def _storage_files(path: Path) -> list[Path]:
     if path.is_file():
         return [path]
     if path.is_dir():
-        return sorted(path.glob('*.mcap'))
+        return sorted([*path.glob('*.mcap'), *path.glob('*.db3')])
     return []
 
 
@@ -233,6 +233,8 @@ def _damaged(path: Path, what: str, files: Sequence[Path] | None = None) -> BagE
     chunks = 0
     first = ''
     for f in files:
+        if f.suffix != '.mcap':
+            continue
         try:
             res = scan_mcap(f)
         except OSError:
@@ -310,7 +312,7 @@ def _reason(exc: BaseException) -> str:
 
 
 def _open_salvage(path: Path) -> Bag:
-    files = _storage_files(path)
+    files = [f for f in _storage_files(path) if f.suffix == '.mcap']
     if not files:
         msg = f'{path}: no MCAP file to salvage (0 messages)'
         raise BagError(msg)
@@ -379,7 +381,7 @@ def open_bag(path: str | Path, *, salvage: bool = False) -> Bag:
         return _open_salvage(path)
     if salvage and bag.storage == 'mcap':
         # The summary may be intact while a chunk in the middle is not: verify by a scan.
-        bad = sum(scan_mcap(f).chunks_bad for f in bag.files)
+        bad = sum(scan_mcap(f).chunks_bad for f in bag.files if f.suffix == '.mcap')
         if bad:
             bag.close()
             return _open_salvage(path)
