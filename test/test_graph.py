@@ -27,6 +27,7 @@ from msg_defs import convert
 from msg_defs.ros_io import PUB_QOS, SUB_QOS
 from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
                              POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
+from rpm_sim.graph import _Cdr
 
 #: Bounds stated in the README (default estimator, 'short' scenario, open-loop phase), m.
 ERROR_MEAN_BOUND = 1e-3
@@ -64,15 +65,17 @@ class Listener:
                  DISTURBANCE_TORQUE: WrenchStamped, POSE_ESTIMATE: PoseWithCovarianceStamped,
                  POSE_TRUE: PoseStamped, GOAL: PointStamped, CLOCK: Clock,
                  DIAGNOSTICS: DiagnosticArray}
+        # joint states are taken raw (the stamp read from the CDR bytes): a 500 Hz topic costs
+        # the probe little, so it keeps up and the rate it measures is the graph's
         self.subs = [node.create_subscription(  # type: ignore[attr-defined]
-            t, topic, self._cb(topic), SUB_QOS) for topic, t in types.items()
-            if topics is None or topic in topics]
+            t, topic, self._cb(topic), SUB_QOS, raw=topic == JOINT_STATES)
+            for topic, t in types.items() if topics is None or topic in topics]
 
     def _cb(self, topic: str):  # noqa: ANN202
         def cb(msg: object) -> None:
             self.counts[topic] = self.counts.get(topic, 0) + 1
             if topic == JOINT_STATES:
-                self.js_stamps.append(convert.stamp_to_ns(msg.header.stamp))  # type: ignore
+                self.js_stamps.append(_Cdr(msg).stamp_ns())  # type: ignore[arg-type]
             elif topic == DISTURBANCE_TORQUE:
                 self.torque_stamps.append(convert.stamp_to_ns(msg.header.stamp))  # type: ignore
                 if not math.isfinite(msg.wrench.torque.x):  # type: ignore[attr-defined]
