@@ -13,10 +13,10 @@ clock, the backlog is dropped and the stamps jump: a data gap the consumers can 
 from __future__ import annotations
 
 import dataclasses
+import math
 import time
 from typing import Any
 
-import numpy as np
 
 from rclpy.node import Node
 from geometry_msgs.msg import PoseStamped
@@ -190,8 +190,8 @@ class SimNode(Node):
         if self._pub_clock is not None:
             self._pub_clock.publish(convert.clock_msg(stamp))
         th, w, eff = float(s.theta[0]), float(s.omega[0]), float(s.effort[0])
-        p = s.p[0]
-        if np.isfinite([th, w, eff]).all() and np.isfinite(p).all():
+        p = s.p[0].tolist()
+        if all(math.isfinite(v) for v in (th, w, eff, *p)):
             self._pub_js.publish(convert.joint_state(stamp, th, w, eff, JOINT_NAME))
             self._pub_true.publish(convert.pose_true_msg(stamp, p, float(s.psi[0])))
         else:  # pragma: no cover - the integrator is stable; never publish NaN anyway
