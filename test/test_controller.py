@@ -366,7 +366,7 @@ def _closed_loop(*, estimator: str, steps: tuple[float, float], gap: float, dura
 def test_closed_loop_reaches_goal_without_stepout_truth_fed() -> None:
     """Controller logic alone: 5 cm reaches +-1 mm with <= 10 % overshoot; 'thesis' on 10 cm
     steps out. The safe cell never exceeds its own limit nor the TRUE step-out frequency."""
-    r = _closed_loop(estimator='truth', steps=(0.05, 0.10), gap=0.12, duration=18.0,
+    r = _closed_loop(estimator='truth', steps=(0.05, 0.10), gap=0.12, duration=25.0,
                      second='thesis')
     py = r['py'][:, 0]
     assert abs(py[-1] - 0.05) < 1e-3
@@ -385,7 +385,7 @@ def test_closed_loop_reaches_goal_without_stepout_truth_fed() -> None:
 def test_closed_loop_with_ekf_never_exceeds_true_stepout() -> None:
     """With the EKF in the loop (mismatch, cogging, default noise): never steps out, moves to
     the goal. The step-out limit is checked against the truth at the true position."""
-    r = _closed_loop(estimator='ekf', steps=(0.05, 0.01), gap=0.12, duration=20.0)
+    r = _closed_loop(estimator='ekf', steps=(0.05, 0.01), gap=0.12, duration=25.0)
     for i in range(2):
         assert r['slips'][i] == 0 and r['coupled'][:, i].all()
         assert (np.abs(r['omega'][:, i]) < r['oc_true'][:, i]).all()

@@ -22,7 +22,8 @@ Per control step and cell (all batched, pure numpy):
    ramps to zero at ``stop_decel`` and the integrator is frozen; tracking resumes when the
    localizer reports coupled again.
 
-Every step leaves its diagnostics in ``last_*`` attributes (see :meth:`SafeController.diagnostics`).
+Every step leaves its diagnostics in ``last_*`` attributes
+(see :meth:`SafeController.diagnostics`).
 """
 from __future__ import annotations
 
@@ -50,8 +51,8 @@ class SafeConfig:
     """Parameters of :class:`SafeController` (SI units)."""
 
     kp: float = 0.5                    #: 1/s, (m/s) per m of error
-    kp_fine: float = 0.15              #: 1/s, proportional gain within fine_zone of the goal
-    fine_zone: float = 0.004           #: m, slow final approach zone (0: off)
+    kp_fine: float = 0.1               #: 1/s, proportional gain within fine_zone of the goal
+    fine_zone: float = 0.008           #: m, slow final approach zone (0: off)
     ki: float = 0.05                   #: 1/s^2
     kd: float = 0.0                    #: -, on the filtered measurement
     derivative_tau: float = 0.05       #: s, first-order filter of the measured derivative
@@ -209,10 +210,10 @@ class SafeController:
         # derivative on the measurement, first-order filtered
         if self._prev_y is None:
             self._prev_y = y.copy()
-        raw_dy = (y - self._prev_y) / dt
+        raw_dy = np.where(finite, (y - self._prev_y) / dt, 0.0)
         alpha = dt / (c.derivative_tau + dt)
-        self._dy = self._dy + alpha * (raw_dy - self._dy)
-        self._prev_y = y.copy()
+        self._dy = np.where(finite, self._dy + alpha * (raw_dy - self._dy), self._dy)
+        self._prev_y = np.where(finite, y, self._prev_y)
         a = self._a
         # proportional part: slope kp_fine within fine_zone, kp outside, continuous
         ae = np.abs(e)

@@ -22,8 +22,8 @@ Non-dimensionalising time by the magnet angle, the lag chi = beta - psi obeys
 one equation with the single parameter eps. A phase-locked (periodic) solution exists for
 eps <= EPS_C, a universal constant found here by bisection on a Poincare map (1.4462; the
 quasi-static bound, lag <= 90 deg at every instant, would give only 0.5: the roller falls
-behind where the field is weak and fast and catches up where it is strong and slow). Hence, exactly within
-the overdamped point-dipole model with p in the magnet's rotation plane (p_x = 0),
+behind where the field is weak and fast and catches up where it is strong and slow). Hence,
+exactly within the overdamped point-dipole model with p in the magnet's rotation plane (p_x = 0),
 
     Omega_c(p) = EPS_C m mu0/(4 pi) |M| / (c_r |p|^3),
 
