@@ -214,7 +214,7 @@ def plot(res: dict[str, Any], ctx: Context) -> list[str]:
     gaps = sorted({g for g, _ in cells})
     oms = sorted({f for _, f in cells})
     fig, axes = plt.subplots(len(gaps), len(oms), figsize=(2.2 * len(oms) + 1, 1.5 * len(gaps)
-                                                            + 0.8), dpi=80, sharex=True,
+                                                            + 0.8), dpi=65, sharex=True,
                              squeeze=False)
     for i, (g, f) in enumerate(cells):
         ax = axes[gaps.index(g)][oms.index(f)]
