@@ -398,6 +398,7 @@ def summarise(mon: MonitorNode, *, mode: str, wall_s: float, sample_rate: float
         'rejected': rejected,
         'diagnostics': {k.lstrip('/'): f"{d['level']} {d['message']}"
                         for k, d in mon.diag.items()},
+        'diagnostic_values': {k.lstrip('/'): d['values'] for k, d in mon.diag.items()},
     }
 
 
@@ -595,7 +596,11 @@ def run(argv: Sequence[str]) -> int:
             ex.add_node(n)
         if args.processes:
             _wait_for_nodes(ex, mon, kids, NODE_NAMES[:-1], 90.0)
-            kids.append(('rpm_sim', _spawn('rpm_sim', ros, tmpdir, args.executor)))
+            _wait_for_endpoints(ex, mon, 30.0)
+            # the driver holds its first sample until the observer, the localizer and the
+            # monitor have matched its joint states (no lost start of the run)
+            kids.append(('rpm_sim', _spawn('rpm_sim', [*ros, '-p', 'start_subscribers:=3'],
+                                           tmpdir, args.executor)))
         else:
             sim = SimNode()
             nodes.append(sim)
@@ -652,6 +657,26 @@ def run(argv: Sequence[str]) -> int:
         else:
             print(f'parameter files and child logs kept in {tmpdir}', file=sys.stderr)
     return code
+
+
+#: (topic, subscribers, publishers) the graph needs before the driver starts (--processes).
+_ENDPOINTS = ((JOINT_STATES, 3, 0), (DISTURBANCE_TORQUE, 2, 1), (POSE_ESTIMATE, 2, 1),
+              (VELOCITY_COMMAND, 1, 2))
+
+
+def _wait_for_endpoints(ex: Executor, node: Node, timeout: float) -> None:
+    """Spin until this process sees every endpoint of :data:`_ENDPOINTS`, plus a short settle
+    time so the other processes have matched each other too."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.05)
+        if all(node.count_subscribers(t) >= s and node.count_publishers(t) >= p
+               for t, s, p in _ENDPOINTS):
+            settle = time.monotonic() + 0.5
+            while time.monotonic() < settle:
+                ex.spin_once(timeout_sec=0.05)
+            return
+    node.get_logger().warning('not every endpoint was discovered in time; starting anyway')
 
 
 def _wait_for_nodes(ex: Executor, node: Node,

@@ -100,6 +100,12 @@ class SimNode(Node):
         self.publish_clock = bool(declare_value(
             self, 'publish_clock', False,
             'publish /clock; stamps start at 0 (sim time) instead of the node clock'))
+        self.start_subscribers = int(declare_value(
+            self, 'start_subscribers', 0, 'hold the first sample until rpm/joint_states has '
+            'this many matched subscribers (0: start at once)'))
+        if self.start_subscribers < 0:
+            msg = f'parameter start_subscribers = {self.start_subscribers} must be >= 0'
+            raise ParameterError(msg)
         self.helper.add_validator(self._validate)
         # ---- core and I/O
         self.sim = Simulator(self.params, self.options, n=1)
@@ -131,6 +137,10 @@ class SimNode(Node):
         for name in _RESTART_ONLY:
             if name in changes and changes[name] != self.get_parameter(name).value:
                 return f'parameter {name!r} cannot change while running; restart the node'
+        if 'start_subscribers' in changes and (
+                not isinstance(changes['start_subscribers'], int)
+                or changes['start_subscribers'] < 0):
+            return "parameter 'start_subscribers' must be an integer >= 0"
         if 'publish_clock' in changes:
             return "parameter 'publish_clock' cannot change while running; restart the node"
         phys = {k: v for k, v in changes.items() if k in PhysicalParams.__dataclass_fields__}
@@ -169,6 +179,12 @@ class SimNode(Node):
         self.commands += 1
 
     def _on_timer(self) -> None:
+        if self.k == 0 and self.skipped == 0 and self.start_subscribers:
+            if self._pub_js.get_subscription_count() < self.start_subscribers:
+                self._wall0 = time.monotonic()
+                return
+            self.start_subscribers = 0
+            self.get_logger().info('subscribers matched: starting')
         h = self.sim.h
         due = int((time.monotonic() - self._wall0) / h) - (self.k + self.skipped)
         if due * h > MAX_BACKLOG_S and not self.publish_clock:
