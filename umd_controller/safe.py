@@ -240,11 +240,8 @@ class SafeController:
         self._i = np.where(integrate, np.clip(self._i + e * dt, -c.integral_limit,
                                               c.integral_limit), self._i)
         # diagnostics
-        state = np.zeros(n, dtype=np.int64)
-        state = np.where(np.abs(u1) < np.abs(u_raw) - 1e-12,
-                         np.where(brake < lim, 2, 1), state)
-        state = np.where((state == 0) & (np.abs(cmd - u1) > 1e-12), 3, state)
-        state = np.where((np.abs(cmd) >= lim - 1e-12) & (np.abs(u_raw) > lim), 1, state)
+        state = np.where(np.abs(u1) < np.abs(u_raw) - 1e-12, np.where(brake < lim, 2, 1), 0)
+        state = np.where(np.abs(cmd) < np.abs(u1) - 1e-12, 3, state)
         state = np.where(stop, 4, state)
         state = np.where(~finite, 5, state)
         self.last_limit, self.last_omega_c, self.last_distance = lim, oc, d
