@@ -4,15 +4,16 @@
 The live player sends the open-loop commands over DDS on the simulator's time axis, so each
 command change reaches the simulator a few samples after its nominal time, and how many depends
 on the machine's load. The test therefore reads, from the live joint states, the sample at which
-each change took effect (the first sample whose measured velocity shows it, minus the response
-delay, which is deterministic and measured offline) and gives the offline pipeline the same
-command timing. With the same seed, the offline run then reproduces the live one: over the
-open-loop phase the true p_y and the estimate agree within :data:`TRUTH_TOL` and
+each change took effect (from the magnet angle's offset after it, :func:`_identify`) and gives
+the offline cores the same command timing. With the same seed, the offline run then reproduces
+the live one: over the open-loop phase the true p_y and the estimate agree within :data:`TRUTH_TOL` and
 :data:`ESTIMATE_TOL` (bit-identical in practice) at every sample the probe received.
 Messages dropped by this probe do not matter; messages dropped inside the graph would (the
 localizer would see different input) and make the test fail, as the issue's
 "given no dropped messages" allows. The simulator runs with ``publish_clock`` so that a stamp
-is exactly k / sample_rate (no wall-clock backlog skipping).
+is exactly k / sample_rate (no wall-clock backlog skipping), and ``start_subscribers`` so that
+it waits for this probe before its first sample (the run is retried, up to :data:`ATTEMPTS`
+times, if the probe still missed the start).
 
 Same input -> same estimate (re-estimation of a recording) is tested in ``test_bags_live``.
 """
@@ -20,10 +21,12 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from conftest import BIN, REPO, ros_env, spin_for
 
@@ -39,6 +42,7 @@ from umd_localizer.base import make_estimator
 TRUTH_TOL = 1e-9      #: m, live vs offline true p_y over the open-loop phase
 ESTIMATE_TOL = 1e-9   #: m, live vs offline estimated p_y over the open-loop phase
 H = 1.0 / 500.0
+ATTEMPTS = 5             #: graph runs until the probe sees the first sample
 
 
 class _Recorder:
@@ -48,6 +52,7 @@ class _Recorder:
         self.js: dict[int, tuple[float, float, float]] = {}
         self.est: dict[int, np.ndarray] = {}
         self.true: dict[int, float] = {}
+        self.summary: dict = {}
         sub = node.create_subscription  # type: ignore[attr-defined]
         self.subs = [sub(JointState, JOINT_STATES, self._js, SUB_QOS),
                      sub(PoseWithCovarianceStamped, POSE_ESTIMATE, self._est, SUB_QOS),
@@ -70,15 +75,47 @@ def _exe(name: str) -> str:
     return str(p) if p.exists() else name
 
 
-def _switches(t: np.ndarray, omega: np.ndarray, flips: tuple[float, float]) -> list[float]:
-    """Times of the first sample showing each open-loop change: start (omega > 0), then the
-    first sample after each flip with omega of the new sign."""
-    out = [float(t[np.nonzero(omega > 0.0)[0][0]])]
-    for k, f in enumerate(flips):
-        sign = -1.0 if k % 2 == 0 else 1.0
-        idx = np.nonzero((t > f - 0.5) & (omega * sign > 0.0))[0]
-        out.append(float(t[idx[0]]))
-    return out
+def _first_new_sign(t: np.ndarray, omega: np.ndarray, after: float, sign: float
+                    ) -> tuple[float, bool]:
+    """First sample after ``after`` whose velocity has ``sign``; and whether the sample before
+    it was received too (so the change is seen to the sample)."""
+    idx = np.nonzero((t > after) & (omega * sign > 0.0))[0]
+    i = int(idx[0])
+    return float(t[i]), i > 0 and abs(t[i] - t[i - 1] - H) < 0.5 * H
+
+
+def _identify(prm: PhysicalParams, estimator: str, w: float, flips: tuple[float, float],
+              duration: float, t_live: np.ndarray, th_live: np.ndarray,
+              om_live: np.ndarray) -> list[float]:
+    """When each open-loop change (start, flip, flip) took effect in the live run.
+
+    Flips: the first sample with the new sign of the measured velocity, minus the response
+    delay measured offline (deterministic), when the probe received the sample before it.
+    Start: a start dt late shifts the magnet angle by -w dt in every later segment; a flip
+    dt late by +2 s w dt (from s w to -s w). The start is solved from the median angle offset
+    in the first segment the probe received, given the flips. Rounded to whole samples.
+    """
+    nominal = [H, *flips]
+    off = _offline(prm, estimator, nominal, w, duration)
+    times = list(nominal)
+    for i, f in enumerate(flips):
+        sign = -1.0 if i == 0 else 1.0
+        t_off, _ = _first_new_sign(off['t'], off['omega'], f - 0.5, sign)
+        t_on, seen = _first_new_sign(t_live, om_live, f - 0.5, sign)
+        assert seen, f'the probe missed the samples around the flip at {f} s'
+        times[1 + i] = t_on - (t_off - f)
+    off = _offline(prm, estimator, [H, *times[1:]], w, duration)
+    bounds = [(0.3, times[1] - 0.05), (times[1] + 0.3, times[2] - 0.05),
+              (times[2] + 0.3, duration - 0.05)]
+    for lo, hi in bounds:
+        win = (t_live > lo) & (t_live < hi)
+        if win.sum() > 50:
+            d = float(np.median(th_live[win] - np.interp(t_live[win], off['t'], off['theta'])))
+            times[0] = H - d / w
+            break
+    else:
+        raise AssertionError('the probe received too few samples to place the start')
+    return [max(float(np.rint(x / H) * H), 0.0) for x in times]
 
 
 def _command(times: list[float], w: float, t: float) -> float:
@@ -102,38 +139,67 @@ def _offline(prm: PhysicalParams, estimator: str, times: list[float], w: float,
     dob = DisturbanceObserver(DobConfig.from_params(prm), 1)
     est = make_estimator(estimator, prm, 1, mode='1d')
     k = int(round(duration / H))
-    out = {key: np.zeros(k) for key in ('t', 'omega', 'p_true', 'p_est')}
+    out = {key: np.zeros(k) for key in ('t', 'theta', 'omega', 'p_true', 'p_est')}
     cmd = _command(times, w, 0.0)
     for i in range(k):
         s = sim.step(cmd)
         o = est.update(s.theta, s.omega, dob.update(s.effort, s.omega))
-        out['t'][i], out['omega'][i] = s.t, s.omega[0]
+        out['t'][i], out['theta'][i], out['omega'][i] = s.t, s.theta[0], s.omega[0]
         out['p_true'][i], out['p_est'][i] = s.p[0, 1], o.p[0, 1]
         cmd = _command(times, w, s.t)
     return out
 
 
-def test_offline_and_live_agree(rclpy_node: object, tmp_path: Path) -> None:
-    rec = _Recorder(rclpy_node)
-    scen = get_scenario('short')
-    out_path, err_path = tmp_path / 'out.json', tmp_path / 'err.log'
+def _run_graph(node: object, tmp_path: Path, attempt: int) -> tuple[_Recorder, bool]:
+    """Run ``umd_graph --scenario short``; stop it early if the probe's first joint state is
+    not the simulator's first sample (the probe matched the publisher too late)."""
+    rec = _Recorder(node)
+    out_path, err_path = tmp_path / f'out{attempt}.json', tmp_path / f'err{attempt}.log'
+    # in one process, rpm/joint_states has 3 subscribers (observer, localizer, monitor); the
+    # simulator holds its first sample until this probe is matched too
     cmd = [_exe('umd_graph'), '--scenario', 'short', '--json', '--ros-args', '-p',
-           'publish_clock:=true']
+           'publish_clock:=true', '-p', 'start_subscribers:=4']
+    complete = True
     with open(out_path, 'wb') as out, open(err_path, 'wb') as err:
         p = subprocess.Popen(cmd, stdout=out, stderr=err, env=ros_env(), cwd=str(REPO))
         try:
-            spin_for(rclpy_node, 150.0, lambda: p.poll() is not None)
+            spin_for(node, 60.0, lambda: p.poll() is not None or bool(rec.js))
+            if rec.js and min(rec.js) > 1.5e9 * H:
+                complete = False
+                p.send_signal(signal.SIGINT)
+                p.wait(20)
+            else:
+                spin_for(node, 150.0, lambda: p.poll() is not None)
         finally:
             if p.poll() is None:
                 p.kill()
                 p.wait(10)
-    assert p.returncode == 0, err_path.read_text(errors='replace')[-3000:]
-    summary = json.loads(out_path.read_text())
+            for sub in rec.subs:
+                node.destroy_subscription(sub)  # type: ignore[attr-defined]
+    if complete:
+        assert p.returncode == 0, err_path.read_text(errors='replace')[-3000:]
+        rec.summary = json.loads(out_path.read_text())
+    return rec, complete
+
+
+def test_offline_and_live_agree(rclpy_node: object, tmp_path: Path) -> None:
+    scen = get_scenario('short')
+    for attempt in range(ATTEMPTS):
+        rec, complete = _run_graph(rclpy_node, tmp_path, attempt)
+        if complete:
+            break
+    else:
+        pytest.skip(f'in {ATTEMPTS} attempts the probe never matched the simulator before its '
+                    'first sample (DDS discovery slower than start-up); the comparison needs '
+                    'every sample from the start')
+    summary = rec.summary
     estimator = summary.get('estimator') or 'ekf'
     prm = PhysicalParams(gap=scen.gap, umd_initial_position=scen.start, **scen.params)
     w = 2.0 * math.pi * scen.omega_hz
 
     stamps = np.array(sorted(rec.js))
+    print('probe: first stamp', stamps[:3] * 1e-9, 'received', stamps.size,
+          'gaps > 1 sample:', int(np.sum(np.diff(stamps) > 1.5e9 * H)))
     k_live = np.rint(stamps * 1e-9 / H).astype(int)           # sample number, t = k h
     assert stamps.size > 1000 and k_live[0] >= 1
     om_live = np.array([rec.js[s][1] for s in stamps])
@@ -141,13 +207,10 @@ def test_offline_and_live_agree(rclpy_node: object, tmp_path: Path) -> None:
     sel = t_live < scen.open_loop - 0.1
     assert sel.sum() > 0.5 * (scen.open_loop / H), 'the probe received too few samples'
 
-    # the offline response delay from a command change to the first sample showing it
-    nominal = [H, *scen.flips]
-    probe = _offline(prm, estimator, nominal, w, scen.open_loop)
-    delay = np.array(_switches(probe['t'], probe['omega'], scen.flips)) - np.array(nominal)
-    live_sw = np.array(_switches(t_live[sel], om_live[sel], scen.flips)) - delay
-    live_sw = np.maximum(np.rint(live_sw / H) * H, 0.0)
-    print(f'live command changes took effect at {live_sw} s (nominal {nominal})')
+    th_live = np.array([rec.js[s][0] for s in stamps])
+    live_sw = _identify(prm, estimator, w, scen.flips, scen.open_loop, t_live[sel],
+                        th_live[sel], om_live[sel])
+    print(f'live command changes took effect at {live_sw} s (nominal {[H, *scen.flips]})')
 
     tr = _offline(prm, estimator, list(live_sw), w, scen.open_loop)
     j = k_live[sel] - 1                                         # offline index of t = k h
