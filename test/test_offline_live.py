@@ -4,10 +4,11 @@
 The live player sends the open-loop commands over DDS on the simulator's time axis, so each
 command change reaches the simulator a few samples after its nominal time, and how many depends
 on the machine's load. The test therefore reads, from the live joint states, the sample at which
-each change took effect (from the magnet angle's offset after it, :func:`_identify`) and gives
-the offline cores the same command timing. With the same seed, the offline run then reproduces
-the live one: over the open-loop phase the true p_y and the estimate agree within :data:`TRUTH_TOL` and
-:data:`ESTIMATE_TOL` (bit-identical in practice) at every sample the probe received.
+each change took effect (flips: the velocity's sign change; start: the magnet angle's offset;
+:func:`_identify`) and gives the offline cores the same command timing. With the same seed,
+the offline run then reproduces the live one: over the open-loop phase the true p_y and the
+estimate agree within :data:`TRUTH_TOL` and :data:`ESTIMATE_TOL` (bit-identical in practice)
+at every sample the probe received.
 Messages dropped by this probe do not matter; messages dropped inside the graph would (the
 localizer would see different input) and make the test fail, as the issue's
 "given no dropped messages" allows. The simulator runs with ``publish_clock`` so that a stamp
