@@ -102,6 +102,7 @@ class EkfLocalizer:
                  coherence_low: float = 0.25, coherence_high: float = 0.5,
                  accel_gate: float = 2.0, holdoff: float = 0.06,
                  stepout_detect: bool = True, tube_half_length: float = 0.25,
+                 omega_min: float = 3.0,
                  **_: Any) -> None:
         if mode not in ('1d', '2d'):
             msg = f'parameter mode = {mode!r} must be 1d or 2d'
@@ -148,17 +149,23 @@ class EkfLocalizer:
         self._coh_beta = math.exp(-self.h / float(coherence_window))
         self._coh_blk_beta = math.exp(-self.h * self.block / float(coherence_window))
         self._coh_lo, self._coh_hi = float(coherence_low), float(coherence_high)
+        self._mean_blk_beta = math.exp(-self.h * self.block / 0.2)
+        self._coh_holdoff = 0.3          #: s after a transient before the statistics restart
+        self._since_gate = np.zeros(n)
         self._c2 = np.zeros(n, dtype=complex)
         self._dsum = np.zeros(n, dtype=complex)
+        self._esum = np.zeros(n, dtype=complex)
         self._tmean = np.zeros(n)
         self._tvar = np.zeros(n)
         self._coh_n = np.zeros(n)
         self.coherence = np.ones(n)
         self._accel_gate = float(accel_gate)
+        self._omega_min = float(omega_min)
         self._tube = float(tube_half_length)
         #: a larger angle step between two updates means samples were lost (rad)
         self._max_step = 0.5
         self._wabs = np.zeros(n)
+        self._t_out = np.zeros(n)
         self._holdoff = max(1, int(math.ceil(holdoff / (self.h * self.block))))
         self._stepout_detect = bool(stepout_detect)
         self._wsum = np.zeros(n)
@@ -270,7 +277,9 @@ class EkfLocalizer:
             self._X[resync, :, IDX['y']] += (tau[resync] - self._X[resync, 0, IDX['y']])[:, None]
             self._resync |= resync
         self._have_y |= have
-        self._dsum += np.where(have, tau, 0.0) * np.exp(-2j * th)
+        e2 = np.exp(-2j * th)
+        self._dsum += np.where(have, tau, 0.0) * e2
+        self._esum += np.where(have, e2, 0.0)
         self._zsum += np.where(have, tau, 0.0)
         self._zcnt += have
         self._zlast = np.where(have, tau, self._zlast)
@@ -319,10 +328,12 @@ class EkfLocalizer:
         if self.mode == '1d':
             pz = X[..., IDX['pz']]
         if not self.coupled.all():
-            # stepped out: the roller no longer follows the field, its speed is unknown; hold
-            # the mean (the covariance grows in _end_block) instead of dead-reckoning nonsense
+            # stepped out: the roller no longer follows the field and turns at an unknown
+            # average rate between 0 and the magnet's; move p_y at half the synchronous speed
+            # (the middle of that range) instead of dead-reckoning full speed
             held = ~self.coupled[:, None]
-            py = np.where(held, X[..., IDX['py']], py)
+            half = X[..., IDX['py']] + 0.5 * X[..., IDX['a']] * (th1 - th0)[:, None]
+            py = np.where(held, half, py)
             pz = np.where(held, X[..., IDX['pz']], pz)
         lim = self._tube
         py = np.clip(py, -lim, lim)
@@ -347,10 +358,15 @@ class EkfLocalizer:
         q = np.broadcast_to(self._Qc * self.h * self.block, (n, _D)).copy()
         q[self._resync, IDX['y']] += self._r_noise * self.block
         if not self.coupled.all():
-            # stepped out: p_y moves at an unknown speed between 0 and a |Omega|; grow its
-            # variance so that after T seconds sigma ~ a |Omega| sqrt(T * 1 s)
-            speed = self._a0 * self._wabs / (self.h * self.block)
-            q[~self.coupled, IDX['py']] += (speed[~self.coupled] ** 2) * self.h * self.block
+            # stepped out for T s at a speed uniform in [0, v], v = a |Omega|: the offset from
+            # the mid-speed guess has sigma = v T / sqrt(12), so d(sigma^2)/dt = v^2 T / 6
+            out = ~self.coupled
+            dt_b = self.h * self.block
+            self._t_out = np.where(out, self._t_out + dt_b, 0.0)
+            v = self._a0 * self._wabs / dt_b
+            q[out, IDX['py']] += (v[out] ** 2) * self._t_out[out] / 6.0 * dt_b + 1e-9 * dt_b
+        else:
+            self._t_out = np.zeros(n)
         self._wabs = np.zeros(n)
         self.P = F @ self.P @ F.transpose(0, 2, 1)
         self.P[:, range(_D), range(_D)] += q
@@ -378,6 +394,7 @@ class EkfLocalizer:
         # a reversal flips the lag, and so the 2 Omega phase: restart the coherence statistics
         self._coh_n = np.where(jump, 0.0, self._coh_n)
         gated = self._gate > 0
+        self._since_gate = np.where(gated, 0.0, self._since_gate + 1.0)
         realign = self._gate == 0
         if realign.any():
             self.x[realign, IDX['y']] = self._zlast[realign]
@@ -393,18 +410,25 @@ class EkfLocalizer:
         w = self._nis_window
         hi, lo = 1.0 + 6.0 * math.sqrt(2.0 / w), 1.0 + 2.0 * math.sqrt(2.0 / w)
         _ = hi, lo   # the NIS is reported, the decision uses the model-free coherence
-        # coherence statistics from live blocks only (transients would swamp the variance)
-        bb = np.where(live, self._coh_blk_beta, 1.0)
-        first = live & (self._coh_n == 0)
+        # coherence statistics from live blocks of a spinning magnet only (transients would
+        # swamp the variance; at rest nothing rotates, so nothing can step out: hold the state)
+        spinning = np.abs(wmean) > self._omega_min
+        self._coh_n = np.where(spinning, self._coh_n, 0.0)
+        upd = live & spinning & (self._since_gate * nb * self.h >= self._coh_holdoff)
+        bb = np.where(upd, self._coh_blk_beta, 1.0)
+        bm = np.where(upd, self._mean_blk_beta, 1.0)   # the mean follows slow load changes
+        first = upd & (self._coh_n == 0)
         self._tmean = np.where(first, z, self._tmean)
         self._tvar = np.where(first, 0.0, self._tvar)
-        self._c2 = np.where(first, self._dsum / np.maximum(cnt, 1), self._c2)
-        self._tmean = bb * self._tmean + (1.0 - bb) * z
+        # demodulate the mean-removed torque, so a partial turn does not leak the mean in
+        d = (self._dsum - self._tmean * self._esum) / np.maximum(cnt, 1)
+        self._c2 = np.where(first, d, self._c2)
+        self._tmean = bm * self._tmean + (1.0 - bm) * z
         self._tvar = bb * self._tvar + (1.0 - bb) * (z - self._tmean) ** 2
-        d = self._dsum / np.maximum(cnt, 1)
         self._c2 = bb * self._c2 + (1.0 - bb) * d
         self._dsum = np.zeros(n, dtype=complex)
-        self._coh_n = self._coh_n + live
+        self._esum = np.zeros(n, dtype=complex)
+        self._coh_n = self._coh_n + upd
         self.coherence = 2.0 * np.abs(self._c2) ** 2 / np.maximum(self._tvar, 1e-30)
         warm = self._coh_n * self.block * self.h > 1.5
         if self._stepout_detect:
