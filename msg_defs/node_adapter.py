@@ -80,7 +80,7 @@ class DriverAdapter(Node):
             'header: keep the driver stamp; receipt: stamp on arrival (drivers without stamps)'),
             _STAMP_CHOICES)
         self.stall_timeout = _stall_timeout(declare_value(
-            self, 'stall_timeout', 0.2, 'no input for this long is reported as a stall [s]'))
+            self, 'stall_timeout', 0.15, 'no input for this long is reported as a stall [s]'))
         if not isinstance(self.joint, str):
             msg = f'parameter input_joint_name = {self.joint!r} must be a string'
             raise ParameterError(msg)

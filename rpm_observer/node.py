@@ -35,7 +35,7 @@ _SHARED = ('torque_constant', 'rotor_inertia', 'viscous_friction', 'observer_cut
            'sample_rate')
 OBSERVER_SPECS: tuple[ParamSpec, ...] = (
     *(s for s in PHYSICAL_SPECS if s.name in _SHARED),
-    ParamSpec('stall_timeout', 0.2, 's', 'no valid sample for this long is a stall', 0.0, 60.0,
+    ParamSpec('stall_timeout', 0.15, 's', 'no valid sample for this long is a stall', 0.0, 60.0,
               True),
 )
 _SPEC = {s.name: s for s in OBSERVER_SPECS}

@@ -41,7 +41,7 @@ LOCALIZER_SPECS: tuple[ParamSpec, ...] = (
               0.0, 0.1, True),
     ParamSpec('thesis_span', 500.0, 'samples', 'thesis estimator: moving-average length',
               1.0, 1e6),
-    ParamSpec('stall_timeout', 0.2, 's', 'no valid input for this long is a stall', 0.0, 60.0,
+    ParamSpec('stall_timeout', 0.15, 's', 'no valid input for this long is a stall', 0.0, 60.0,
               True),
 )
 _SPEC = {s.name: s for s in LOCALIZER_SPECS}
