@@ -73,8 +73,8 @@ class Settings:
     localizer: PhysicalParams = field(default_factory=PhysicalParams)
     estimator: str = field(default_factory=default_estimator)
     mode: str = '1d'
-    thesis_delta: float = 2e-4
-    thesis_span: int = 500
+    thesis_delta: float = 1e-5
+    thesis_span: int = 1000
     observer_joint_name: str = JOINT_NAME
     localizer_joint_name: str = JOINT_NAME
 
@@ -102,7 +102,7 @@ def settings_from_file(path: str | Path | None, estimator: str | None = None) ->
                 for k, v in d.items() if k in _PHYS}
         return PhysicalParams(**vals)
 
-    span = loc.get('thesis_span', 500)
+    span = loc.get('thesis_span', 1000)
     if isinstance(span, bool) or not isinstance(span, (int, float)) or span != int(span) \
             or span < 1:
         msg = f'parameter thesis_span = {span!r} must be a positive integer'
@@ -113,7 +113,7 @@ def settings_from_file(path: str | Path | None, estimator: str | None = None) ->
         raise ParameterError(msg)
     name = estimator or loc.get('estimator') or default_estimator()
     return Settings(observer=phys(obs), localizer=phys(loc), estimator=str(name), mode=mode,
-                    thesis_delta=float(loc.get('thesis_delta', 2e-4)), thesis_span=int(span),
+                    thesis_delta=float(loc.get('thesis_delta', 1e-5)), thesis_span=int(span),
                     observer_joint_name=str(obs.get('joint_name', JOINT_NAME)),
                     localizer_joint_name=str(loc.get('joint_name', JOINT_NAME)))
 

@@ -320,7 +320,7 @@ def pipeline_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object
     from rpm_sim.pipeline import run_pipeline
 
     tr = run_pipeline(truth=[PhysicalParams()], estimator='thesis',
-                      estimator_options={'mode': '1d', 'delta': 2e-4, 'span': 500},
+                      estimator_options={'mode': '1d', 'delta': 1e-5, 'span': 1000},
                       schedule=lambda t: (np.array([4 * np.pi]), np.array([np.nan])),
                       duration=2.0)
     path = tmp_path_factory.mktemp('pipe') / 'bag'

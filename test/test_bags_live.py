@@ -178,7 +178,8 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
                    and tap.node.count_subscribers('/umd/pose_estimate') >= 2, 60,
                    'recorder, observer and localizer')
         time.sleep(2.0)
-        sim = procs.start('rpm_sim', name='sim')
+        # the driver holds its first sample until all four joint-state readers have matched it
+        sim = procs.start('rpm_sim', '--ros-args', '-p', 'start_subscribers:=4', name='sim')
         t_sim = time.monotonic()
         wait_until(lambda: tap.count('umd/pose_estimate') > 100, 60, 'pose estimates')
         # at least 10 s of joint states in all, 8 s of them with the estimators running

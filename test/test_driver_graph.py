@@ -165,7 +165,7 @@ def _collect(node: Any, seconds: float) -> tuple[dict[int, tuple[float, float, f
 
     subs = [node.create_subscription(JointState, 'sim/joint_states', rec(sim), SUB_QOS),
             node.create_subscription(JointState, 'rpm/joint_states', rec(out), SUB_QOS)]
-    spin_for(node, 30.0, until=lambda: len(out) > 10)
+    spin_for(node, 30.0, until=lambda: len(out) > 10 and len(sim) > 10)
     spin_for(node, seconds)
     for sub in subs:
         node.destroy_subscription(sub)

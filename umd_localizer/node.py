@@ -37,9 +37,9 @@ MODES = ('1d', '2d')
 
 LOCALIZER_SPECS: tuple[ParamSpec, ...] = (
     *PHYSICAL_SPECS,
-    ParamSpec('thesis_delta', 2e-4, 'm', "thesis estimator: bound on the per-sample step",
+    ParamSpec('thesis_delta', 1e-5, 'm', "thesis estimator: bound on the per-sample step",
               0.0, 0.1, True),
-    ParamSpec('thesis_span', 500.0, 'samples', 'thesis estimator: moving-average length',
+    ParamSpec('thesis_span', 1000.0, 'samples', 'thesis estimator: moving-average length',
               1.0, 1e6),
     ParamSpec('stall_timeout', 0.15, 's', 'no valid input for this long is a stall', 0.0, 60.0,
               True),

@@ -45,7 +45,7 @@ class ThesisEstimator:
 
     name = 'thesis'
 
-    def __init__(self, params: list[PhysicalParams], *, delta: float = 2e-4, span: int = 500,
+    def __init__(self, params: list[PhysicalParams], *, delta: float = 1e-5, span: int = 1000,
                  grid: int = 21, **_: Any) -> None:
         check_range('delta', delta, 0.0, 0.1, lo_open=True)
         if int(span) < 1:

@@ -1,18 +1,21 @@
-"""pid-steps (thesis Fig. 13): closed-loop position steps of 1, 5 and 10 cm.
+"""pid-steps (thesis Fig. 13, issue 6): closed-loop position steps of 1, 5, 10 and 15 cm.
 
 Each step is one cell of one batched run: the roller starts at rest at the known initial
-position, the goal is ``start + step`` from t = 0 and the controller (``--controller``, default
-the thesis's unclamped PID) drives the magnet from the localizer's estimate. The metrics use the
-TRUE position:
+position, the goal is ``start + step`` from t = 0 and the controller drives the magnet from the
+localizer's estimate. ``--controller safe+thesis`` (the default) runs the step-out-limited
+controller and the thesis's unclamped PID (kp = 0.3, the gain that reproduces Fig. 13) on the
+same steps. The metrics use the TRUE position:
 
 * ``rise_time``: from 10 % to 90 % of the step (None if 90 % is never reached);
 * ``overshoot``: the largest excursion beyond the goal, in the step's direction (m, >= 0);
-* ``settling_time``: the time after which |p_y - goal| stays within ``SETTLE`` x |step|;
+* ``settling_time``: the time after which |p_y - goal| stays within ``SETTLE`` (1 mm);
 * ``final_error``: p_y - goal at the end (m); ``reached``: |final_error| within the band and
   the roller coupled at the end;
 * ``max_command`` against ``stepout_limit``, the step-out frequency at the start position
   (``umd_controller.stepout``), so the thesis's failure mode (nothing limits the command below
-  step-out) is visible in the row.
+  step-out) is visible in the row;
+* ``stepout_ratio_max``: the largest |command| / Omega_c(truth, true position) over the run
+  (< 1: never above the TRUE step-out frequency), with ``slips`` the simulator's pole slips.
 """
 from __future__ import annotations
 
@@ -27,13 +30,21 @@ from rpm_sim.experiments.common import CellSpec, Context, EstimatorSpec
 from rpm_sim.model import SimOptions
 
 NAME = 'pid-steps'
+DEFAULT_ESTIMATOR = 'ekf'
 HELP = 'thesis Fig. 13: closed-loop steps of 1, 5, 10 cm with the position controller'
 
-STEPS = (0.01, 0.05, 0.10)
+STEPS = (0.01, 0.05, 0.10, 0.15)
 QUICK_STEPS = (0.01, 0.05)
-DURATION, QUICK_DURATION = 30.0, 10.0
-DEFAULT_GAP = 0.10
-SETTLE = 0.05
+QUICK_DURATION = 10.0
+DEFAULT_GAP = 0.12
+SETTLE = 1e-3          #: m, the settling band (issue 6: within +-1 mm)
+#: the thesis's Fig. 13 PID gain (with the project's default 0.5 even 5 cm steps out at 120 mm)
+THESIS_OPTIONS = {'kp': 0.3}
+
+
+def default_duration(gap: float) -> float:
+    """Long enough for the slowest step: the safe controller moves slower at larger gaps."""
+    return 70.0 if gap <= 0.14 else 120.0
 KEEP = 1000
 
 COLUMNS = [('step', 'step cm', 1e2), ('controller', 'controller', 1),
@@ -41,16 +52,17 @@ COLUMNS = [('step', 'step cm', 1e2), ('controller', 'controller', 1),
            ('rise_time', 'rise s', 1), ('overshoot', 'overshoot mm', 1e3),
            ('settling_time', 'settle s', 1), ('final_error', 'final err mm', 1e3),
            ('max_command', 'max cmd rad/s', 1), ('stepout_limit', 'step-out rad/s', 1),
-           ('slips', 'slips', 1)]
+           ('stepout_ratio_max', 'max |cmd|/Wc_true', 1), ('slips', 'slips', 1)]
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    p.add_argument('--controller', default='thesis',
-                   help='controller: thesis (unclamped PID, Fig. 13), pid, safe, ...')
+    p.add_argument('--controller', default='safe+thesis',
+                   help="controller(s) joined by '+': safe (step-out limited), thesis "
+                        '(unclamped PID, Fig. 13), pid (default safe+thesis)')
     p.add_argument('--gap', type=float, default=None,
                    help=f'gap, m (default {DEFAULT_GAP})')
     p.add_argument('--steps', type=lambda s: [float(v) for v in s.split(',')], default=None,
-                   help='comma-separated step heights, m (default 0.01,0.05,0.10)')
+                   help='comma-separated step heights, m (default 0.01,0.05,0.10,0.15)')
     p.add_argument('--duration', type=float, default=None, help='run length, s')
     p.add_argument('--mismatch', action='store_true', help='the mismatch scenario')
 
@@ -80,7 +92,7 @@ def step_metrics(t: np.ndarray, p: np.ndarray, start: float, step: float
     t10, t90 = first(0.1 * size), first(0.9 * size)
     rise = (t90 - t10) if (t10 is not None and t90 is not None) else None
     over = float(max(0.0, (x - size).max()))
-    band = SETTLE * size
+    band = SETTLE
     outside = np.nonzero(np.abs(p - goal) > band)[0]
     if outside.size == 0:
         settle: float | None = 0.0
@@ -99,20 +111,28 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
     run = common.run_cells(task.cells, duration=task.duration,
                            command=lambda t: np.full(n, np.nan), goal=lambda t: goals,
                            estimators=[task.estimator], controller=task.controller,
+                           controller_options=THESIS_OPTIONS if task.controller == 'thesis'
+                           else None,
                            sim_options=task.sim_options, seed=task.seed, progress=report)
+    from umd_controller.stepout import StepoutModel
     lab = task.estimator.label
     rows, traces = [], []
     every = max(1, run.t.size // KEEP)
     for i, c in enumerate(task.cells):
         py = run.p_true[i, :, 1]
         met = step_metrics(run.t, py, float(start[i]), task.steps[i])
-        band = SETTLE * abs(task.steps[i])
+        band = SETTLE
         coupled_end = bool(run.coupled_true[i, -1])
         limit = common.stepout_limit(c.belief, [0.0, float(start[i]), -c.truth.gap])
         max_cmd = float(np.abs(run.command[i]).max())
+        oc_true = StepoutModel.from_params(c.truth).omega_c_at(run.p_true[i])
+        ratio = float(np.max(np.abs(run.command[i]) / oc_true))
+        settled = met['settling_time'] is not None
         rows.append({
             'step': task.steps[i], 'reached': bool(abs(met['final_error']) <= band
-                                                   and coupled_end),
+                                                   and settled and coupled_end),
+            'overshoot_fraction': float(met['overshoot']) / abs(task.steps[i]),
+            'stepout_ratio_max': ratio,
             **met, 'max_command': max_cmd, 'stepout_limit': limit,
             'command_above_stepout': (max_cmd > limit) if limit is not None else None,
             'slips': int(run.slips[i]), 'coupled_at_end': coupled_end,
@@ -128,18 +148,21 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
 def run(ctx: Context) -> dict[str, Any]:
     steps = ctx.steps or list(QUICK_STEPS if ctx.quick else STEPS)
     gap = ctx.gap if ctx.gap is not None else DEFAULT_GAP
-    dur = float(ctx.extra.get('duration') or (QUICK_DURATION if ctx.quick else DURATION))
+    dur = float(ctx.extra.get('duration')
+                or (QUICK_DURATION if ctx.quick else default_duration(gap)))
     cells = [common.make_cell(ctx.params.replace(gap=gap), i, mismatch=ctx.mismatch)
              for i in range(len(steps))]
-    chunks = common.split(list(range(len(cells))), ctx.jobs)
-    tasks = [_Task([cells[i] for i in ch], [steps[i] for i in ch], dur, ctx.estimators[0],
-                   ctx.controller, ctx.sim_options, ctx.seed) for ch in chunks]
+    tasks = []
+    for ctl in str(ctx.controller).split('+'):
+        for ch in common.split(list(range(len(cells))), ctx.jobs):
+            tasks.append(_Task([cells[i] for i in ch], [steps[i] for i in ch], dur,
+                               ctx.estimators[0], ctl, ctx.sim_options, ctx.seed))
     bar = common.Progress(NAME, enabled=ctx.progress)
     parts = common.run_chunks(_work, tasks, jobs=ctx.jobs, progress=bar)
     bar.close()
     return {'rows': [r for p in parts for r in p['rows']],
             '_traces': [t for p in parts for t in p['traces']], 'gap': gap, 'duration': dur,
-            'controller': ctx.controller, 'settle_band_fraction': SETTLE,
+            'controller': ctx.controller, 'settle_band': SETTLE,
             'cpu_s': sum(p['cpu_s'] for p in parts),
             'sim_seconds': sum(p['sim_seconds'] for p in parts)}
 
@@ -147,7 +170,7 @@ def run(ctx: Context) -> dict[str, Any]:
 def plot(res: dict[str, Any], ctx: Context) -> list[str]:
     plt = common.plt()
     rows, traces = res['rows'], res['_traces']
-    fig, axes = plt.subplots(2, len(rows), figsize=(2.8 * len(rows), 3.6), dpi=80,
+    fig, axes = plt.subplots(2, len(rows), figsize=(2.2 * len(rows), 3.6), dpi=80,
                              sharex=True, squeeze=False,
                              gridspec_kw={'height_ratios': [3, 1]})
     for j, (r, tr) in enumerate(zip(rows, traces)):
@@ -155,8 +178,8 @@ def plot(res: dict[str, Any], ctx: Context) -> list[str]:
         ax.axhline(tr['goal'] * 1e2, color='g', ls='--', lw=0.8, label='p_set')
         ax.plot(tr['t'], tr['p'] * 1e2, 'k', lw=1.0, label='p_y (true)')
         ax.plot(tr['t'], tr['p_est'] * 1e2, color='tab:orange', lw=0.8, label='p_y estimate')
-        ax.set_title(f"{r['step'] * 1e2:g} cm: " + ('reached' if r['reached'] else 'FAILED'),
-                     fontsize=8)
+        ax.set_title(f"{r['controller']} {r['step'] * 1e2:g} cm: "
+                     + ('reached' if r['reached'] else 'FAILED'), fontsize=7)
         ax.tick_params(labelsize=7)
         ax2 = axes[1][j]
         ax2.plot(tr['t'], np.abs(tr['cmd']), lw=0.8)
