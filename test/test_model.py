@@ -136,8 +136,6 @@ def test_scalar_path_matches_vector_path() -> None:
     opt = SimOptions(cogging_torque=1e-5)
     fast = Simulator(prm, opt)
     slow = Simulator(prm, opt)
-    if not hasattr(slow, '_scalar_ok'):
-        pytest.skip('no scalar fast path')
     slow._scalar_ok = False
     for i in range(1500):
         cmd = triangle_command(i * H, 2.0 * math.pi * 2.0, (1.0, 2.0))

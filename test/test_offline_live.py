@@ -190,7 +190,7 @@ def test_offline_and_live_agree(rclpy_node: object, tmp_path: Path) -> None:
         if complete:
             break
     else:
-        pytest.skip(f'in {ATTEMPTS} attempts the probe never matched the simulator before its '
+        pytest.fail(f'in {ATTEMPTS} attempts the probe never matched the simulator before its '
                     'first sample (DDS discovery slower than start-up); the comparison needs '
                     'every sample from the start')
     summary = rec.summary
