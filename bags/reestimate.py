@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import importlib.util
 import json
 import math
 import shutil
@@ -39,6 +38,7 @@ from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
 from msg_defs.validate import check_joint_state
 from rpm_observer.dob import DobConfig, q_coefficient
+from umd_localizer.base import default_estimator
 
 from bags.messages import FastEncoders, decode_joint_state, stamp_ns_of
 from bags.reader import Bag, check_contract, norm_topic, open_bag, require_topic
@@ -56,13 +56,6 @@ LOCALIZER_NODE = 'umd_localizer'
 _PHYS = set(PhysicalParams.__dataclass_fields__) - {'extra'}
 
 
-def default_estimator() -> str:
-    """The live localizer's default: 'ekf' when that module exists, else 'thesis'."""
-    try:
-        found = importlib.util.find_spec('umd_localizer.ekf') is not None
-    except (ImportError, ValueError):
-        found = False
-    return 'ekf' if found else 'thesis'
 
 
 @dataclass(frozen=True)

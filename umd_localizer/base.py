@@ -15,7 +15,11 @@ from numpy.typing import ArrayLike, NDArray
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
 
-__all__ = ['LocalizerOutput', 'Localizer', 'register', 'make_estimator', 'ESTIMATORS']
+__all__ = ['LocalizerOutput', 'Localizer', 'register', 'make_estimator', 'ESTIMATORS',
+           'DEFAULT_ESTIMATOR', 'default_estimator']
+
+#: The estimator the localizer node and the offline tools use unless told otherwise.
+DEFAULT_ESTIMATOR = 'ekf'
 
 Array = NDArray[np.float64]
 
@@ -75,11 +79,12 @@ def make_estimator(name: str, params: PhysicalParams | list[PhysicalParams], n: 
     return ESTIMATORS[name](plist, **options)
 
 
+def default_estimator() -> str:
+    """:data:`DEFAULT_ESTIMATOR` (one place for the node, re-estimation and experiments)."""
+    return DEFAULT_ESTIMATOR
+
+
 def _load_builtin() -> None:
     # Import for the side effect of registration; new estimators add a line here.
+    import umd_localizer.ekf  # noqa: F401
     import umd_localizer.thesis  # noqa: F401
-    try:
-        import umd_localizer.ekf  # noqa: F401
-    except ModuleNotFoundError as exc:  # pragma: no cover - during development only
-        if exc.name != 'umd_localizer.ekf':
-            raise

@@ -7,7 +7,6 @@ sample's stamp whenever the estimate is valid and finite. A torque stamp step la
 """
 from __future__ import annotations
 
-import importlib.util
 import time
 from collections import OrderedDict
 from typing import Any
@@ -25,7 +24,7 @@ from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declar
                              declare_value, main_for)
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE
 from msg_defs.validate import JointSample
-from umd_localizer.base import Localizer, LocalizerOutput, make_estimator
+from umd_localizer.base import Localizer, LocalizerOutput, default_estimator, make_estimator
 
 __all__ = ['LocalizerNode', 'main', 'GAP_PERIODS', 'LOCALIZER_SPECS', 'default_estimator']
 
@@ -48,13 +47,6 @@ _SPEC = {s.name: s for s in LOCALIZER_SPECS}
 _PHYS = set(PhysicalParams.__dataclass_fields__) - {'extra'}
 
 
-def default_estimator() -> str:
-    """'ekf' when the EKF module exists, else 'thesis'."""
-    try:
-        found = importlib.util.find_spec('umd_localizer.ekf') is not None
-    except (ImportError, ValueError):
-        found = False
-    return 'ekf' if found else 'thesis'
 
 
 class LocalizerNode(Node):

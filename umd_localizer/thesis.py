@@ -51,7 +51,7 @@ class ThesisEstimator:
         if int(span) < 1:
             msg = f'parameter span = {span} must be >= 1'
             raise ParameterError(msg)
-        self.n = n = len(params)
+        self.n = len(params)
         self.delta = float(delta)
         self.span = int(span)
         g = int(grid) | 1
