@@ -23,7 +23,7 @@ Physics (``shared/PHYSICS.md`` §1-§5):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Callable, Literal
 
 import numpy as np
@@ -451,10 +451,3 @@ class Simulator:
     def reset_count(self) -> None:
         """Re-reference the velocity difference to the current count (after a pause)."""
         self.state.count = np.floor(self.state.theta / self._cnt).astype(np.int64)
-
-
-def with_options(options: SimOptions, **changes: object) -> SimOptions:
-    """Copy of ``options`` with ``changes`` (validated)."""
-    return replace(options, **changes)  # type: ignore[arg-type]
-
-

@@ -20,9 +20,11 @@ part of the state, so the measurement equation is linear and exact. Averaging re
 noise that encoder quantisation puts on the DOB's J g Omega term while keeping the 2 Omega
 signal; R follows from the configured current noise, plus a relative model-error term.
 
-Coupling is monitored with the normalised innovation squared (NIS) over a sliding window: when
-the roller steps out the innovations stop being explained, the filter stops updating, reports
-``coupled = False``, and its covariance grows with the process noise until coherence returns.
+Coupling is monitored model-free, by the coherence of the 2 Omega torque component with the
+encoder angle over a sliding window: when the roller steps out its torque beats against the
+magnet and the lock-in averages out; the filter then stops updating, reports ``coupled =
+False``, moves p_y at half the synchronous speed and lets its variance grow until coherence
+returns.
 """
 from __future__ import annotations
 
@@ -86,7 +88,7 @@ class EkfLocalizer:
         Initial standard deviation of p_y (the start position is known to this).
     sigma_gap0 : float, m
         Initial standard deviation of the gap in 2-D mode.
-    nis_window : float, s
+    coherence_window : float, s
         Window of the coupling monitor.
     """
 
@@ -95,7 +97,7 @@ class EkfLocalizer:
     def __init__(self, params: list[PhysicalParams], *, mode: str = '1d', block: int = 15,
                  current_noise: float = 3e-3, encoder_counts: int = 2000,
                  model_error: float = 0.02, substeps: int = 2,
-                 sigma_p0: float = 1e-3, sigma_gap0: float = 5e-3, nis_window: float = 0.5,
+                 sigma_p0: float = 1e-3, sigma_gap0: float = 5e-3,
                  q_py: float = 2e-9, q_psi: float = 1e-4, q_ls: float = 1e-6,
                  q_lc: float = 1e-5, q_a: float = 1e-12, q_b: float = 1e-12,
                  sigma_b0: float = 2e-5, coherence_window: float = 1.0,
@@ -135,7 +137,6 @@ class EkfLocalizer:
         self._r_noise = ((kt * current_noise) ** 2 / self.block
                          + 2.0 * (jg * sig_q / (self.block * self.h)) ** 2)
         self._model_error = float(model_error)
-        self._nis_window = max(1, int(round(nis_window / (self.h * self.block))))
         qd = np.zeros(_D)
         qd[IDX['py']] = q_py
         qd[IDX['pz']] = q_py if mode == '2d' else 0.0
@@ -146,7 +147,6 @@ class EkfLocalizer:
         self._sigma_p0, self._sigma_gap0 = float(sigma_p0), float(sigma_gap0)
         self._sigma_b0 = float(sigma_b0)
         # coupling monitor: coherence of the 2 Omega torque component with the encoder angle
-        self._coh_beta = math.exp(-self.h / float(coherence_window))
         self._coh_blk_beta = math.exp(-self.h * self.block / float(coherence_window))
         self._coh_lo, self._coh_hi = float(coherence_low), float(coherence_high)
         self._mean_blk_beta = math.exp(-self.h * self.block / 0.2)
@@ -181,11 +181,8 @@ class EkfLocalizer:
         self._th_prev: Array | None = None
         self._have_y = np.zeros(n, dtype=bool)
         self._count = 0
-        self._nis = np.zeros((n, self._nis_window))
-        self._nis_i = 0
         self.coupled = np.ones(n, dtype=bool)
         self.amp = np.full(n, np.nan)
-        self.last_nis = np.zeros(n)
 
     # ----------------------------------------------------------------- model
     def _roller_eq_angle(self, th: Array, py: Array, pz: Array) -> Array:
@@ -383,7 +380,6 @@ class EkfLocalizer:
         r = self._r_noise + (self._model_error * self.amp) ** 2
         s = pa[:, IDX['A']] / nb + r
         innov = z - zhat
-        nis = innov**2 / s
         # gate: the discrete DOB is inexact while the motor accelerates hard (start, reversal);
         # skip those blocks and a hold-off after them, then re-align the model's Q state.
         wmean = self._wsum / nb
@@ -401,15 +397,7 @@ class EkfLocalizer:
             self.P[realign, IDX['y'], :] = 0.0
             self.P[realign, :, IDX['y']] = 0.0
             self.P[realign, IDX['y'], IDX['y']] = self._r_noise * self.block + 1e-7
-        self.last_nis = nis
         live = ok & ~gated & ~realign
-        self._nis[:, self._nis_i] = np.where(live, nis, self._nis[:, self._nis_i - 1])
-        self._nis_i = (self._nis_i + 1) % self._nis_window
-        mean_nis = self._nis.mean(axis=1)
-        # chi^2 with W dof: mean > 1 + 6 sd is far outside; hysteresis back at 1 + 2 sd
-        w = self._nis_window
-        hi, lo = 1.0 + 6.0 * math.sqrt(2.0 / w), 1.0 + 2.0 * math.sqrt(2.0 / w)
-        _ = hi, lo   # the NIS is reported, the decision uses the model-free coherence
         # coherence statistics from live blocks of a spinning magnet only (transients would
         # swamp the variance; at rest nothing rotates, so nothing can step out: hold the state)
         spinning = np.abs(wmean) > self._omega_min
@@ -459,7 +447,6 @@ class EkfLocalizer:
         self._zsum = np.zeros(n)
         self._zcnt = np.zeros(n)
         self.P = 0.5 * (self.P + self.P.transpose(0, 2, 1))
-        self.mean_nis = mean_nis
 
     def _output(self) -> LocalizerOutput:
         n = self.n

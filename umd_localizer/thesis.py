@@ -74,8 +74,6 @@ class ThesisEstimator:
         th = np.broadcast_to(np.asarray(theta, dtype=float), (n,))[:, None]
         w = np.broadcast_to(np.asarray(omega, dtype=float), (n,))[:, None]
         tau = np.broadcast_to(np.asarray(torque, dtype=float), (n,))[:, None]
-        if not np.isfinite(tau).all():   # no torque for this sample: hold (nothing to fit)
-            tau = np.where(np.isfinite(tau), tau, np.nan)
         cand = self._py[:, None] + self._offs[None, :]              # (n, g)
         p = np.zeros(cand.shape + (3,))
         p[..., 1] = cand
@@ -83,6 +81,7 @@ class ThesisEstimator:
         psi = roller_angle(th, w, p, rpm_moment=self._M, umd_moment=self._m, drag=self._drag,
                            lag='thesis')
         model = load_torque(th, p, psi, rpm_moment=self._M, umd_moment=self._m)
+        # a sample without torque (NaN) has nothing to fit: its cell holds the bound's centre
         res = np.nan_to_num((tau - model) ** 2, nan=0.0)
         k = np.where(np.isfinite(tau[:, 0]), np.argmin(res, axis=1), self._offs.size // 2)
         best = cand[np.arange(n), k]
