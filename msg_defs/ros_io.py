@@ -159,6 +159,11 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # a callback raced the shutdown (e.g. published on a context SIGINT had just
+        # invalidated): that is a normal stop, not a failure of the node
     finally:
         for n in nodes:
             closer = getattr(n, 'close', None)
