@@ -596,10 +596,12 @@ def run(argv: Sequence[str]) -> int:
             ex.add_node(n)
         if args.processes:
             _wait_for_nodes(ex, mon, kids, NODE_NAMES[:-1], 90.0)
-            _wait_for_endpoints(ex, mon, 30.0)
-            # the driver holds its first sample until the observer, the localizer and the
-            # monitor have matched its joint states (no lost start of the run)
-            kids.append(('rpm_sim', _spawn('rpm_sim', [*ros, '-p', 'start_subscribers:=3'],
+            n_js = _wait_for_endpoints(ex, mon, 30.0)
+            # the driver holds its first sample until every joint-state subscriber seen here
+            # (the observer, the localizer, the monitor and any outside listener) has matched
+            # it, so no node loses the start of the run; a bare count of 3 could be met by an
+            # outside listener before the observer had matched
+            kids.append(('rpm_sim', _spawn('rpm_sim', [*ros, '-p', f'start_subscribers:={n_js}'],
                                            tmpdir, args.executor)))
         else:
             sim = SimNode()
@@ -664,19 +666,27 @@ _ENDPOINTS = ((JOINT_STATES, 3, 0), (DISTURBANCE_TORQUE, 2, 1), (POSE_ESTIMATE, 
               (VELOCITY_COMMAND, 1, 2))
 
 
-def _wait_for_endpoints(ex: Executor, node: Node, timeout: float) -> None:
-    """Spin until this process sees every endpoint of :data:`_ENDPOINTS`, plus a short settle
-    time so the other processes have matched each other too."""
+def _joint_state_readers(node: Node) -> set[str]:
+    return {i.node_name for i in node.get_subscriptions_info_by_topic(JOINT_STATES)}
+
+
+def _wait_for_endpoints(ex: Executor, node: Node, timeout: float) -> int:
+    """Spin until this process sees every endpoint of :data:`_ENDPOINTS`, with the observer,
+    the localizer and ``node`` itself among the joint-state readers, plus a short settle time so
+    the other processes have matched each other too.  Returns the number of joint-state readers
+    then seen (the driver waits for that many)."""
+    need = {'rpm_observer', 'umd_localizer', node.get_name()}
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         ex.spin_once(timeout_sec=0.05)
         if all(node.count_subscribers(t) >= s and node.count_publishers(t) >= p
-               for t, s, p in _ENDPOINTS):
+               for t, s, p in _ENDPOINTS) and need <= _joint_state_readers(node):
             settle = time.monotonic() + 0.5
             while time.monotonic() < settle:
                 ex.spin_once(timeout_sec=0.05)
-            return
+            return max(3, node.count_subscribers(JOINT_STATES))
     node.get_logger().warning('not every endpoint was discovered in time; starting anyway')
+    return 3
 
 
 def _wait_for_nodes(ex: Executor, node: Node,
