@@ -23,8 +23,8 @@ Physics (``shared/PHYSICS.md`` §1-§5):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Callable, Literal
+from dataclasses import dataclass, field
+from typing import Any, Callable, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,7 +34,8 @@ from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams, check_range
 from rpm_sim import physics
 
-__all__ = ['SimOptions', 'SimState', 'Sample', 'Simulator', 'motor_discretisation']
+__all__ = ['SimOptions', 'SimState', 'Sample', 'Simulator', 'coupling_x', 'field_lag',
+           'motor_discretisation']
 
 Array = NDArray[np.float64]
 MagnetPath = Callable[[float], Array]
@@ -113,9 +114,17 @@ class Sample:
     t_dis: Array           #: total load torque on the motor shaft, N*m
     t_mag: Array           #: magnetic part, -(M x B_m(-p))_x, N*m
     t_umd: Array           #: torque on roller about x, N*m
-    force: Array           #: magnetic force on the roller, (n, 3), N
     coupled: NDArray[np.bool_]
     slips: NDArray[np.int64]
+    moments: tuple[Array, Array] = field(default=(np.zeros(0), np.zeros(0)), repr=False)
+
+    @property
+    def force(self) -> Array:
+        """Magnetic force on the roller, (n, 3), N (eq. 2; computed on demand: nothing in the
+        graph publishes it, and it would cost the batched simulator ~15 % per sample)."""
+        big, small = self.moments
+        return physics.dipole_force(self.p, physics.rpm_dipole(self.theta_true, 1.0) * big[:, None],
+                                    physics.umd_dipole(self.psi, 1.0) * small[:, None])
 
 
 def motor_discretisation(prm: PhysicalParams, dt: float) -> tuple[Array, Array]:
@@ -135,6 +144,53 @@ def motor_discretisation(prm: PhysicalParams, dt: float) -> tuple[Array, Array]:
     aug[:3, 3:] = bu
     e = expm(aug * dt)
     return e[:3, :3], e[:3, 3:]
+
+
+def coupling_x(ry: Any, rz: Any, rx2: Any, theta: Any, psi: Any, kmm: Any,
+               cos: Callable[[Any], Any], sin: Callable[[Any], Any],
+               atan2: Callable[[Any, Any], Any], sqrt: Callable[[Any], Any]
+               ) -> tuple[Any, Any, Any, Any, Any]:
+    """Dipole-dipole coupling about x in angle form, for numpy arrays or plain floats.
+
+    With both moments in the y-z plane (magnet at angle theta, roller at psi), r = p - p_act,
+    rho^2 = r_y^2 + r_z^2, q = rho^2 / |r|^2 (1 on the y-z plane), alpha = atan2(r_z, r_y),
+    a = theta - alpha, b = psi - alpha and K = mu0/4pi |M| |m| / |r|^3:
+
+    * T_umd,x = (m x B_M(p))_x  = -K (3 q cos a sin b + sin(a - b))
+    * T_rpm,x = (M x B_m(-p))_x =  K (sin(a - b) - 3 q cos b sin a)
+    * m . B_M(p)                =  K (3 q cos a cos b - cos(a - b))
+
+    the same quantities as :func:`rpm_sim.physics.coupling` (checked in test_model), in about a
+    third of the numpy calls. The vector and the plain-float simulator paths both call this with
+    their own ``cos``/``sin``/... so they run the same operations in the same order.
+
+    Returns ``(T_umd, T_rpm, m.B, a, b, 3q)``; ``a``, ``b`` and ``3q`` feed :func:`field_lag`.
+    """
+    rho2 = ry * ry + rz * rz
+    r2 = rho2 + rx2
+    kk = kmm / (r2 * sqrt(r2))
+    q3 = 3.0 * (rho2 / r2)
+    alpha = atan2(rz, ry)
+    a = theta - alpha
+    b = psi - alpha
+    ca, sa, cb, sb = cos(a), sin(a), cos(b), sin(b)
+    s_ab = sa * cb - ca * sb
+    qca = q3 * ca
+    t_umd = -kk * (qca * sb + s_ab)
+    t_rpm = kk * (s_ab - q3 * cb * sa)
+    mdotb = kk * (qca * cb - (ca * cb + sa * sb))
+    return t_umd, t_rpm, mdotb, (a, b), q3
+
+
+def field_lag(ab: tuple[Any, Any], q3: Any, cos: Callable[[Any], Any],
+              sin: Callable[[Any], Any], atan2: Callable[[Any, Any], Any]) -> Any:
+    """Angle of B_M at the roller (projected on y-z) minus the roller's angle psi, unwrapped.
+
+    The in-plane field is |M| ((3q - 1) cos a, -sin a) in the frame of r's direction alpha, so
+    its angle is alpha + atan2(-sin a, (3q - 1) cos a), and alpha - psi = -b.
+    """
+    a, b = ab
+    return atan2(-sin(a), (q3 - 1.0) * cos(a)) - b
 
 
 class Simulator:
@@ -174,6 +230,12 @@ class Simulator:
         col = lambda name: np.array([getattr(p, name) for p in plist], dtype=float)  # noqa: E731
         self._M = col('rpm_moment')
         self._m = col('umd_moment')
+        self._kmm = physics.MU0_4PI * self._M * self._m
+        # motor update as column coefficients of (I, Omega, V, T_load); theta adds its own
+        # value (the integrator row), I and Omega do not depend on it
+        self._motor_cols = (self._phi[:, 0:1].copy(),
+                            self._phi[:, 1:2].copy(), self._gam[:, 0:1].copy(),
+                            self._gam[:, 1:2].copy())
         self._a = col('slip_factor')
         self._cr = np.array([physics.rotational_drag(
             viscosity=p.fluid_viscosity, radius=p.umd_radius, film_thickness=p.film_thickness,
@@ -207,26 +269,12 @@ class Simulator:
     def _rel(self, t: float) -> Array:
         return self.state.p_rob - self._p_act(t)
 
-    def _magnetics(self, r: Array, theta: Array, psi: Array
-                   ) -> tuple[Array, Array, Array, Array, Array]:
-        """Explicit-component coupling for the hot loop: T_umd,x, T_rpm,x, m.B, B_y, B_z."""
-        k = physics.MU0_4PI
-        rx, ry, rz = r[:, 0], r[:, 1], r[:, 2]
-        r2 = rx * rx + ry * ry + rz * rz
-        inv3 = 1.0 / (r2 * np.sqrt(r2))
-        inv5 = inv3 / r2
-        my_, mz_ = self._M * np.cos(theta), self._M * np.sin(theta)   # magnet M
-        uy, uz = self._m * np.cos(psi), self._m * np.sin(psi)          # roller m
-        rM = ry * my_ + rz * mz_
-        rm = ry * uy + rz * uz
-        by = k * (3.0 * ry * rM * inv5 - my_ * inv3)   # B_M at the roller
-        bz = k * (3.0 * rz * rM * inv5 - mz_ * inv3)
-        cy = k * (3.0 * ry * rm * inv5 - uy * inv3)    # B_m at the magnet (even in r)
-        cz = k * (3.0 * rz * rm * inv5 - uz * inv3)
-        t_umd = uy * bz - uz * by
-        t_rpm = my_ * cz - mz_ * cy
-        mdotb = uy * by + uz * bz
-        return t_umd, t_rpm, mdotb, by, bz
+    def _magnetics(self, r: Array, theta: Array, psi: Array) -> tuple[Array, Array]:
+        """T_umd,x and T_rpm,x of every cell (:func:`coupling_x`, as in the hot loop)."""
+        rx = r[:, 0]
+        t_umd, t_rpm, _, _, _ = coupling_x(r[:, 1], r[:, 2], rx * rx, theta, psi, self._kmm,
+                                           np.cos, np.sin, np.arctan2, np.sqrt)
+        return t_umd, t_rpm
 
     def cogging(self, theta: Array) -> Array:
         """Unmodelled cogging torque on the shaft, N*m."""
@@ -246,11 +294,15 @@ class Simulator:
         return self._sample()
 
     def _substeps_vector(self, wd: Array) -> None:
-        # Hot loop: state in locals, written back once per sample; np.minimum/np.maximum instead
-        # of np.clip (same values, less overhead). Bit-identical to the straightforward form.
+        # Hot loop, bound by numpy's per-call overhead (24 cells are a few hundred bytes, one
+        # ufunc call costs ~0.5 us): the state is in locals and written back once per sample;
+        # the coupling is the angle form of coupling_x (a third of the Cartesian form's calls);
+        # the motor's three states are one (3, n) array updated by four broadcast products; the
+        # pole-slip check runs once per sample. Every element sees the same operations in the
+        # same order as the plain-float path: bit-identical results (test_sim_scalar_path).
         o, s = self.options, self.state
-        (p00, p01, _), (p10, p11, _), (p20, p21, _) = self._phi_l
-        (g00, g01), (g10, g11), (g20, g21) = self._gam_l
+        c_i, c_w, c_v, c_t = self._motor_cols
+        c_tn = -c_t
         dt = self.dt
         vs = o.supply_voltage
         kp, ki = o.velocity_kp, o.velocity_ki
@@ -259,26 +311,45 @@ class Simulator:
         cogging = o.cogging_torque != 0.0
         half = o.tube_half_length
         cr, a = self._cr, self._a
+        kmm = self._kmm
+        cos, sin, atan2, sqrt = np.cos, np.sin, np.arctan2, np.sqrt
         pi, two_pi = math.pi, 2.0 * math.pi
-        cur, w, th, integ, psi, lag0 = s.current, s.omega, s.theta, s.integ, s.psi, s.lag
+        x = np.stack((s.current, s.omega, s.theta))
+        w, th = x[1], x[2]
+        integ, psi, lag = s.integ, s.psi, s.lag
         p_rob = s.p_rob
+        py = p_rob[:, 1].copy()              # world y of the roller, the only coordinate it moves
         t = s.t
         dpsi = np.zeros(self.n)
-        for _ in range(o.substeps):
-            r = p_rob if self._magnet_path is None else p_rob - self._p_act(t)
-            t_umd, t_rpm, mdotb, by, bz = self._magnetics(r, th, psi)
-            t_load = -t_rpm if not cogging else -t_rpm + self.cogging(th)
+        last = o.substeps - 1
+        fixed = self._magnet_path is None
+        if fixed:
+            rx, rz = p_rob[:, 0], p_rob[:, 2]
+            rx2 = rx * rx
+        for j in range(o.substeps):
+            if fixed:
+                ry = py
+            else:
+                pa = self._p_act(t)
+                rx, ry, rz = p_rob[:, 0] - pa[:, 0], py - pa[:, 1], p_rob[:, 2] - pa[:, 2]
+                rx2 = rx * rx
+            t_umd, t_rpm, mdotb, ab, q3 = coupling_x(ry, rz, rx2, th, psi, kmm,
+                                                     cos, sin, atan2, sqrt)
+            # load torque -T_rpm (+ cogging); without cogging the sign is folded into c_t
+            t_load = t_rpm if not cogging else -t_rpm + self.cogging(th)
             # PI velocity loop with saturation and conditional integration
             err = wd - w
             v_raw = kp * err + ki * integ
             v = np.minimum(np.maximum(v_raw, -vs), vs)
-            unsat = (v == v_raw) | (np.sign(err) != np.sign(v_raw))
-            integ = integ + np.where(unsat, err * dt, 0.0)
-            # exact motor update
-            i0, w0 = cur, w
-            cur = p00 * i0 + p01 * w0 + g00 * v + g01 * t_load
-            w = p10 * i0 + p11 * w0 + g10 * v + g11 * t_load
-            th = th + p20 * i0 + p21 * w0 + g20 * v + g21 * t_load
+            # integrate unless saturated with the error pushing further (err * v_raw <= 0
+            # differs from a sign test only where err * dt is 0 or v == v_raw anyway)
+            unsat = (v == v_raw) | (err * v_raw <= 0.0)
+            integ = integ + err * dt * unsat
+            # exact motor update, rows I, Omega, theta
+            x_th = th
+            x = c_i * x[0] + c_w * w + c_v * v + (c_t * t_load if cogging else c_tn * t_load)
+            x[2] += x_th
+            w, th = x[1], x[2]
             # roller rotation, linearly implicit in the magnetic stiffness k = m.B >= 0
             stiff = np.maximum(mdotb, 0.0)
             if inertial:
@@ -289,20 +360,24 @@ class Simulator:
                 s.omega_r = w_new
             else:
                 dpsi = dt * t_umd / (cr + dt * stiff)
+            if j == last:
+                # pole-slip bookkeeping, once per sample (a slip moves the wrapped lag by ~2 pi;
+                # per sample it moves by less than pi below 1500 rad/s)
+                new_lag = (field_lag(ab, q3, cos, sin, atan2) + pi) % two_pi - pi
+                slip = np.abs(new_lag - lag) > pi
+                if slip.any():
+                    s.slips = s.slips + slip
+                    s.last_slip_t = np.where(slip, t + dt, s.last_slip_t)
+                lag = new_lag
             psi = psi + dpsi
             if not held:
-                p_rob[:, 1] = np.minimum(np.maximum(p_rob[:, 1] - a * dpsi, -half), half)
+                py = np.minimum(np.maximum(py - a * dpsi, -half), half)
             t += dt
-            # pole-slip bookkeeping: the wrapped lag jumps by ~2 pi when the roller slips
-            lag = (np.arctan2(bz, by) - psi + pi) % two_pi - pi
-            slip = np.abs(lag - lag0) > pi
-            if slip.any():
-                s.slips = s.slips + slip
-                s.last_slip_t = np.where(slip, t, s.last_slip_t)
-            lag0 = lag
         if not inertial:
             s.omega_r = dpsi / dt
-        s.current, s.omega, s.theta, s.integ, s.psi, s.lag = cur, w, th, integ, psi, lag0
+        s.current, s.omega, s.theta = x[0].copy(), w.copy(), th.copy()
+        s.integ, s.psi, s.lag = integ, psi, lag
+        p_rob[:, 1] = py
         s.t = t
 
     def _substeps_scalar(self, wd: float) -> None:
@@ -314,9 +389,8 @@ class Simulator:
         o, s = self.options, self.state
         phi, gam = self._phi_l, self._gam_l
         dt, vs, kp, ki = self.dt, o.supply_voltage, o.velocity_kp, o.velocity_ki
-        k = physics.MU0_4PI
-        big, small, a, cr, ir = (float(self._M[0]), float(self._m[0]), float(self._a[0]),
-                                 float(self._cr[0]), float(self._ir[0]))
+        kmm, a, cr, ir = (float(self._kmm[0]), float(self._a[0]), float(self._cr[0]),
+                          float(self._ir[0]))
         inertial = o.roller_model == 'inertial'
         held = o.umd_held
         cog, cog_n = o.cogging_torque, o.cogging_order
@@ -328,25 +402,16 @@ class Simulator:
         t = s.t
         slips, last_slip = int(s.slips[0]), float(s.last_slip_t[0])
         sqrt, cos, sin, atan2, pi = math.sqrt, math.cos, math.sin, math.atan2, math.pi
-        for _ in range(o.substeps):
+        last = o.substeps - 1
+        for j in range(o.substeps):
             if self._magnet_path is None:
                 rx, ry, rz = px, py, pz
             else:
                 pa = np.asarray(self._magnet_path(t), dtype=float).reshape(-1)[-3:]
                 rx, ry, rz = px - pa[0], py - pa[1], pz - pa[2]
-            r2 = rx * rx + ry * ry + rz * rz
-            inv3 = 1.0 / (r2 * sqrt(r2))
-            inv5 = inv3 / r2
-            my_, mz_ = big * cos(th), big * sin(th)
-            uy, uz = small * cos(psi), small * sin(psi)
-            r_m = ry * my_ + rz * mz_
-            r_u = ry * uy + rz * uz
-            by = k * (3.0 * ry * r_m * inv5 - my_ * inv3)
-            bz = k * (3.0 * rz * r_m * inv5 - mz_ * inv3)
-            cy = k * (3.0 * ry * r_u * inv5 - uy * inv3)
-            cz = k * (3.0 * rz * r_u * inv5 - uz * inv3)
-            t_umd = uy * bz - uz * by
-            t_load = -(my_ * cz - mz_ * cy)
+            t_umd, t_rpm, mdotb, ab, q3 = coupling_x(ry, rz, rx * rx, th, psi, kmm,
+                                                     cos, sin, atan2, sqrt)
+            t_load = -t_rpm
             if cog != 0.0:
                 t_load += cog * sin(cog_n * th)
             err = wd - w
@@ -357,23 +422,24 @@ class Simulator:
             i0, w0 = cur, w
             cur = phi[0][0] * i0 + phi[0][1] * w0 + gam[0][0] * v + gam[0][1] * t_load
             w = phi[1][0] * i0 + phi[1][1] * w0 + gam[1][0] * v + gam[1][1] * t_load
-            th = th + phi[2][0] * i0 + phi[2][1] * w0 + gam[2][0] * v + gam[2][1] * t_load
-            stiff = max(uy * by + uz * bz, 0.0)
+            th = th + (phi[2][0] * i0 + phi[2][1] * w0 + gam[2][0] * v + gam[2][1] * t_load)
+            stiff = max(mdotb, 0.0)
             if inertial:
                 wr = (wr + dt * t_umd / ir) / (1.0 + dt * cr / ir + dt * dt * stiff / ir)
                 dpsi = dt * wr
             else:
                 dpsi = dt * t_umd / (cr + dt * stiff)
                 wr = dpsi / dt
+            if j == last:   # pole-slip bookkeeping once per sample, as in the vector path
+                lag = (field_lag(ab, q3, cos, sin, atan2) + pi) % (2.0 * pi) - pi
+                if abs(lag - lag0) > pi:
+                    slips += 1
+                    last_slip = t + dt
+                lag0 = lag
             psi += dpsi
             if not held:
                 py = min(max(py - a * dpsi, -half), half)
             t += dt
-            lag = (atan2(bz, by) - psi + pi) % (2.0 * pi) - pi
-            if abs(lag - lag0) > pi:
-                slips += 1
-                last_slip = t
-            lag0 = lag
         s.current[0], s.omega[0], s.theta[0], s.integ[0] = cur, w, th, integ
         s.psi[0], s.omega_r[0], s.lag[0] = psi, wr, lag0
         s.p_rob[0, 1] = py
@@ -388,15 +454,13 @@ class Simulator:
         s.count = count
         cur = s.current + o.current_noise * self._rng.standard_normal(self.n)
         r = self._rel(s.t)
-        t_umd, t_rpm, _, _, _ = self._magnetics(r, s.theta, s.psi)
-        force = physics.dipole_force(r, physics.rpm_dipole(s.theta, 1.0) * self._M[:, None],
-                                     physics.umd_dipole(s.psi, 1.0) * self._m[:, None])
+        t_umd, t_rpm = self._magnetics(r, s.theta, s.psi)
         coupled = (s.t - s.last_slip_t) > o.stepout_window
         return Sample(
             t=s.t, theta=theta_m, omega=omega_m, current=cur, effort=self._kt * cur,
             p=r, psi=s.psi.copy(), theta_true=s.theta.copy(), omega_true=s.omega.copy(),
-            t_dis=-t_rpm + self.cogging(s.theta), t_mag=-t_rpm, t_umd=t_umd, force=force,
-            coupled=coupled, slips=s.slips.copy())
+            t_dis=-t_rpm + self.cogging(s.theta), t_mag=-t_rpm, t_umd=t_umd,
+            coupled=coupled, slips=s.slips.copy(), moments=(self._M, self._m))
 
     def _sample_scalar(self) -> Sample:
         """:meth:`_sample` for one cell in plain floats (same formulas, see test_model)."""
@@ -412,39 +476,16 @@ class Simulator:
         else:
             pa = np.asarray(self._magnet_path(s.t), dtype=float).reshape(-1)[-3:]
             rx, ry, rz = (float(s.p_rob[0, i] - pa[i]) for i in range(3))
-        k = physics.MU0_4PI
-        big, small = float(self._M[0]), float(self._m[0])
         psi = float(s.psi[0])
-        my_, mz_ = big * math.cos(th), big * math.sin(th)
-        uy, uz = small * math.cos(psi), small * math.sin(psi)
-        r2 = rx * rx + ry * ry + rz * rz
-        rn = math.sqrt(r2)
-        inv3 = 1.0 / (r2 * rn)
-        inv5 = inv3 / r2
-        r_m = ry * my_ + rz * mz_
-        r_u = ry * uy + rz * uz
-        by = k * (3.0 * ry * r_m * inv5 - my_ * inv3)
-        bz = k * (3.0 * rz * r_m * inv5 - mz_ * inv3)
-        cy = k * (3.0 * ry * r_u * inv5 - uy * inv3)
-        cz = k * (3.0 * rz * r_u * inv5 - uz * inv3)
-        t_umd = uy * bz - uz * by
-        t_rpm = my_ * cz - mz_ * cy
-        # force, eq. 2, with u = r / |r|
-        ux, uy_, uz_ = rx / rn, ry / rn, rz / rn
-        mu = uy * uy_ + uz * uz_
-        bu = my_ * uy_ + mz_ * uz_
-        mb = uy * my_ + uz * mz_
-        f = 3.0 * k / (r2 * r2)
-        sc = mb - 5.0 * mu * bu
-        force = np.array([[f * sc * ux, f * (my_ * mu + uy * bu + sc * uy_),
-                           f * (mz_ * mu + uz * bu + sc * uz_)]])
+        t_umd, t_rpm, _, _, _ = coupling_x(ry, rz, rx * rx, th, psi, float(self._kmm[0]),
+                                           math.cos, math.sin, math.atan2, math.sqrt)
         cog = o.cogging_torque * math.sin(o.cogging_order * th) if o.cogging_torque else 0.0
         arr = lambda v: np.array([v])  # noqa: E731
         return Sample(
             t=s.t, theta=arr(theta_m), omega=arr(omega_m), current=arr(cur),
             effort=arr(self._kt * cur), p=np.array([[rx, ry, rz]]), psi=arr(psi),
             theta_true=arr(th), omega_true=arr(float(s.omega[0])), t_dis=arr(-t_rpm + cog),
-            t_mag=arr(-t_rpm), t_umd=arr(t_umd), force=force,
+            t_mag=arr(-t_rpm), t_umd=arr(t_umd), moments=(self._M, self._m),
             coupled=np.array([(s.t - float(s.last_slip_t[0])) > o.stepout_window]),
             slips=s.slips.copy())
 

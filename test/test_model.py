@@ -5,8 +5,9 @@
 * the cubic rise of the load torque as the gap closes (Fig. 5/6), with the roller held and the
   magnet lowered along a path;
 * a 1 mm roller at a 30 mm gap is stable at the default step (thesis §VI's failure);
-* the exact motor discretisation against scipy's solve_ivp, the scalar fast path against the
-  vectorised one, and input validation.
+* the simulator's angle-form coupling against the Cartesian dipole formulas of physics.py (which
+  test_physics checks against magpylib), the exact motor discretisation against scipy's
+  solve_ivp, the scalar fast path against the vectorised one, and input validation.
 """
 from __future__ import annotations
 
@@ -19,7 +20,9 @@ from scipy.integrate import solve_ivp
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
-from rpm_sim.model import SimOptions, Simulator, motor_discretisation
+from rpm_sim import physics
+from rpm_sim.model import (SimOptions, Simulator, coupling_x, field_lag,
+                           motor_discretisation)
 from rpm_sim.scenarios import triangle_command
 
 H = 1.0 / 500.0
@@ -129,6 +132,36 @@ def test_small_roller_is_stable(model: str) -> None:
     assert np.all(np.abs(lag[100:]) < 0.5 * math.pi)     # bounded lag, in step with the field
     # it rolls at the slip relation: a * (magnet's turn) within a few per cent
     assert py[-1] == pytest.approx(prm.slip_factor * s.theta_true[0], rel=0.05)
+
+
+def test_coupling_x_matches_cartesian_dipoles() -> None:
+    """coupling_x (the hot loop's form) = physics.coupling's x-torques and m.B, off the y-z
+    plane too (a magnet path can move it in x); field_lag = field angle minus psi."""
+    rng = np.random.default_rng(7)
+    n = 200
+    r = rng.uniform(-0.2, 0.2, (n, 3))
+    r[:, 2] -= 0.1
+    r[: n // 2, 0] = 0.0
+    th, psi = rng.uniform(-20.0, 20.0, n), rng.uniform(-20.0, 20.0, n)
+    big, small = 22.0, 0.9
+    t_umd, t_rpm, mdotb, ab, q3 = coupling_x(r[:, 1], r[:, 2], r[:, 0] ** 2, th, psi,
+                                             physics.MU0_4PI * big * small,
+                                             np.cos, np.sin, np.arctan2, np.sqrt)
+    mvec, uvec = physics.rpm_dipole(th, big), physics.umd_dipole(psi, small)
+    ref_umd, ref_rpm, _ = physics.coupling(r, mvec, uvec)
+    b_m = physics.dipole_field(r, mvec)
+    scale = physics.MU0_4PI * big * small / np.linalg.norm(r, axis=1) ** 3
+    assert_allclose(t_umd / scale, ref_umd[:, 0] / scale, atol=1e-12)
+    assert_allclose(t_rpm / scale, ref_rpm[:, 0] / scale, atol=1e-12)
+    assert_allclose(mdotb / scale, np.sum(uvec * b_m, axis=1) / scale, atol=1e-12)
+    lag = field_lag(ab, q3, np.cos, np.sin, np.arctan2)
+    d = lag - (physics.field_angle(b_m) - psi)
+    assert_allclose(np.angle(np.exp(1j * d)), 0.0, atol=1e-9)
+    # plain floats give the same numbers (the scalar simulator path)
+    one = coupling_x(float(r[3, 1]), float(r[3, 2]), float(r[3, 0]) ** 2, float(th[3]),
+                     float(psi[3]), physics.MU0_4PI * big * small,
+                     math.cos, math.sin, math.atan2, math.sqrt)
+    assert one[:3] == (t_umd[3], t_rpm[3], mdotb[3])
 
 
 def test_scalar_path_matches_vector_path() -> None:
