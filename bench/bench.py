@@ -86,15 +86,17 @@ def main(argv: list[str] | None = None) -> int:
     t_dob = _cpu(lambda: [dob.update(rec['effort'][i], rec['omega'][i]) for i in range(k)])
     _line('observer (DOB), recursive, n=24', n * args.seconds, t_dob)
 
-    sim2 = Simulator(plist, SimOptions())
-    dob2 = DisturbanceObserver(DobConfig.from_params(plist[0]), n)
-
     def sim_dob() -> None:
+        sim2 = Simulator(plist, SimOptions())
+        dob2 = DisturbanceObserver(DobConfig.from_params(plist[0]), n)
         for _ in range(k):
             s = sim2.step(w)
             dob2.update(s.effort, s.omega)
-    t_sd = _cpu(sim_dob)
-    _line('simulator + observer, n=24 (target >= 100x)', n * args.seconds, t_sd)
+    # the target line: best and median of 5 (a shared VM's noise only ever adds time)
+    t_all = sorted(_cpu(sim_dob) for _ in range(5))
+    _line('simulator + observer, n=24 (target >= 100x)', n * args.seconds, t_all[0],
+          f'best of 5; median {n * args.seconds / t_all[2]:.1f}x, worst '
+          f'{n * args.seconds / t_all[-1]:.1f}x')
     sim5 = Simulator(plist, SimOptions(substeps=5))
     dob5 = DisturbanceObserver(DobConfig.from_params(plist[0]), n)
 
