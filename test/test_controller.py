@@ -7,7 +7,6 @@ frequency of the *true* physics at the *true* position, and the simulator's coup
 """
 from __future__ import annotations
 
-import importlib.util
 import math
 
 import numpy as np
@@ -380,8 +379,6 @@ def test_closed_loop_reaches_goal_without_stepout_truth_fed() -> None:
     assert r['slips'][1] > 0
 
 
-@pytest.mark.skipif(importlib.util.find_spec('umd_localizer.ekf') is None,
-                    reason='ekf estimator not available')
 def test_closed_loop_with_ekf_never_exceeds_true_stepout() -> None:
     """With the EKF in the loop (mismatch, cogging, default noise): never steps out, moves to
     the goal. The step-out limit is checked against the truth at the true position."""
