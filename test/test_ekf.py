@@ -125,3 +125,26 @@ def test_nan_torque_is_a_prediction_only_step() -> None:
         th += 0.05
         out = est.update(th, 25.0, np.nan)
     assert np.all(np.isfinite(out.p)) and np.all(np.isfinite(out.cov))
+
+
+def test_acceleration_residual_of_the_dob_is_learned_not_read_as_position() -> None:
+    """A +-90 deg, 4 s magnet dither off the axis (gap 100 mm, p_y = 100 mm), ideal sensors:
+    the DOB's output then carries a term proportional to the shaft acceleration (-0.17 J with
+    the simulator's 5 kHz velocity loop). The EKF's j state learns it and the estimate stays on
+    the truth; the same filter with j pinned at 0 (sigma_j0 = 0, the earlier model) drifts by
+    more than a millimetre, so this test can tell them apart."""
+    from rpm_sim.experiments import common
+
+    prm = PhysicalParams(gap=0.10, umd_initial_position=0.10)
+    cell = common.CellSpec(prm, prm, 0.0, 0)
+    amp, wd = 0.5 * math.pi, 2.0 * math.pi / 4.0
+    run = common.run_cells(
+        [cell], duration=40.0, command=lambda t: np.full(1, amp * wd * math.cos(wd * t)),
+        estimators=[common.EstimatorSpec('ekf'), common.EstimatorSpec('ekf', {'sigma_j0': 0.0})],
+        sim_options=SimOptions(current_noise=0.0, encoder_counts=2**20))
+    late = run.t > 20.0
+    err = {lab: np.abs(run.p_est[lab][0, late, 1] - run.p_true[0, late, 1]).max()
+           for lab in run.p_est}
+    with_j, without_j = err['ekf'], err['ekf:sigma_j0=0.0']
+    assert with_j < 0.3e-3, err
+    assert without_j > 1.0e-3, err

@@ -12,7 +12,13 @@ filter uses the *shape* of the torque over time. Its process model contains
 * nuisance states for what the estimator cannot know exactly: the coupling scale log(M m / M0 m0),
   the lag scale log((c_r / M m) / nominal), and a slowly varying torque bias (friction errors).
 
-State x (9,): p_y, p_z, psi, y (model Q-filter output), A (its running block sum), ls, lc, a, b.
+State x (10,): p_y, p_z, psi, y (model Q-filter output), A (its running block sum), ls, lc, a,
+b, j. The last, j (N*m per rad/s^2), is an acceleration-proportional error of the DOB output: the
+observer compensates the rotor's inertia from sampled current and velocity, and how the driver
+samples its current relative to its own velocity loop leaves a residual j * dOmega/dt (measured
+-0.17 J with the simulator's 5 kHz loop, unknown on a real drive), which a filter that does not
+model it reads as position whenever the magnet accelerates. It enters the measurement with the
+block's mean acceleration from the encoder and is learned online, like the friction bias b.
 In 1-D mode p_z is known (the configured gap) and held with zero variance.
 
 The measurement is the DOB torque averaged over blocks of ``block`` samples. The block sum A is
@@ -43,12 +49,12 @@ from umd_localizer.base import LocalizerOutput, register
 __all__ = ['EkfLocalizer', 'IDX', 'crlb']
 
 Array = NDArray[np.float64]
-IDX = {'py': 0, 'pz': 1, 'psi': 2, 'y': 3, 'A': 4, 'ls': 5, 'lc': 6, 'a': 7, 'b': 8}
-_D = 9
+IDX = {'py': 0, 'pz': 1, 'psi': 2, 'y': 3, 'A': 4, 'ls': 5, 'lc': 6, 'a': 7, 'b': 8, 'j': 9}
+_D = 10
 _NL = (0, 1, 2, 5, 6, 7)                       # states the nonlinear step depends on
 _PERT = np.array([0, 1, 2, 3, 5, 6, 7, 8])     # states perturbed for the block Jacobian
 _EPS = np.array([1e-6, 1e-6, 1e-5, 1e-7, 1e-5, 1e-5, 1e-8, 1e-7])
-_EPS_MAT = np.zeros((len(_PERT), 9))
+_EPS_MAT = np.zeros((len(_PERT), _D))
 _EPS_MAT[np.arange(len(_PERT)), _PERT] = _EPS
 
 
@@ -100,7 +106,9 @@ class EkfLocalizer:
                  sigma_p0: float = 1e-3, sigma_gap0: float = 5e-3,
                  q_py: float = 2e-9, q_psi: float = 1e-4, q_ls: float = 1e-6,
                  q_lc: float = 1e-5, q_a: float = 1e-12, q_b: float = 1e-12,
-                 sigma_b0: float = 2e-5, coherence_window: float = 1.0,
+                 sigma_b0: float = 2e-5, sigma_j0: float = 1e-5, q_j: float = 0.0,
+                 accel_tau: float = 0.2,
+                 coherence_window: float = 1.0,
                  coherence_low: float = 0.25, coherence_high: float = 0.5,
                  accel_gate: float = 2.0, holdoff: float = 0.06,
                  stepout_detect: bool = True, tube_half_length: float = 0.25,
@@ -143,9 +151,17 @@ class EkfLocalizer:
         qd[IDX['psi']] = q_psi
         qd[IDX['y']] = 1e-16
         qd[IDX['ls']], qd[IDX['lc']], qd[IDX['a']], qd[IDX['b']] = q_ls, q_lc, q_a, q_b
+        qd[IDX['j']] = q_j
         self._Qc = qd                                    # per second
         self._sigma_p0, self._sigma_gap0 = float(sigma_p0), float(sigma_gap0)
         self._sigma_b0 = float(sigma_b0)
+        self._sigma_j0 = float(sigma_j0)
+        # j's regressor: d/dt of the block velocity low-passed with accel_tau; its quantisation
+        # noise is about (1 - beta) sqrt(2) sigma_q / T_b^2
+        t_b = self.block * self.h
+        self._acc_beta = math.exp(-t_b / float(accel_tau))
+        self._sigma_acc = (1.0 - self._acc_beta) * math.sqrt(2.0) * sig_q / t_b ** 2
+        self._w_lp = np.full(n, np.nan)
         # coupling monitor: coherence of the 2 Omega torque component with the encoder angle
         self._coh_blk_beta = math.exp(-self.h * self.block / float(coherence_window))
         self._coh_lo, self._coh_hi = float(coherence_low), float(coherence_high)
@@ -208,6 +224,7 @@ class EkfLocalizer:
         sd[IDX['lc']] = 0.3
         sd[IDX['a']] = 0.1 * float(np.mean(self._a0))
         sd[IDX['b']] = self._sigma_b0
+        sd[IDX['j']] = self._sigma_j0
         self.P[:] = np.diag(sd**2)
 
     def _nonlinear(self, xs: Array, th0: Array, th1: Array) -> tuple[Array, Array, Array, Array]:
@@ -349,6 +366,7 @@ class EkfLocalizer:
         F = np.zeros((n, _D, _D))
         dif = (X[:, 1:, :] - X[:, :1, :]) / _EPS[None, :, None]      # (n, K-1, D)
         F[:, :, _PERT] = dif.transpose(0, 2, 1)
+        F[:, IDX['j'], IDX['j']] = 1.0   # j does not enter the dynamics
         if self._resync.any():   # the Q state was re-aligned to a measurement: forget y
             F[self._resync, IDX['y'], :] = 0.0
         self.x = X[:, 0, :].copy()
@@ -374,15 +392,29 @@ class EkfLocalizer:
         ok = cnt > 0
         z = np.where(ok, self._zsum / np.maximum(cnt, 1), 0.0)
         nb = float(self.block)
-        zhat = self.x[:, IDX['A']] / nb
-        # H = e_A / block
-        pa = self.P[:, :, IDX['A']] / nb                      # P H^T, (n, D)
-        r = self._r_noise + (self._model_error * self.amp) ** 2
-        s = pa[:, IDX['A']] / nb + r
+        wmean = self._wsum / nb
+        # the regressor of j: the derivative of a low-passed block velocity (time constant
+        # accel_tau), so the encoder's quantisation, which also enters the DOB's own output,
+        # is averaged out of it instead of being fitted (a raw block difference would be)
+        known = np.isfinite(wmean) & np.isfinite(self._w_lp)
+        w_lp = np.where(known, self._acc_beta * np.where(known, self._w_lp, 0.0)
+                        + (1.0 - self._acc_beta) * np.where(known, wmean, 0.0),
+                        np.where(np.isfinite(wmean), wmean, np.nan))
+        acc = np.where(known, (w_lp - np.where(known, self._w_lp, 0.0)) / (nb * self.h), 0.0)
+        self._w_lp = w_lp
+        # H = e_A / block + acc e_j: the block mean of the model's Q output plus the DOB's
+        # acceleration residual
+        hv = np.zeros((n, _D))
+        hv[:, IDX['A']] = 1.0 / nb
+        hv[:, IDX['j']] = acc
+        zhat = self.x[:, IDX['A']] / nb + self.x[:, IDX['j']] * acc
+        pa = np.einsum('nij,nj->ni', self.P, hv)               # P H^T, (n, D)
+        r = (self._r_noise + (self._model_error * self.amp) ** 2
+             + (self.x[:, IDX['j']] * self._sigma_acc) ** 2)
+        s = np.einsum('ni,ni->n', hv, pa) + r
         innov = z - zhat
         # gate: the discrete DOB is inexact while the motor accelerates hard (start, reversal);
         # skip those blocks and a hold-off after them, then re-align the model's Q state.
-        wmean = self._wsum / nb
         jump = np.abs(wmean - self._wprev) > self._accel_gate
         self._wprev = wmean
         self._wsum = np.zeros(n)
@@ -436,7 +468,7 @@ class EkfLocalizer:
         self.x += dx
         # Joseph form: (I - K H) P (I - K H)^T + K R K^T stays symmetric positive semi-definite
         ikh = np.broadcast_to(np.eye(_D), (n, _D, _D)).copy()
-        ikh[:, :, IDX['A']] -= gain / nb
+        ikh -= gain[:, :, None] * hv[:, None, :]
         pj = ikh @ self.P @ ikh.transpose(0, 2, 1) + r[:, None, None] * (
             gain[:, :, None] * gain[:, None, :])
         self.P = np.where(use[:, None, None], pj, self.P)
