@@ -137,6 +137,10 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
     if processes:   # the children stopped cleanly on SIGINT
         assert s['exit_codes'] == dict.fromkeys(
             ('rpm_observer', 'umd_localizer', 'umd_controller', 'rpm_sim'), 0), s['exit_codes']
+    # nothing lost at the start: the driver waited for every joint-state reader, this test's
+    # own listener included (a once-seen CI failure: the observer missed the first 1.1 s)
+    n_js, n_tq = s['counts'][JOINT_STATES], s['counts'][DISTURBANCE_TORQUE]
+    assert n_tq >= 0.99 * n_js, (n_tq, n_js)
     e = s['error_open_loop']
     assert e['n'] > 1000
     assert e['mean'] < ERROR_MEAN_BOUND, e
