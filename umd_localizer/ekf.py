@@ -507,7 +507,8 @@ def crlb(params: PhysicalParams, *, omega: float, duration: float = 32.0,
     means of the Q-filtered model torque that the filter uses, with the white-noise part of R
     (current noise and encoder quantisation; no model error), blocks around velocity reversals
     excluded as in the filter. Process noise is ignored, so this bounds any unbiased estimator
-    that knows the model exactly.
+    that knows the model exactly. The DOB residual j is not a parameter here: the triangle runs
+    at constant speed between its reversals, whose blocks are excluded, so j has no effect.
 
     Returns
     -------
