@@ -17,8 +17,8 @@ b, j. The last, j (N*m per rad/s^2), is an acceleration-proportional error of th
 observer compensates the rotor's inertia from sampled current and velocity, and how the driver
 samples its current relative to its own velocity loop leaves a residual j * dOmega/dt (measured
 -0.17 J with the simulator's 5 kHz loop, unknown on a real drive), which a filter that does not
-model it reads as position whenever the magnet accelerates. It enters the measurement with the
-block's mean acceleration from the encoder and is learned online, like the friction bias b.
+model it reads as position whenever the magnet accelerates. It enters the measurement times the
+derivative of the low-passed block velocity and is learned online, like the friction bias b.
 In 1-D mode p_z is known (the configured gap) and held with zero variance.
 
 The measurement is the DOB torque averaged over blocks of ``block`` samples. The block sum A is
@@ -396,12 +396,11 @@ class EkfLocalizer:
         # the regressor of j: the derivative of a low-passed block velocity (time constant
         # accel_tau), so the encoder's quantisation, which also enters the DOB's own output,
         # is averaged out of it instead of being fitted (a raw block difference would be)
-        known = np.isfinite(wmean) & np.isfinite(self._w_lp)
-        w_lp = np.where(known, self._acc_beta * np.where(known, self._w_lp, 0.0)
-                        + (1.0 - self._acc_beta) * np.where(known, wmean, 0.0),
-                        np.where(np.isfinite(wmean), wmean, np.nan))
-        acc = np.where(known, (w_lp - np.where(known, self._w_lp, 0.0)) / (nb * self.h), 0.0)
-        self._w_lp = w_lp
+        prev = self._w_lp
+        beta = self._acc_beta
+        self._w_lp = np.where(np.isfinite(prev), beta * prev + (1.0 - beta) * wmean, wmean)
+        known = np.isfinite(self._w_lp) & np.isfinite(prev)
+        acc = np.where(known, (self._w_lp - prev) / (nb * self.h), 0.0)
         # H = e_A / block + acc e_j: the block mean of the model's Q output plus the DOB's
         # acceleration residual
         hv = np.zeros((n, _D))
