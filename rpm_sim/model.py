@@ -302,7 +302,6 @@ class Simulator:
         # same order as the plain-float path: bit-identical results (test_sim_scalar_path).
         o, s = self.options, self.state
         c_i, c_w, c_v, c_t = self._motor_cols
-        c_tn = -c_t
         dt = self.dt
         vs = o.supply_voltage
         kp, ki = o.velocity_kp, o.velocity_ki
@@ -335,8 +334,7 @@ class Simulator:
                 rx2 = rx * rx
             t_umd, t_rpm, mdotb, ab, q3 = coupling_x(ry, rz, rx2, th, psi, kmm,
                                                      cos, sin, atan2, sqrt)
-            # load torque -T_rpm (+ cogging); without cogging the sign is folded into c_t
-            t_load = t_rpm if not cogging else -t_rpm + self.cogging(th)
+            t_load = -t_rpm if not cogging else -t_rpm + self.cogging(th)
             # PI velocity loop with saturation and conditional integration
             err = wd - w
             v_raw = kp * err + ki * integ
@@ -347,7 +345,7 @@ class Simulator:
             integ = integ + err * dt * unsat
             # exact motor update, rows I, Omega, theta
             x_th = th
-            x = c_i * x[0] + c_w * w + c_v * v + (c_t * t_load if cogging else c_tn * t_load)
+            x = c_i * x[0] + c_w * w + c_v * v + c_t * t_load
             x[2] += x_th
             w, th = x[1], x[2]
             # roller rotation, linearly implicit in the magnetic stiffness k = m.B >= 0
