@@ -479,6 +479,100 @@ class EkfLocalizer:
         self._zcnt = np.zeros(n)
         self.P = 0.5 * (self.P + self.P.transpose(0, 2, 1))
 
+    # ------------------------------------------------------- whole sequences
+    def run_sequence(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike,
+                     gap_s: ArrayLike | None = None) -> LocalizerOutput:
+        """:meth:`notify_gap` (where ``gap_s[j] > 0``, seconds) then :meth:`update`, for every
+        sample j of one cell; returns the k outputs stacked (p (k, 3), cov (k, 3, 3), ...).
+
+        With ``n == 1`` and numba installed this runs the compiled port
+        (:mod:`umd_localizer.ekf_kernel`, ~100x faster than the numpy path, same results to
+        rounding); otherwise it loops over :meth:`update`. The filter's state afterwards is the
+        same either way, so calls can be mixed.
+        """
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        w = np.asarray(omega, dtype=float).reshape(-1)
+        tq = np.asarray(torque, dtype=float).reshape(-1)
+        gaps = np.zeros(th.size) if gap_s is None else np.asarray(gap_s, dtype=float).reshape(-1)
+        if not (th.size == w.size == tq.size == gaps.size):
+            msg = 'run_sequence: theta, omega, torque and gap_s must have the same length'
+            raise ValueError(msg)
+        from umd_localizer import ekf_kernel as kern
+        if self.n != 1 or not kern.AVAILABLE:
+            return self._run_loop(th, w, tq, gaps)
+        c, s, X = self._kernel_pack()
+        x, P = self.x[0].copy(), self.P[0].copy()
+        p, cov, coupled, valid = kern.run_kernel(c, s, x, P, X, th, w, tq, gaps)
+        self._kernel_unpack(s, x, P, X)
+        return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid)
+
+    def _run_loop(self, th: Array, w: Array, tq: Array, gaps: Array) -> LocalizerOutput:
+        k, n = th.size, self.n
+        p, cov = np.zeros((k, 3)), np.zeros((k, 3, 3))
+        coupled, valid = np.zeros(k, bool), np.zeros(k, bool)
+        everywhere = np.ones(n, bool)
+        for j in range(k):
+            if gaps[j] > 0.0:
+                self.notify_gap(everywhere, float(gaps[j]))
+            o = self.update(th[j], w[j], tq[j])
+            p[j], cov[j], coupled[j], valid[j] = o.p[0], o.cov[0], o.coupled[0], o.valid[0]
+        return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid)
+
+    def _kernel_pack(self) -> tuple[Array, Array, Array]:
+        from umd_localizer import ekf_kernel as K
+        c = np.zeros(K.C_LEN)
+        c[[K.C_H, K.C_ALPHA, K.C_SUB, K.C_BLOCK, K.C_2D]] = (
+            self.h, self._alpha, self.substeps, self.block, float(self.mode == '2d'))
+        c[[K.C_KAPPA0, K.C_MM, K.C_GAP, K.C_A0, K.C_PY0]] = (
+            self._kappa0[0], self._Mm[0], self._gap[0], self._a0[0], self._py0[0])
+        c[[K.C_RNOISE, K.C_MODEL_ERR, K.C_SIG_P0, K.C_SIG_GAP0, K.C_SIG_B0, K.C_SIG_J0]] = (
+            self._r_noise, self._model_error, self._sigma_p0, self._sigma_gap0,
+            self._sigma_b0, self._sigma_j0)
+        c[[K.C_ACC_BETA, K.C_SIG_ACC, K.C_COH_BB, K.C_COH_LO, K.C_COH_HI, K.C_MEAN_BB,
+           K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, self._coh_blk_beta,
+                             self._coh_lo, self._coh_hi, self._mean_blk_beta, self._coh_holdoff)
+        c[[K.C_ACC_GATE, K.C_OMEGA_MIN, K.C_TUBE, K.C_MAX_STEP, K.C_HOLDOFF, K.C_STEPOUT]] = (
+            self._accel_gate, self._omega_min, self._tube, self._max_step, self._holdoff,
+            float(self._stepout_detect))
+        c[K.C_QC:K.C_QC + _D] = self._Qc
+        s = np.zeros(K.S_LEN)
+        started = self._th_prev is not None
+        s[K.S_STARTED] = float(started)
+        s[K.S_TH_PREV] = self._th_prev[0] if started else 0.0
+        for i, z in ((K.S_C2R, self._c2[0]), (K.S_DSR, self._dsum[0]),
+                     (K.S_ESR, self._esum[0])):
+            s[i], s[i + 1] = z.real, z.imag
+        for i, v in self._kernel_scalars().items():
+            s[i] = float(v[0])
+        s[K.S_COUNT] = self._count
+        s[K.S_RESYNC] = float(bool(getattr(self, '_resync', np.zeros(1, bool))[0]))
+        X = self._X[0].copy() if hasattr(self, '_X') else np.zeros((len(_PERT) + 1, _D))
+        return c, s, X
+
+    def _kernel_scalars(self) -> dict[int, Array]:
+        from umd_localizer import ekf_kernel as K
+        return {K.S_W_LP: self._w_lp, K.S_SINCE_GATE: self._since_gate,
+                K.S_TMEAN: self._tmean, K.S_TVAR: self._tvar, K.S_COH_N: self._coh_n,
+                K.S_COH: self.coherence, K.S_WABS: self._wabs, K.S_T_OUT: self._t_out,
+                K.S_WSUM: self._wsum, K.S_WPREV: self._wprev, K.S_GATE: self._gate,
+                K.S_ZSUM: self._zsum, K.S_ZCNT: self._zcnt, K.S_ZLAST: self._zlast,
+                K.S_HAVE_Y: self._have_y, K.S_COUPLED: self.coupled, K.S_AMP: self.amp}
+
+    def _kernel_unpack(self, s: Array, x: Array, P: Array, X: Array) -> None:
+        from umd_localizer import ekf_kernel as K
+        if s[K.S_STARTED] < 0.5:
+            return
+        self._th_prev = np.array([s[K.S_TH_PREV]])
+        self._c2 = np.array([complex(s[K.S_C2R], s[K.S_C2I])])
+        self._dsum = np.array([complex(s[K.S_DSR], s[K.S_DSI])])
+        self._esum = np.array([complex(s[K.S_ESR], s[K.S_ESI])])
+        for i, v in self._kernel_scalars().items():
+            v[0] = bool(s[i] > 0.5) if v.dtype == bool else s[i]
+        self._count = int(s[K.S_COUNT])
+        self._resync = np.array([s[K.S_RESYNC] > 0.5])
+        self.x[0], self.P[0] = x, P
+        self._X = X[None].copy()
+
     def _output(self) -> LocalizerOutput:
         n = self.n
         p = np.zeros((n, 3))

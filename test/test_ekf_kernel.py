@@ -1,0 +1,87 @@
+"""The compiled one-cell EKF (umd_localizer.ekf_kernel) against the numpy class, sample by sample.
+
+The kernel is a port; these tests are what keeps the two in step. The input exercises every
+branch of the filter: start, coupled tracking, a reversal (gate, hold-off, realign), a step-out
+and re-acquisition, NaN torques (DOB restart, Q-state resync), lost samples (notify_gap and the
+angle-jump dead-reckoning).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from msg_defs.params import PhysicalParams
+from rpm_observer.dob import DisturbanceObserver, DobConfig
+from rpm_sim.model import SimOptions, Simulator
+from umd_localizer import ekf_kernel
+from umd_localizer.base import make_estimator
+
+GAP = 0.12
+
+
+def _command(t: float) -> float:
+    # slow, reversal, faster, far above the step-out frequency at this gap, slow again
+    return 12.0 if t < 3 else (-40.0 if t < 6 else (150.0 if t < 9 else 5.0))
+
+
+@pytest.fixture(scope='module')
+def run() -> dict[str, np.ndarray]:
+    prm = PhysicalParams(gap=GAP)
+    sim = Simulator(prm, SimOptions(cogging_torque=2e-4, seed=3))
+    dob = DisturbanceObserver(DobConfig.from_params(prm))
+    k_total = 6000
+    th, w, tq = np.zeros(k_total), np.zeros(k_total), np.zeros(k_total)
+    for k in range(k_total):
+        s = sim.step(_command(k / 500.0))
+        th[k], w[k] = s.theta[0], s.omega[0]
+        tq[k] = dob.update(s.effort, s.omega)[0]
+    tq[1000:1010] = np.nan                     # observer restarted
+    keep = np.ones(k_total, bool)
+    keep[3500:3560] = False                    # 0.12 s of samples lost while spinning fast
+    gaps = np.zeros(k_total)
+    gaps[3560] = 60 / 500.0
+    gaps[2000] = 0.01                          # a short stall (no angle jump)
+    return {'th': th[keep], 'w': w[keep], 'tq': tq[keep], 'gaps': gaps[keep]}
+
+
+def test_kernel_is_compiled() -> None:
+    # numba is a runtime dependency; without it run_sequence silently takes the slow loop
+    assert ekf_kernel.AVAILABLE
+
+
+@pytest.mark.parametrize('mode', ['1d', '2d'])
+def test_kernel_matches_numpy_filter(run: dict[str, np.ndarray], mode: str) -> None:
+    a = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode=mode)
+    b = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode=mode)
+    ref = a._run_loop(run['th'], run['w'], run['tq'], run['gaps'])
+    got = b.run_sequence(run['th'], run['w'], run['tq'], run['gaps'])
+    # the scenario must reach the branches it is meant to test
+    assert (~ref.coupled).sum() > 200 and ref.coupled[-1]
+    assert np.all(ref.valid)
+    np.testing.assert_array_equal(got.coupled, ref.coupled)
+    np.testing.assert_array_equal(got.valid, ref.valid)
+    assert np.max(np.abs(got.p - ref.p)) < 1e-8            # m; measured ~1e-10
+    assert np.max(np.abs(got.cov - ref.cov)) < 1e-6 * np.max(np.abs(ref.cov))
+    # and the state left behind is the same
+    assert np.max(np.abs(a.x - b.x)) < 1e-8
+    assert np.max(np.abs(a.P - b.P)) < 1e-6 * np.max(np.abs(a.P))
+    assert a._count == b._count and bool(a.coupled[0]) == bool(b.coupled[0])
+
+
+def test_kernel_and_update_can_be_mixed(run: dict[str, np.ndarray]) -> None:
+    """run_sequence leaves the numpy object in the state update() would have left it in."""
+    a = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
+    b = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
+    half = 2503                                      # not a block boundary
+    args = [run[k] for k in ('th', 'w', 'tq', 'gaps')]
+    ref = a._run_loop(*args)
+    b.run_sequence(*(v[:half] for v in args))
+    tail = b._run_loop(*(v[half:] for v in args))
+    assert np.max(np.abs(tail.p - ref.p[half:])) < 1e-8
+    np.testing.assert_array_equal(tail.coupled, ref.coupled[half:])
+
+
+def test_run_sequence_rejects_ragged_input() -> None:
+    est = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
+    with pytest.raises(ValueError, match='same length'):
+        est.run_sequence(np.zeros(3), np.zeros(3), np.zeros(2))

@@ -1,0 +1,438 @@
+"""The EKF of :mod:`umd_localizer.ekf` for one cell over a whole sequence, compiled with numba.
+
+Why a second implementation: the batched numpy filter costs ~150 us per sample for one cell,
+almost all of it numpy's per-call overhead on (1, 9)-sized arrays, which caps offline
+re-estimation of a bag (``umd_reestimate``) at ~10x real time. The same arithmetic as scalar
+loops, compiled, costs ~1-2 us per sample. The live node and the batched experiments keep the
+numpy class; this kernel is used by :meth:`EkfLocalizer.run_sequence` when numba is importable
+and ``n == 1``, and ``test_ekf_kernel.py`` checks it against the numpy class sample by sample
+(step-out, lost samples, NaN torques and gaps included).
+
+This is a line-by-line port of ``EkfLocalizer.update`` and its helpers for ``n = 1``; when one
+changes, the other must too (the equivalence test fails otherwise). The filter state travels
+as arrays: ``x`` (10,), ``P`` (10, 10), ``X`` (9, 10) (the block's mean and finite-difference
+copies) and ``s`` (the scalar state, indices ``S_*`` below); the configuration as ``c``
+(indices ``C_*``).
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import numpy as np
+
+__all__ = ['AVAILABLE', 'run_kernel', 'C_LEN', 'S_LEN']
+
+# configuration vector c
+(C_H, C_ALPHA, C_SUB, C_BLOCK, C_2D, C_KAPPA0, C_MM, C_GAP, C_RNOISE, C_MODEL_ERR,
+ C_SIG_P0, C_SIG_GAP0, C_SIG_B0, C_SIG_J0, C_ACC_BETA, C_SIG_ACC, C_COH_BB, C_COH_LO,
+ C_COH_HI, C_MEAN_BB, C_COH_HOLD, C_ACC_GATE, C_OMEGA_MIN, C_TUBE, C_MAX_STEP, C_HOLDOFF,
+ C_STEPOUT, C_A0, C_PY0, C_QC) = range(30)
+C_LEN = C_QC + 10
+# scalar state vector s
+(S_STARTED, S_TH_PREV, S_W_LP, S_SINCE_GATE, S_C2R, S_C2I, S_DSR, S_DSI, S_ESR, S_ESI,
+ S_TMEAN, S_TVAR, S_COH_N, S_COH, S_WABS, S_T_OUT, S_WSUM, S_WPREV, S_GATE, S_ZSUM, S_ZCNT,
+ S_ZLAST, S_HAVE_Y, S_COUNT, S_COUPLED, S_AMP, S_RESYNC) = range(27)
+S_LEN = 27
+
+# state indices (as umd_localizer.ekf.IDX)
+PY, PZ, PSI, Y, A, LS, LC, AA, B, J = range(10)
+_D = 10
+_K = 9
+# perturbed states and their steps (as umd_localizer.ekf._PERT, _EPS)
+_PERT = (0, 1, 2, 3, 5, 6, 7, 8)
+_EPS = (1e-6, 1e-6, 1e-5, 1e-7, 1e-5, 1e-5, 1e-8, 1e-7)
+
+
+def _eq_angle(th: float, py: float, pz: float) -> float:
+    r2 = py * py + pz * pz
+    inv3 = 1.0 / (r2 * math.sqrt(r2))
+    inv5 = inv3 / r2
+    c, s = math.cos(th), math.sin(th)
+    rm = py * c + pz * s
+    by = 3.0 * py * rm * inv5 - c * inv3
+    bz = 3.0 * pz * rm * inv5 - s * inv3
+    return math.atan2(bz, by)
+
+
+def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float) -> None:
+    """EkfLocalizer._propagate (and _nonlinear) for every copy of one cell."""
+    h = c[C_H]
+    ns = int(c[C_SUB])
+    dt = 1.0 / ns
+    hdt = h * dt
+    al = c[C_ALPHA]
+    lim = c[C_TUBE]
+    coupled = s[S_COUPLED] > 0.5
+    is2d = c[C_2D] > 0.5
+    my_, mz_ = math.cos(th1), math.sin(th1)
+    t0 = 0.0
+    for k in range(_K):
+        py, pz, psi = X[k, PY], X[k, PZ], X[k, PSI]
+        ls, lc, a = X[k, LS], X[k, LC], X[k, AA]
+        kappa = c[C_KAPPA0] * math.exp(-lc)
+        for j in range(ns):
+            th = th0 + (th1 - th0) * ((j + 0.5) * dt)
+            r2 = py * py + pz * pz
+            inv3 = 1.0 / (r2 * math.sqrt(r2))
+            inv5 = inv3 / r2
+            ct, st = math.cos(th), math.sin(th)
+            rm = py * ct + pz * st
+            by = 3.0 * py * rm * inv5 - ct * inv3
+            bz = 3.0 * pz * rm * inv5 - st * inv3
+            cp, sp = math.cos(psi), math.sin(psi)
+            g = cp * bz - sp * by
+            stiff = max(cp * by + sp * bz, 0.0)
+            dpsi = hdt * kappa * g / (1.0 + hdt * kappa * stiff)
+            psi = psi + dpsi
+            py = py - a * dpsi
+        r2 = py * py + pz * pz
+        inv3 = 1.0 / (r2 * math.sqrt(r2))
+        inv5 = inv3 / r2
+        uy, uz = math.cos(psi), math.sin(psi)
+        rm = py * uy + pz * uz
+        cy = 3.0 * py * rm * inv5 - uy * inv3
+        cz = 3.0 * pz * rm * inv5 - uz * inv3
+        t = -(my_ * cz - mz_ * cy) * c[C_MM] * math.exp(ls)
+        if not is2d:
+            pz = X[k, PZ]
+        if not coupled:
+            py = X[k, PY] + 0.5 * X[k, AA] * (th1 - th0)
+            pz = X[k, PZ]
+        py = min(max(py, -lim), lim)
+        X[k, PY], X[k, PZ], X[k, PSI] = py, pz, psi
+        y = al * X[k, Y] + (1.0 - al) * (t + X[k, B])
+        X[k, Y] = y
+        X[k, A] += y
+        if k == 0:
+            t0 = t
+    s[S_WABS] += abs(th1 - th0)
+    amp = abs(t0)
+    if math.isnan(s[S_AMP]):
+        s[S_AMP] = amp
+    else:
+        s[S_AMP] = max(0.999 * s[S_AMP], amp)
+
+
+def _start(c: Any, s: Any, x: Any, P: Any, th: float, tau: float) -> None:
+    x[PY] = c[C_PY0]
+    x[PZ] = -c[C_GAP]
+    x[PSI] = _eq_angle(th, x[PY], x[PZ])
+    x[AA] = c[C_A0]
+    x[LS] = 0.0
+    x[LC] = 0.0
+    x[B] = 0.0
+    x[A] = 0.0
+    fin = math.isfinite(tau)
+    x[Y] = tau if fin else 0.0
+    s[S_HAVE_Y] = 1.0 if fin else 0.0
+    sd = np.zeros(_D)
+    sd[PY] = c[C_SIG_P0]
+    sd[PZ] = c[C_SIG_GAP0] if c[C_2D] > 0.5 else 0.0
+    sd[PSI] = 0.3
+    sd[Y] = 1e-4
+    sd[LS] = 0.15
+    sd[LC] = 0.3
+    sd[AA] = 0.1 * c[C_A0]
+    sd[B] = c[C_SIG_B0]
+    sd[J] = c[C_SIG_J0]
+    for i in range(_D):
+        for k in range(_D):
+            P[i, k] = 0.0
+        P[i, i] = sd[i] ** 2
+
+
+def _begin_block(s: Any, x: Any, X: Any) -> None:
+    x[A] = 0.0
+    for k in range(_K):
+        for i in range(_D):
+            X[k, i] = x[i]
+    for m in range(_K - 1):
+        X[m + 1, _PERT[m]] += _EPS[m]
+    s[S_RESYNC] = 0.0
+
+
+def _sandwich(F: Any, P: Any) -> Any:
+    """F P F^T."""
+    T = np.zeros((_D, _D))
+    for i in range(_D):
+        for k in range(_D):
+            acc = 0.0
+            for m in range(_D):
+                acc += F[i, m] * P[m, k]
+            T[i, k] = acc
+    out = np.zeros((_D, _D))
+    for i in range(_D):
+        for k in range(_D):
+            acc = 0.0
+            for m in range(_D):
+                acc += T[i, m] * F[k, m]
+            out[i, k] = acc
+    return out
+
+
+def _end_block(c: Any, s: Any, x: Any, P: Any, X: Any) -> None:
+    F = np.zeros((_D, _D))
+    for m in range(_K - 1):
+        e = _EPS[m]
+        col = _PERT[m]
+        for i in range(_D):
+            F[i, col] = (X[m + 1, i] - X[0, i]) / e
+    F[J, J] = 1.0
+    resync = s[S_RESYNC] > 0.5
+    if resync:
+        for k in range(_D):
+            F[Y, k] = 0.0
+    for i in range(_D):
+        x[i] = X[0, i]
+    hb = c[C_H] * c[C_BLOCK]
+    q = np.zeros(_D)
+    for i in range(_D):
+        q[i] = c[C_QC + i] * c[C_H] * c[C_BLOCK]
+    if resync:
+        q[Y] += c[C_RNOISE] * c[C_BLOCK]
+    if s[S_COUPLED] < 0.5:
+        s[S_T_OUT] = s[S_T_OUT] + hb
+        v = c[C_A0] * s[S_WABS] / hb
+        q[PY] += (v ** 2) * s[S_T_OUT] / 6.0 * hb + 1e-9 * hb
+    else:
+        s[S_T_OUT] = 0.0
+    s[S_WABS] = 0.0
+    Pn = _sandwich(F, P)
+    for i in range(_D):
+        for k in range(_D):
+            P[i, k] = Pn[i, k]
+        P[i, i] += q[i]
+
+
+def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
+    cnt = s[S_ZCNT]
+    ok = cnt > 0
+    z = s[S_ZSUM] / max(cnt, 1.0) if ok else 0.0
+    nb = c[C_BLOCK]
+    h = c[C_H]
+    wmean = s[S_WSUM] / nb
+    prev = s[S_W_LP]
+    beta = c[C_ACC_BETA]
+    wlp = beta * prev + (1.0 - beta) * wmean if math.isfinite(prev) else wmean
+    s[S_W_LP] = wlp
+    acc = (wlp - prev) / (nb * h) if (math.isfinite(wlp) and math.isfinite(prev)) else 0.0
+    hv = np.zeros(_D)
+    hv[A] = 1.0 / nb
+    hv[J] = acc
+    zhat = x[A] / nb + x[J] * acc
+    pa = np.zeros(_D)
+    for i in range(_D):
+        v = 0.0
+        for k in range(_D):
+            v += P[i, k] * hv[k]
+        pa[i] = v
+    r = (c[C_RNOISE] + (c[C_MODEL_ERR] * s[S_AMP]) ** 2 + (x[J] * c[C_SIG_ACC]) ** 2)
+    sv = 0.0
+    for i in range(_D):
+        sv += hv[i] * pa[i]
+    sv += r
+    innov = z - zhat
+    jump = abs(wmean - s[S_WPREV]) > c[C_ACC_GATE]
+    s[S_WPREV] = wmean
+    s[S_WSUM] = 0.0
+    s[S_GATE] = c[C_HOLDOFF] if (jump or not math.isfinite(wmean)) else s[S_GATE] - 1.0
+    if jump:
+        s[S_COH_N] = 0.0
+    gated = s[S_GATE] > 0
+    s[S_SINCE_GATE] = 0.0 if gated else s[S_SINCE_GATE] + 1.0
+    realign = s[S_GATE] == 0
+    if realign:
+        x[Y] = s[S_ZLAST]
+        for k in range(_D):
+            P[Y, k] = 0.0
+            P[k, Y] = 0.0
+        P[Y, Y] = c[C_RNOISE] * c[C_BLOCK] + 1e-7
+    live = ok and not gated and not realign
+    spinning = abs(wmean) > c[C_OMEGA_MIN]
+    if not spinning:
+        s[S_COH_N] = 0.0
+    upd = live and spinning and (s[S_SINCE_GATE] * nb * h >= c[C_COH_HOLD])
+    bb = c[C_COH_BB] if upd else 1.0
+    bm = c[C_MEAN_BB] if upd else 1.0
+    first = upd and s[S_COH_N] == 0
+    if first:
+        s[S_TMEAN] = z
+        s[S_TVAR] = 0.0
+    dn = max(cnt, 1.0)
+    dr = (s[S_DSR] - s[S_TMEAN] * s[S_ESR]) / dn
+    di = (s[S_DSI] - s[S_TMEAN] * s[S_ESI]) / dn
+    if first:
+        s[S_C2R], s[S_C2I] = dr, di
+    s[S_TMEAN] = bm * s[S_TMEAN] + (1.0 - bm) * z
+    s[S_TVAR] = bb * s[S_TVAR] + (1.0 - bb) * (z - s[S_TMEAN]) ** 2
+    s[S_C2R] = bb * s[S_C2R] + (1.0 - bb) * dr
+    s[S_C2I] = bb * s[S_C2I] + (1.0 - bb) * di
+    s[S_DSR] = s[S_DSI] = s[S_ESR] = s[S_ESI] = 0.0
+    if upd:
+        s[S_COH_N] += 1.0
+    mag = math.hypot(s[S_C2R], s[S_C2I])
+    s[S_COH] = 2.0 * mag ** 2 / max(s[S_TVAR], 1e-30)
+    warm = s[S_COH_N] * c[C_BLOCK] * h > 1.5
+    if c[C_STEPOUT] > 0.5:
+        was = s[S_COUPLED] > 0.5
+        now = was
+        if warm:
+            now = s[S_COH] > c[C_COH_LO] if was else s[S_COH] > c[C_COH_HI]
+        s[S_COUPLED] = 1.0 if now else 0.0
+        if now and not was:
+            x[PSI] = _eq_angle(s[S_TH_PREV], x[PY], x[PZ])
+            for k in range(_D):
+                P[PSI, k] = 0.0
+                P[k, PSI] = 0.0
+            P[PSI, PSI] = 0.3
+    use = live and s[S_COUPLED] > 0.5
+    gain = np.zeros(_D)
+    for i in range(_D):
+        gain[i] = pa[i] / sv
+    if use:
+        for i in range(_D):
+            x[i] += gain[i] * innov
+        ikh = np.zeros((_D, _D))
+        for i in range(_D):
+            for k in range(_D):
+                ikh[i, k] = (1.0 if i == k else 0.0) - gain[i] * hv[k]
+        Pn = _sandwich(ikh, P)
+        for i in range(_D):
+            for k in range(_D):
+                P[i, k] = Pn[i, k] + r * (gain[i] * gain[k])
+    else:
+        for i in range(_D):
+            x[i] += gain[i] * 0.0
+    x[A] = 0.0
+    for k in range(_D):
+        P[A, k] = 0.0
+        P[k, A] = 0.0
+    s[S_ZSUM] = 0.0
+    s[S_ZCNT] = 0.0
+    for i in range(_D):
+        for k in range(i + 1, _D):
+            m = 0.5 * (P[i, k] + P[k, i])
+            P[i, k] = m
+            P[k, i] = m
+
+
+def _jump(c: Any, s: Any, P: Any, X: Any, th0: float, th1: float) -> None:
+    d = th1 - th0
+    lim = c[C_TUBE]
+    for k in range(_K):
+        X[k, PY] = min(max(X[k, PY] + X[k, AA] * d, -lim), lim)
+    eq = _eq_angle(th1, X[0, PY], X[0, PZ])
+    for k in range(_K):
+        X[k, PSI] = eq
+    P[PY, PY] += (0.1 * c[C_A0] * d) ** 2 + 1e-8
+    for k in range(_D):
+        P[PSI, k] = 0.0
+        P[k, PSI] = 0.0
+    P[PSI, PSI] = 0.3
+    s[S_HAVE_Y] = 0.0
+
+
+def _output(c: Any, P: Any, X: Any, j: int, out_p: Any, out_cov: Any, out_valid: Any) -> None:
+    out_p[j, 0] = 0.0
+    out_p[j, 1] = X[0, PY]
+    out_p[j, 2] = X[0, PZ]
+    for a in range(3):
+        for b in range(3):
+            out_cov[j, a, b] = 0.0
+    out_cov[j, 1, 1] = P[0, 0]
+    out_cov[j, 1, 2] = P[0, 1]
+    out_cov[j, 2, 1] = P[1, 0]
+    out_cov[j, 2, 2] = P[1, 1]
+    out_cov[j, 0, 0] = 1e-12
+    if c[C_2D] < 0.5:
+        out_cov[j, 2, 2] = 1e-12
+    ok = math.isfinite(X[0, PY]) and math.isfinite(X[0, PZ])
+    for a in range(3):
+        for b in range(3):
+            ok = ok and math.isfinite(out_cov[j, a, b])
+    out_valid[j] = ok
+
+
+def _run(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque: Any,
+         gap_s: Any, out_p: Any, out_cov: Any, out_coupled: Any, out_valid: Any) -> None:
+    """EkfLocalizer.notify_gap (where gap_s[j] > 0) then .update for every sample j."""
+    for j in range(theta.shape[0]):
+        if gap_s[j] > 0.0 and s[S_STARTED] > 0.5:
+            for i in range(_D):
+                q = c[C_QC + i] * gap_s[j]
+                if i == PSI:
+                    q += 1.0
+                P[i, i] += q
+            s[S_HAVE_Y] = 0.0
+        th = theta[j]
+        tau = torque[j]
+        if s[S_STARTED] < 0.5:
+            _start(c, s, x, P, th, tau)
+            s[S_STARTED] = 1.0
+            s[S_TH_PREV] = th
+            _begin_block(s, x, X)
+        else:
+            if abs(th - s[S_TH_PREV]) > c[C_MAX_STEP]:
+                _jump(c, s, P, X, s[S_TH_PREV], th)
+            _propagate(c, s, X, s[S_TH_PREV], th)
+            s[S_TH_PREV] = th
+            have = math.isfinite(tau)
+            if have and s[S_HAVE_Y] < 0.5:
+                dy = tau - X[0, Y]
+                for k in range(_K):
+                    X[k, Y] += dy
+                s[S_RESYNC] = 1.0
+            if have:
+                s[S_HAVE_Y] = 1.0
+                e2r, e2i = math.cos(-2.0 * th), math.sin(-2.0 * th)
+                s[S_DSR] += tau * e2r
+                s[S_DSI] += tau * e2i
+                s[S_ESR] += e2r
+                s[S_ESI] += e2i
+                s[S_ZSUM] += tau
+                s[S_ZCNT] += 1.0
+                s[S_ZLAST] = tau
+            s[S_WSUM] += omega[j]
+            s[S_COUNT] += 1.0
+            if int(s[S_COUNT]) % int(c[C_BLOCK]) == 0:
+                _end_block(c, s, x, P, X)
+                _correct(c, s, x, P)
+                _begin_block(s, x, X)
+        _output(c, P, X, j, out_p, out_cov, out_valid)
+        out_coupled[j] = s[S_COUPLED] > 0.5
+
+
+def _compile() -> tuple[bool, Callable[..., None]]:
+    try:
+        import numba
+    except ImportError:
+        return False, _run
+    jit = numba.njit(cache=True, fastmath=False, nogil=True)
+    g = globals()
+    for name in ('_eq_angle', '_propagate', '_start', '_begin_block', '_sandwich',
+                 '_end_block', '_correct', '_jump', '_output'):
+        g[name] = jit(g[name])
+    return True, jit(_run)
+
+
+#: True when numba compiled the kernel (else :func:`run_kernel` is plain, slow Python)
+AVAILABLE, _RUN = _compile()
+
+
+def run_kernel(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque: Any,
+               gap_s: Any) -> tuple[Any, Any, Any, Any]:
+    """Run the filter over k samples; the state arrays are updated in place.
+
+    Returns (p (k, 3), cov (k, 3, 3), coupled (k,), valid (k,)).
+    """
+    k = int(theta.shape[0])
+    out_p = np.zeros((k, 3))
+    out_cov = np.zeros((k, 3, 3))
+    out_c = np.zeros(k, dtype=np.bool_)
+    out_v = np.zeros(k, dtype=np.bool_)
+    _RUN(c, s, x, P, X, np.ascontiguousarray(theta, dtype=np.float64),
+         np.ascontiguousarray(omega, dtype=np.float64),
+         np.ascontiguousarray(torque, dtype=np.float64),
+         np.ascontiguousarray(gap_s, dtype=np.float64), out_p, out_cov, out_c, out_v)
+    return out_p, out_cov, out_c, out_v
