@@ -85,3 +85,22 @@ def test_run_sequence_rejects_ragged_input() -> None:
     est = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
     with pytest.raises(ValueError, match='same length'):
         est.run_sequence(np.zeros(3), np.zeros(3), np.zeros(2))
+
+
+def test_thesis_kernel_matches_numpy_estimator(run: dict[str, np.ndarray]) -> None:
+    from umd_localizer import thesis_kernel
+
+    assert thesis_kernel.AVAILABLE
+    k = 3000                     # the grid search costs ~150 us per numpy sample
+    args = [run[key][:k] for key in ('th', 'w', 'tq')]
+    a = make_estimator('thesis', PhysicalParams(gap=GAP), 1, span=200)
+    b = make_estimator('thesis', PhysicalParams(gap=GAP), 1, span=200)
+    ref = np.array([a.update(*(v[j] for v in args)).p[0] for j in range(k)])
+    refvar = a.update(0.3, 10.0, 1e-3).cov[0, 1, 1]
+    got = b.run_sequence(*args)
+    # the estimate moves (the test compares something), NaN torques included
+    assert np.ptp(ref[:, 1]) > 1e-3 and np.isnan(args[2]).any()
+    assert np.max(np.abs(got.p - ref)) < 1e-9
+    # the state left behind: the next numpy update agrees
+    assert abs(b.update(0.3, 10.0, 1e-3).cov[0, 1, 1] - refvar) < 1e-9 * refvar
+    assert abs(float(b._py[0]) - float(a._py[0])) < 1e-9 and b._i == a._i

@@ -69,6 +69,46 @@ class ThesisEstimator:
     def notify_gap(self, mask: ArrayLike, seconds: float) -> None:
         """Nothing to do: the fit is memoryless apart from the bound's centre."""
 
+    def run_sequence(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike,
+                     gap_s: ArrayLike | None = None) -> LocalizerOutput:
+        """:meth:`update` for every sample of one cell (``gap_s`` is ignored, as
+        :meth:`notify_gap` ignores it); outputs stacked over the k samples.
+
+        With ``n == 1`` and numba installed this runs the compiled port
+        (:mod:`umd_localizer.thesis_kernel`), else it loops over :meth:`update`; the state
+        afterwards is the same either way.
+        """
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        w = np.asarray(omega, dtype=float).reshape(-1)
+        tq = np.asarray(torque, dtype=float).reshape(-1)
+        if not (th.size == w.size == tq.size) or (
+                gap_s is not None and np.size(gap_s) != th.size):
+            msg = 'run_sequence: theta, omega, torque and gap_s must have the same length'
+            raise ValueError(msg)
+        from umd_localizer import thesis_kernel as kern
+        k = th.size
+        if self.n != 1 or not kern.AVAILABLE:
+            p, cov = np.zeros((k, 3)), np.zeros((k, 3, 3))
+            for j in range(k):
+                o = self.update(th[j], w[j], tq[j])
+                p[j], cov[j] = o.p[0], o.cov[0]
+            return LocalizerOutput(p=p, cov=cov, coupled=np.ones(k, bool),
+                                   valid=np.ones(k, bool))
+        cfg = np.array([self._M[0, 0], self._m[0, 0], self._drag[0, 0], self._gap[0]])
+        state = np.array([self._py[0], float(self._i)])
+        hist = self._hist[0].copy()
+        py, var = kern.run_kernel(cfg, self._offs, state, hist, th, w, tq)
+        self._py = np.array([state[0]])
+        self._i = int(state[1])
+        self._hist[0] = hist
+        p = np.zeros((k, 3))
+        p[:, 1] = py
+        p[:, 2] = -self._gap[0]
+        cov = np.zeros((k, 3, 3))
+        cov[:, 0, 0] = cov[:, 2, 2] = 1e-12
+        cov[:, 1, 1] = var
+        return LocalizerOutput(p=p, cov=cov, coupled=np.ones(k, bool), valid=np.ones(k, bool))
+
     def update(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike) -> LocalizerOutput:
         n = self.n
         th = np.broadcast_to(np.asarray(theta, dtype=float), (n,))[:, None]

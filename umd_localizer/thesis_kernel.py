@@ -1,0 +1,120 @@
+"""The thesis estimator (:mod:`umd_localizer.thesis`) for one cell over a whole sequence,
+compiled with numba.
+
+Same reason as :mod:`umd_localizer.ekf_kernel`: the batched numpy estimator spends ~150 us per
+sample on numpy call overhead for one cell, which caps offline re-estimation at ~10x real time.
+This is a line-by-line port of ``ThesisEstimator.update`` for ``n = 1`` (eq. 9 on a bounded
+grid, parabolic refinement, moving average); ``test_ekf_kernel.py`` checks it against the numpy
+class sample by sample.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import numpy as np
+
+from rpm_sim.physics import MU0_4PI
+
+__all__ = ['AVAILABLE', 'run_kernel']
+
+_MU = MU0_4PI
+_BIG = float(np.finfo(np.float64).max)
+
+
+def _model(th: float, w: float, py: float, pz: float, big: float, small: float,
+           drag: float) -> float:
+    """load_torque(th, p, roller_angle(th, w, p, lag='thesis')) of umd_localizer.model."""
+    r2 = py * py + pz * pz
+    inv3 = 1.0 / (r2 * math.sqrt(r2))
+    inv5 = inv3 / r2
+    c, s = math.cos(th), math.sin(th)
+    k = _MU * big
+    rm = py * c + pz * s
+    drm = -py * s + pz * c
+    by = k * (3.0 * py * rm * inv5 - c * inv3)
+    bz = k * (3.0 * pz * rm * inv5 - s * inv3)
+    dby = k * (3.0 * py * drm * inv5 + s * inv3)
+    dbz = k * (3.0 * pz * drm * inv5 - c * inv3)
+    beta = math.atan2(bz, by)
+    bmag = math.sqrt(by * by + bz * bz)
+    fr = (by * dbz - bz * dby) / (by * by + bz * bz) * w
+    sgn = 1.0 if fr > 0 else (-1.0 if fr < 0 else 0.0)
+    x = min(max(drag * (abs(w) * sgn) / (small * bmag), -1.0), 1.0)
+    psi = beta - math.asin(x)
+    uy, uz = small * math.cos(psi), small * math.sin(psi)
+    my_, mz_ = big * c, big * s
+    rm = py * uy + pz * uz
+    cy = _MU * (3.0 * py * rm * inv5 - uy * inv3)
+    cz = _MU * (3.0 * pz * rm * inv5 - uz * inv3)
+    return -(my_ * cz - mz_ * cy)
+
+
+def _run(cfg: Any, offs: Any, state: Any, hist: Any, theta: Any, omega: Any, torque: Any,
+         out_p: Any, out_var: Any) -> None:
+    """cfg = (rpm_moment, umd_moment, drag, gap); state = (p_y, ring index)."""
+    big, small, drag, gap = cfg[0], cfg[1], cfg[2], cfg[3]
+    g = offs.shape[0]
+    span = hist.shape[0]
+    res = np.zeros(g)
+    step = offs[1] - offs[0] if g > 1 else 0.0
+    for j in range(theta.shape[0]):
+        th, w, tau = theta[j], omega[j], torque[j]
+        py0 = state[0]
+        fin = math.isfinite(tau)
+        kbest = g // 2
+        for m in range(g):
+            d = tau - _model(th, w, py0 + offs[m], -gap, big, small, drag)
+            r = d * d
+            res[m] = 0.0 if math.isnan(r) else min(r, _BIG)   # as np.nan_to_num
+        if fin:
+            kbest = 0
+            for m in range(1, g):
+                if res[m] < res[kbest]:
+                    kbest = m
+        best = py0 + offs[kbest]
+        if 0 < kbest < g - 1:
+            r0, r1, r2 = res[kbest - 1], res[kbest], res[kbest + 1]
+            den = r0 - 2.0 * r1 + r2
+            shift = 0.5 * (r0 - r2) / den if den > 0 else 0.0
+            best = best + min(max(shift, -0.5), 0.5) * step
+        state[0] = best
+        i = int(state[1])
+        hist[i] = best
+        state[1] = (i + 1) % span
+        mean = 0.0
+        for m in range(span):
+            mean += hist[m]
+        mean /= span
+        var = 0.0
+        for m in range(span):
+            var += (hist[m] - mean) ** 2
+        out_p[j] = mean
+        out_var[j] = var / span / span + 1e-12
+
+
+def _compile() -> tuple[bool, Callable[..., None]]:
+    try:
+        import numba
+    except ImportError:
+        return False, _run
+    global _model
+    jit = numba.njit(cache=True, nogil=True)
+    _model = jit(_model)
+    return True, jit(_run)
+
+
+#: True when numba compiled the kernel
+AVAILABLE, _RUN = _compile()
+
+
+def run_kernel(cfg: Any, offs: Any, state: Any, hist: Any, theta: Any, omega: Any,
+               torque: Any) -> tuple[Any, Any]:
+    """Run over k samples (state and hist updated in place); returns (p_y (k,), var (k,))."""
+    k = int(np.shape(theta)[0])
+    out_p, out_var = np.zeros(k), np.zeros(k)
+    _RUN(np.asarray(cfg, dtype=np.float64), np.asarray(offs, dtype=np.float64), state, hist,
+         np.ascontiguousarray(theta, dtype=np.float64),
+         np.ascontiguousarray(omega, dtype=np.float64),
+         np.ascontiguousarray(torque, dtype=np.float64), out_p, out_var)
+    return out_p, out_var
