@@ -20,11 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import lfilter
 
 from msg_defs.params import check_range
 
-__all__ = ['DobConfig', 'DisturbanceObserver', 'q_filter', 'q_coefficient']
+__all__ = ['DobConfig', 'DisturbanceObserver', 'q_filter', 'q_coefficient', 'q_recursion']
 
 Array = NDArray[np.float64]
 
@@ -49,12 +48,50 @@ def q_filter(u: ArrayLike, *, g: float, h: float, y0: ArrayLike | None = None,
     y0 : array_like, optional
         Filter output before the first sample; default: the first input (steady state).
     """
+    from scipy.signal import lfilter   # here, not at the top: scipy.signal takes ~0.7 s to import
+
     u = np.asarray(u, dtype=float)
     a = q_coefficient(g, h)
     first = np.take(u, [0], axis=axis) if y0 is None else np.expand_dims(
         np.asarray(y0, dtype=float), axis)
     zi = a * first
     y, _ = lfilter([1.0 - a], [1.0, -a], u, axis=axis, zi=zi)
+    return y
+
+
+def _recursion(u: Array, a: float, y: Array) -> None:
+    b = 1.0 - a
+    for k in range(1, u.shape[0]):
+        y[k] = a * y[k - 1] + b * u[k]
+
+
+_RECURSION: list[object] = []
+
+
+def q_recursion(u: ArrayLike, a: float) -> Array:
+    """The recursion of :meth:`DisturbanceObserver.update` over one sequence, bit for bit:
+    y_0 = u_0 (the start at steady state), y_k = a y_{k-1} + (1 - a) u_k.
+
+    Compiled with numba when it is installed (a plain loop costs ~0.3 us per sample, importing
+    scipy.signal for ``lfilter`` ~0.7 s); otherwise ``lfilter``.
+    """
+    u = np.ascontiguousarray(u, dtype=float)
+    y = np.empty_like(u)
+    if u.size == 0:
+        return y
+    y[0] = u[0]
+    if not _RECURSION:
+        try:
+            import numba
+            _RECURSION.append(numba.njit(cache=True, nogil=True)(_recursion))
+        except ImportError:
+            _RECURSION.append(None)
+    fn = _RECURSION[0]
+    if fn is not None:
+        fn(u, float(a), y)  # type: ignore[operator]
+    elif u.size > 1:
+        from scipy.signal import lfilter
+        y[1:], _ = lfilter([1.0 - a], [1.0, -a], u[1:], zi=[a * u[0]])
     return y
 
 
