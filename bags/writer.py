@@ -8,7 +8,10 @@ A thin layer over ``rosbags.rosbag2.Writer`` that adds what a crash-tolerant rec
 * every connection carries its message definition and type hash (from the Jazzy typestore for
   standard types) and its offered QoS profiles, in the MCAP channel and in ``metadata.yaml``;
 * an existing output is refused unless ``overwrite=True``, and even then only a directory that
-  looks like a bag is removed.
+  looks like a bag is removed;
+* message records are appended to the pending chunk, and chunks closed, here rather than by
+  rosbags' per-record ``McapWriter.write`` (a third of its time per message), with the same
+  bytes and bookkeeping; ``test/test_bag_fastwrite.py`` compares the files of both paths.
 
 No rclpy here; message builders for the offline tools are in :mod:`bags.messages`.
 """
@@ -18,7 +21,10 @@ import shutil
 import struct
 import time
 import zlib
+from collections import Counter, defaultdict
 from dataclasses import dataclass
+from io import BytesIO
+from itertools import chain
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -28,6 +34,30 @@ __all__ = ['BagWriter', 'Handle', 'prepare_output', 'make_qos', 'DEFAULT_CHUNK_S
 
 DEFAULT_CHUNK_SECONDS = 0.5
 _BAG_FILES = ('.mcap', '.db3', '.yaml', '.zstd')
+
+# MCAP records written by the fast path (layouts fixed by the MCAP spec, all little-endian).
+# Message: opcode 0x05, record length u64, channel id u16, sequence u32, log time u64, publish
+# time u64, then the data; rosbags writes sequence 0 and publish time = log time.
+_MSG_HEAD = struct.Struct('<BQHIQQ')
+_MSG_FIXED = _MSG_HEAD.size - 9          # record length without the data
+# Chunk: opcode, length, start u64, end u64, uncompressed size u64, crc u32, compression (u32
+# length + bytes), then records length u64 + records.
+_CHUNK_HEAD = struct.Struct('<BQQQQII')
+# Message index: opcode 0x07, length, channel id u16, entries length u32, then (log time u64,
+# offset u64) pairs.
+_INDEX_HEAD = struct.Struct('<BQHI')
+# Chunk index (kept in memory by rosbags until the summary is written): start, end, chunk
+# offset, chunk length, message index offsets length, then (channel id u16, offset u64) pairs,
+# message index length, compression, compressed size, uncompressed size.
+_CINDEX_HEAD = struct.Struct('<QQQQI')
+_CINDEX_ENTRY = struct.Struct('<HQ')
+_U64 = struct.Struct('<Q')
+_U32 = struct.Struct('<I')
+_CHUNK_LIMIT = 2**20                     # rosbags closes a chunk once it exceeds 1 MiB
+_NO_START = 2**63 - 1                    # rosbags' "no message yet" start time
+#: Data types the fast path takes as they are (len() is their size in bytes); anything else
+#: (a memoryview of wider items, say) goes through rosbags.
+_RAW_TYPES = (bytes, bytearray)
 
 
 def prepare_output(path: str | Path, *, overwrite: bool) -> Path:
@@ -96,11 +126,16 @@ class BagWriter:
         0 disables time-based chunks (rosbags then closes chunks at 1 MiB only).
     compress : bool
         zstd-compress chunks (MCAP storage compression; readers decompress transparently).
+    fast_path : bool
+        Append message records and close chunks here, with the same bytes and bookkeeping as
+        rosbags but without its per-record overhead. Used only when the rosbags writer exposes
+        the state it needs (checked once); False always goes through rosbags (the tests
+        compare both).
     """
 
     def __init__(self, path: str | Path, *, overwrite: bool = False,
                  chunk_seconds: float = DEFAULT_CHUNK_SECONDS, compress: bool = False,
-                 typestore: Any = None) -> None:
+                 typestore: Any = None, fast_path: bool = True) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
         from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
@@ -131,12 +166,49 @@ class BagWriter:
         # closes too, because McapWriter.write calls self.close_chunk().
         self._orig_close_chunk = storage.close_chunk
         storage.close_chunk = self._close_chunk_with_crc  # type: ignore[method-assign]
+        #: The rosbags storage the fast path appends to, or None to always use rosbags.
+        self._fast: Any = storage if fast_path and self._fast_path_supported() else None
         self._chunk_open_since: float | None = None
         self.handles: dict[str, Handle] = {}
         self.counts: dict[str, int] = {}
         self.closed = False
 
+    def _fast_path_supported(self) -> bool:
+        """Whether this rosbags version keeps the writer state the fast path maintains.
+
+        The record layouts are fixed by the MCAP spec; what could differ between rosbags
+        versions is where the writer keeps its bookkeeping, so every attribute used by
+        :meth:`_append`, :meth:`write_many` and :meth:`_close_chunk_fast` is checked here,
+        once.
+        """
+        try:
+            from rosbags.rosbag2 import storage_mcap as sm
+            from rosbags.rosbag2.enums import CompressionMode
+        except ImportError:  # pragma: no cover - other rosbags
+            return False
+        w = self._w
+        st = w.storage
+        ch = getattr(st, 'chunk', None)
+        return (isinstance(st, getattr(sm, 'McapWriter', ()))
+                and isinstance(ch, getattr(sm, 'PendingChunk', ()))
+                and isinstance(getattr(ch, 'bio', None), BytesIO)
+                and isinstance(getattr(ch, 'msgs', None), defaultdict)
+                and all(isinstance(getattr(o, a, None), int) for o, a in (
+                    (ch, 'message_start_time'), (ch, 'message_end_time'),
+                    (st, 'message_start_time'), (st, 'message_end_time'),
+                    (w, 'min_timestamp'), (w, 'max_timestamp')))
+                and isinstance(getattr(st, 'channel_stats', None), dict)
+                and isinstance(getattr(st, 'chunks', None), list)
+                and isinstance(getattr(st, 'compression', None), str)
+                and callable(getattr(st, 'compressor', None))
+                and isinstance(getattr(w, 'counts', None), dict)
+                # per-message compression rewrites the data; leave that to rosbags
+                and getattr(w, 'compression_mode', None) != CompressionMode.MESSAGE)
+
     def _close_chunk_with_crc(self) -> None:
+        if self._fast is not None and self._w.storage is self._fast:
+            self._close_chunk_fast()
+            return
         st = self._w.storage
         crc = zlib.crc32(st.chunk.bio.getbuffer())
         start = st.bio.tell()
@@ -146,6 +218,49 @@ class BagWriter:
         st.bio.seek(start + 1 + 8 + 24)
         st.bio.write(struct.pack('<I', crc))
         st.bio.seek(end)
+
+    def _close_chunk_fast(self) -> None:
+        """rosbags' ``close_chunk`` followed by the CRC patch, in a few bulk writes.
+
+        Writes the same bytes (the CRC goes in directly instead of being patched over a 0) and
+        leaves the same state: the chunk index entry in ``storage.chunks`` and a new empty
+        pending chunk. The message index entries are packed in one call per channel instead
+        of two ``write_uint64`` per message.
+        """
+        st = self._w.storage
+        ch = st.chunk
+        usize = ch.bio.tell()
+        raw = ch.bio.getvalue()
+        crc = zlib.crc32(raw)
+        compressed = st.compressor(raw)
+        comp = st.compression.encode()
+        t0, t1 = ch.message_start_time, ch.message_end_time
+        bio = st.bio
+        chunk_start = bio.tell()
+        bio.write(_CHUNK_HEAD.pack(0x06, 8 * 3 + 4 + 4 + len(comp) + 8 + len(compressed),
+                                   t0, t1, usize, crc, len(comp)))
+        bio.write(comp + _U64.pack(len(compressed)))
+        bio.write(compressed)
+        chunk_end = bio.tell()
+        offsets: list[tuple[int, int]] = []
+        parts: list[bytes] = []
+        pos = chunk_end
+        for cid, msgs in ch.msgs.items():
+            n = 16 * len(msgs)
+            offsets.append((cid, pos))
+            parts.append(_INDEX_HEAD.pack(0x07, 2 + 4 + n, cid, n))
+            parts.append(struct.pack(f'<{2 * len(msgs)}Q', *chain.from_iterable(msgs)))
+            pos += 9 + 2 + 4 + n
+        bio.write(b''.join(parts))
+        index_end = bio.tell()
+        rec = BytesIO()     # rosbags' close() writes it using its tell(), so fill it by writes
+        rec.write(_CINDEX_HEAD.pack(t0, t1, chunk_start, chunk_end - chunk_start,
+                                    len(offsets) * _CINDEX_ENTRY.size))
+        rec.write(b''.join([_CINDEX_ENTRY.pack(c, o) for c, o in offsets]))
+        rec.write(_U64.pack(index_end - chunk_end) + _U32.pack(len(comp)) + comp
+                  + _U64.pack(len(compressed)) + _U64.pack(usize))
+        st.chunks.append(rec)
+        st.chunk = type(ch)(_NO_START, 0, BytesIO(), defaultdict(list))
 
     def _top_level_copy(self, n_schemas: int) -> None:
         """Also write the new schema/channel records outside any chunk (valid MCAP: identical
@@ -207,10 +322,148 @@ class BagWriter:
     # -- data ---------------------------------------------------------------------------------
     def write(self, handle: Handle, log_ns: int, data: bytes | memoryview) -> None:
         """Append one serialized (CDR) message with log time ``log_ns`` (ns)."""
-        self._w.write(handle.connection, int(log_ns), data)
+        t = int(log_ns)
+        st = self._fast
+        if (st is None or self._w.storage is not st or type(data) not in _RAW_TYPES
+                or self.handles.get(handle.topic) is not handle):
+            # closed writer, foreign handle, unusual data: rosbags' checks and errors apply
+            self._w.write(handle.connection, t, data)
+        else:
+            self._append(st, handle.connection, t, data)
         self.counts[handle.topic] += 1
         if self._chunk_open_since is None:
             self._chunk_open_since = time.monotonic()
+
+    def _append(self, st: Any, conn: Any, t: int, data: bytes | bytearray) -> None:
+        """What rosbags' ``Writer.write`` + ``McapWriter.write`` do, with one struct pack."""
+        cid = conn.id
+        try:
+            head = _MSG_HEAD.pack(5, _MSG_FIXED + len(data), cid, 0, t, t)
+        except struct.error:
+            # a time outside u64: let rosbags raise its own error, as without the fast path
+            self._w.write(conn, t, data)
+            return
+        if t < st.message_start_time:
+            st.message_start_time = t
+        if t > st.message_end_time:
+            st.message_end_time = t
+        st.channel_stats[cid] += 1
+        ch = st.chunk
+        if t < ch.message_start_time:
+            ch.message_start_time = t
+        if t > ch.message_end_time:
+            ch.message_end_time = t
+        bio = ch.bio
+        ch.msgs[cid].append((t, bio.tell()))
+        bio.write(head)
+        bio.write(data)
+        if bio.tell() > _CHUNK_LIMIT:
+            st.close_chunk()
+        w = self._w
+        w.counts[cid] += 1
+        if t < w.min_timestamp:
+            w.min_timestamp = t
+        if t > w.max_timestamp:
+            w.max_timestamp = t
+
+    def write_many(self, handle: Handle | Sequence[Handle], log_ns: Sequence[int],
+                   datas: Sequence[bytes]) -> None:
+        """Append several messages in order; the same as calling :meth:`write` for each.
+
+        Parameters
+        ----------
+        handle : Handle or sequence of Handle
+            One topic for all messages, or one handle per message (interleaved topics).
+        log_ns : sequence of int, ns
+            Log time of each message.
+        datas : sequence of bytes
+            Serialized (CDR) messages.
+        """
+        n = len(datas)
+        hs: Sequence[Handle] = [handle] * n if isinstance(handle, Handle) else handle
+        if len(hs) != n or len(log_ns) != n:
+            msg = (f'write_many: {len(hs)} handles, {len(log_ns)} times and {n} messages; '
+                   f'expected equal numbers')
+            raise ValueError(msg)
+        st = self._fast
+        if st is None or self._w.storage is not st:
+            for h, t, d in zip(hs, log_ns, datas):
+                self.write(h, t, d)
+            return
+        if n and self._chunk_open_since is None:
+            self._chunk_open_since = time.monotonic()
+        i = 0
+        while i < n:
+            i, usual = self._append_run(st, hs, log_ns, datas, i)
+            if not usual:
+                self.write(hs[i], log_ns[i], datas[i])   # rosbags' checks and errors apply
+                i += 1
+
+    def _append_run(self, st: Any, hs: Sequence[Handle], log_ns: Sequence[int],
+                    datas: Sequence[bytes], i: int) -> tuple[int, bool]:
+        """Append records ``i:j`` of a :meth:`write_many` batch to the pending chunk.
+
+        Stops after the record that takes the chunk past rosbags' 1 MiB limit (and closes
+        the chunk, as rosbags does after that record), at the end of the batch, or before a
+        record the fast path does not take (returns ``(j, False)``; the caller hands it to
+        :meth:`write`). The records go to the chunk in one write and the bookkeeping of
+        :meth:`_append` is done once for the run: the result is the same as writing them one
+        by one. Nothing that can raise runs after the first index entry is added, so an
+        error leaves the writer as it was.
+        """
+        ch = st.chunk
+        bio, msgs = ch.bio, ch.msgs
+        pos = bio.tell()
+        known = self.handles
+        pack = _MSG_HEAD.pack
+        fixed, head_size, limit, raw_types = _MSG_FIXED, _MSG_HEAD.size, _CHUNK_LIMIT, _RAW_TYPES
+        parts: list[bytes] = []
+        add = parts.append
+        run_t: list[int] = []
+        run_topics: list[str] = []        # identify the handles: known[topic] is the handle
+        j, usual, full = i, True, False
+        for h, t, d in zip(hs[i:], log_ns[i:], datas[i:]):
+            try:
+                t = int(t)
+                topic = h.topic
+                if type(d) not in raw_types or known.get(topic) is not h:
+                    usual = False
+                    break
+                cid = h.connection.id
+                size = len(d)
+                head = pack(5, fixed + size, cid, 0, t, t)
+            except (TypeError, ValueError, AttributeError, struct.error):
+                usual = False
+                break
+            msgs[cid].append((t, pos))
+            add(head)
+            add(d)
+            pos += head_size + size
+            run_t.append(t)
+            run_topics.append(topic)
+            j += 1
+            if pos > limit:
+                full = True
+                break
+        if j == i:
+            return j, usual
+        bio.write(b''.join(parts))
+        lo, hi = min(run_t), max(run_t)
+        st.message_start_time = min(st.message_start_time, lo)
+        st.message_end_time = max(st.message_end_time, hi)
+        ch.message_start_time = min(ch.message_start_time, lo)
+        ch.message_end_time = max(ch.message_end_time, hi)
+        w = self._w
+        w.min_timestamp = min(w.min_timestamp, lo)
+        w.max_timestamp = max(w.max_timestamp, hi)
+        for topic, c in Counter(run_topics).items():
+            cid = known[topic].connection.id
+            st.channel_stats[cid] += c
+            w.counts[cid] += c
+            self.counts[topic] += c
+        if full:
+            st.close_chunk()
+        return j, usual
 
     def maybe_flush(self, now: float | None = None) -> bool:
         """Close the pending chunk if it is ``chunk_seconds`` old; True when it did."""
