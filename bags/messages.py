@@ -10,7 +10,7 @@ import struct
 from typing import Any
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.topics import FRAME_BASE, FRAME_RPM
 
@@ -83,10 +83,19 @@ def joint_state_cdr(ts: Any, stamp_ns: int, theta: float, omega: float, effort: 
 # template serialized once by the typestore (offsets found with sentinel values, so they follow
 # the typestore's layout); the decoder parses the few JointState fields needed and returns None
 # for anything unusual, so the caller falls back to the typestore. test_bags_io checks both
-# against the typestore.
+# against the typestore. The *_many encoders patch a whole run of messages at once through
+# numpy views of the tiled template: well under 1 us per message instead of 1-3 us.
 
 _I32 = struct.Struct('<iI')
 _F64 = struct.Struct('<d')
+_P3 = struct.Struct('<3d')
+#: The upper-left 3x3 block of the row-major 6x6 covariance, from its first element: each row's
+#: 3 values, then the 3 zeros that complete rows 0 and 1 (pad bytes pack as zeros; they are
+#: zeros in the template too). Row 2's tail and rows 3-5 keep the template's values.
+_COV3 = struct.Struct('<3d24x3d24x3d')
+_ZEROS9 = (0.0,) * 9
+_INT32_MAX = 2**31 - 1
+_INT64_MAX = 2**63 - 1
 
 
 def _find(buf: bytes, packed: bytes) -> int:
@@ -113,8 +122,19 @@ class FastEncoders:
         ps = pose_estimate_cdr(ts, stamp, sent[1:4], cov)
         self._ps = bytes(ps)
         self._ps_stamp = _find(ps, _I32.pack(self.SEC, self.NSEC))
-        self._ps_p = _find(ps, struct.pack('<3d', *sent[1:4]))
-        self._ps_cov = _find(ps, struct.pack('<3d', *sent[4:7]))   # row 0 of the 6x6 matrix
+        self._ps_p = _find(ps, _P3.pack(*sent[1:4]))
+        self._ps_cov = _find(ps, _P3.pack(*sent[4:7]))   # row 0 of the 6x6 matrix
+        # The same offsets as numpy record layouts over one template-sized item, for the
+        # *_many encoders (fields may be unaligned; numpy handles that).
+        self._tq_dtype = np.dtype({'names': ['sec', 'nsec', 'x'],
+                                   'formats': ['<i4', '<u4', '<f8'],
+                                   'offsets': [self._tq_stamp, self._tq_stamp + 4, self._tq_x],
+                                   'itemsize': len(self._tq)})
+        self._ps_dtype = np.dtype({'names': ['sec', 'nsec', 'p', 'cov'],
+                                   'formats': ['<i4', '<u4', ('<f8', (3,)), ('<f8', (6, 6))],
+                                   'offsets': [self._ps_stamp, self._ps_stamp + 4, self._ps_p,
+                                               self._ps_cov],
+                                   'itemsize': len(self._ps)})
 
     @staticmethod
     def _stamp(ns: int) -> tuple[int, int]:
@@ -122,21 +142,95 @@ class FastEncoders:
         return ns // 1_000_000_000, ns % 1_000_000_000
 
     def torque(self, stamp_ns: int, torque_x: float) -> bytes:
+        """The bytes of :func:`torque_cdr` (``stamp_ns`` ns, ``torque_x`` N*m)."""
         b = bytearray(self._tq)
         _I32.pack_into(b, self._tq_stamp, *self._stamp(stamp_ns))
         _F64.pack_into(b, self._tq_x, float(torque_x))
         return bytes(b)
 
     def pose(self, stamp_ns: int, p: Any, cov: Any) -> bytes:
+        """The bytes of :func:`pose_estimate_cdr` (p (3,) m, cov (3, 3) m^2 or None)."""
         b = bytearray(self._ps)
         _I32.pack_into(b, self._ps_stamp, *self._stamp(stamp_ns))
-        struct.pack_into('<3d', b, self._ps_p, float(p[0]), float(p[1]), float(p[2]))
-        c = np.zeros((6, 6))
-        if cov is not None:
-            c[:3, :3] = cov
-        c[3, 3] = c[4, 4] = c[5, 5] = UNKNOWN_ORIENTATION_VARIANCE
-        b[self._ps_cov:self._ps_cov + 288] = c.astype('<f8').tobytes()
+        _P3.pack_into(b, self._ps_p, float(p[0]), float(p[1]), float(p[2]))
+        # only the 3x3 block varies; the orientation variances are in the template already
+        if cov is None:
+            vals = _ZEROS9
+        elif isinstance(cov, np.ndarray) and cov.shape == (3, 3) and cov.dtype.kind == 'f':
+            vals = cov.ravel().tolist()             # the common case, without a new array
+        else:                                       # what c[:3, :3] = cov accepts
+            vals = np.broadcast_to(np.asarray(cov, dtype=float), (3, 3)).ravel().tolist()
+        _COV3.pack_into(b, self._ps_cov, *vals)
         return bytes(b)
+
+    @staticmethod
+    def _stamps(stamp_ns: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
+        """(sec, nsec) arrays of ``_stamp``, or None when only the scalar path is exact (not
+        integers, or a stamp the int32 seconds field cannot hold: the scalar path raises)."""
+        a = np.asarray(stamp_ns)
+        if a.ndim != 1 or a.dtype.kind not in 'iu' or (a.size and int(a.max()) > _INT64_MAX):
+            return None
+        ns = np.maximum(a.astype(np.int64), 0)
+        sec, nsec = np.divmod(ns, 1_000_000_000)
+        if sec.size and int(sec.max()) > _INT32_MAX:
+            return None
+        return sec, nsec
+
+    @staticmethod
+    def _tiled(template: bytes, dtype: np.dtype[Any], k: int
+               ) -> tuple[bytearray, NDArray[Any]]:
+        """``k`` copies of ``template`` and a record view of them for writing the fields.
+
+        The bytes are kept in the bytearray and read back from it: numpy's copy and tobytes
+        of a record type with gaps between its fields need not keep the gap bytes.
+        """
+        buf = bytearray(template) * k         # one allocation (bytes * k, then a copy: two)
+        return buf, np.frombuffer(buf, dtype=dtype)
+
+    @staticmethod
+    def _split(buf: bytearray, size: int) -> list[bytes]:
+        raw = bytes(buf)
+        return [raw[i:i + size] for i in range(0, len(raw), size)]
+
+    def torque_many(self, stamp_ns: ArrayLike, torque_x: ArrayLike) -> list[bytes]:
+        """``[torque(s, x) for s, x in zip(stamp_ns, torque_x)]``, built in one pass.
+
+        Parameters
+        ----------
+        stamp_ns : array_like of int, shape (k,), ns
+        torque_x : array_like of float, shape (k,), N*m
+        """
+        st = self._stamps(stamp_ns)
+        x = np.asarray(torque_x, dtype=float)
+        if st is None or x.shape != (st[0].size,):
+            return [self.torque(s, v)
+                    for s, v in zip(stamp_ns, torque_x, strict=True)]  # type: ignore
+        buf, rec = self._tiled(self._tq, self._tq_dtype, x.size)
+        rec['sec'], rec['nsec'], rec['x'] = st[0], st[1], x
+        return self._split(buf, len(self._tq))
+
+    def pose_many(self, stamp_ns: ArrayLike, p: ArrayLike, cov: ArrayLike | None
+                  ) -> list[bytes]:
+        """``[pose(s, p_i, cov_i) ...]`` over a run, built in one pass.
+
+        Parameters
+        ----------
+        stamp_ns : array_like of int, shape (k,), ns
+        p : array_like, shape (k, 3), m
+        cov : array_like, shape (k, 3, 3), m^2, or None (zeros for all)
+        """
+        st = self._stamps(stamp_ns)
+        pa = np.asarray(p, dtype=float)
+        k = -1 if st is None else st[0].size
+        ca = None if cov is None else np.asarray(cov, dtype=float)
+        if pa.shape != (k, 3) or (ca is not None and ca.shape != (k, 3, 3)):
+            covs = [None] * len(pa) if cov is None else cov
+            return [self.pose(s, pi, ci) for s, pi, ci in
+                    zip(stamp_ns, pa, covs, strict=True)]  # type: ignore[call-overload]
+        buf, rec = self._tiled(self._ps, self._ps_dtype, k)
+        rec['sec'], rec['nsec'], rec['p'] = st[0], st[1], pa  # type: ignore[index]
+        rec['cov'][:, :3, :3] = 0.0 if ca is None else ca
+        return self._split(buf, len(self._ps))
 
 
 def decode_joint_state(buf: bytes) -> tuple[int, list[str], float, float, float] | None:
