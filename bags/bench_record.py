@@ -5,8 +5,10 @@
 1. records ``rpm/joint_states`` published at ``--rate`` Hz (1 kHz) for ``--seconds`` (60 s) by
    ``bags.node_testpub`` and prints published / recorded / lost / duplicated counts and whether
    the recorded stamps are complete and in order;
-2. re-estimates a synthetic ``--reestimate-seconds`` (60 s) 500 Hz bag with each estimator and
-   prints the real-time factor (the issue asks for >= 50x).
+2. re-estimates a synthetic ``--reestimate-seconds`` (60 s) 500 Hz bag with each estimator, each
+   in a fresh ``umd_reestimate`` process run twice (the first run after an install or a change
+   of a kernel's source also compiles it, once), and prints the real-time factors inside the
+   command and of the whole command (the issue asks for >= 50x); then the bag side alone.
 
 ROS processes get ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and ``ROS_DOMAIN_ID`` from the
 environment (default: derived from the pid, as the tests do).
@@ -14,6 +16,7 @@ environment (default: derived from the pid, as the tests do).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import re
@@ -94,14 +97,25 @@ def bench_reestimate(seconds: float, tmp: Path) -> None:
     from umd_localizer.base import ESTIMATORS, _load_builtin
 
     _load_builtin()
+    # each estimator in its own process, as a user runs it: the figures include numba's
+    # start-up (~0.5 s per process) and the whole command's wall time includes Python's own
+    # start-up and imports
     for name in sorted(ESTIMATORS):
-        out = tmp / f're_out_{name}'
-        s = reestimate(bag, out, settings=settings_from_file(None, name))
-        tm = s['timing']
-        print(f'reestimate {seconds:g} s at 500 Hz, estimator {name}: '
-              f'{tm["speed_x_total"]:.1f}x real time by wall clock, {tm["speed_x_cpu"]:.1f}x '
-              f'by process CPU time (read {tm["read_s"]:.2f} s, cores {tm["compute_s"]:.2f} s, '
-              f'total {tm["total_s"]:.2f} s, CPU {tm["cpu_s"]:.2f} s)')
+        for attempt in ('first', 'again'):
+            out = tmp / f're_out_{name}_{attempt}'
+            t0 = time.monotonic()
+            r = subprocess.run([str(BIN / 'umd_reestimate'), str(bag), '--out', str(out),
+                                '--json', '--estimator', name], capture_output=True, text=True)
+            wall = time.monotonic() - t0
+            if r.returncode != 0:
+                print(f'reestimate {name}: exit {r.returncode}: {r.stderr[-500:]}')
+                break
+            tm = json.loads(r.stdout)['timing']
+            print(f'reestimate {seconds:g} s at 500 Hz, estimator {name} ({attempt} run): '
+                  f'{tm["speed_x_total"]:.1f}x real time by wall clock, '
+                  f'{tm["speed_x_cpu"]:.1f}x by process CPU time (read {tm["read_s"]:.2f} s, '
+                  f'cores {tm["compute_s"]:.2f} s, total {tm["total_s"]:.2f} s); whole command '
+                  f'{wall:.2f} s = {seconds / wall:.1f}x')
     # the bag side alone: the same run with an estimator that costs nothing
     from umd_localizer.base import LocalizerOutput, register
 

@@ -37,7 +37,7 @@ from msg_defs.errors import ParameterError, UmdError
 from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
 from msg_defs.validate import check_joint_state
-from rpm_observer.dob import DobConfig, q_coefficient
+from rpm_observer.dob import DobConfig, q_coefficient, q_recursion
 from umd_localizer.base import default_estimator
 
 from bags.messages import FastEncoders, decode_joint_state, stamp_ns_of
@@ -195,20 +195,16 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
     bounds = [*restart, k]
     for a, b in zip(bounds[:-1], bounds[1:]):
         tq[a:b] = _dob_segment(dcfg, ef[a:b], om[a:b])
-    # -- pass 2: the localizer node, one pair at a time
-    pp = np.zeros((k, 3))
-    cc = np.zeros((k, 3, 3))
-    coupled = np.zeros(k, bool)
-    pub = np.zeros(k, bool)
-    last_loc: int | None = None
-    gaps = 0
+    # -- pass 2: the localizer node's schedule (which samples, with which torque, after which
+    # gap), then the estimator over it: in one call where it can run whole sequences
+    # (run_sequence, the compiled EKF), else one pair at a time as the node does
     same_joint = settings.localizer_joint_name == settings.observer_joint_name
     stamps_l = out_stamp.tolist()
     tq_l = tq.tolist()
-    th_l = th.tolist()
-    om_l = om.tolist()
-    mask = np.array([True])
-    isfinite = math.isfinite
+    fed: list[int] = []
+    tau_fed: list[float] = []
+    gap_fed: list[float] = []
+    last_loc: int | None = None
     for j in range(k if same_joint else 0):
         st = stamps_l[j]
         tau_loc = tq_l[j]
@@ -220,44 +216,75 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
                 continue                   # the live localizer did not process this sample
         if localizer_start_ns is not None and st < localizer_start_ns:
             continue
-        if last_loc is not None:
-            step = (st - last_loc) * 1e-9
-            if step > GAP_PERIODS * h_loc:
-                gaps += 1
-                est.notify_gap(mask, step - h_loc)
+        step = 0.0 if last_loc is None else (st - last_loc) * 1e-9
+        gap_fed.append(step - h_loc if step > GAP_PERIODS * h_loc else 0.0)
         last_loc = st
-        try:
-            o = est.update([th_l[j]], [om_l[j]], [tau_loc])
-        except (ValueError, FloatingPointError, ArithmeticError):
-            rejected['estimator'] = rejected.get('estimator', 0) + 1
-            continue
-        p0, c0 = o.p[0], o.cov[0]
-        pp[j], cc[j], coupled[j] = p0, c0, bool(o.coupled[0])
-        pub[j] = bool(o.valid[0]) and all(isfinite(v) for v in p0.tolist()) and bool(
-            np.isfinite(c0).all())
+        fed.append(j)
+        tau_fed.append(tau_loc)
+    sched = np.asarray(fed, dtype=np.intp)
+    gap_s = np.asarray(gap_fed, dtype=float)
+    out = _localize(est, th[sched], om[sched], np.asarray(tau_fed, dtype=float), gap_s,
+                    rejected, lambda: make_estimator(settings.estimator, settings.localizer, 1,
+                                                     **settings.estimator_options()))
+    pp = np.zeros((k, 3))
+    cc = np.zeros((k, 3, 3))
+    coupled = np.zeros(k, bool)
+    pub = np.zeros(k, bool)
+    if sched.size:
+        ok = out.valid & np.isfinite(out.p).all(axis=1) & np.isfinite(out.cov).all(axis=(1, 2))
+        done = ~np.isnan(out.p[:, 1])          # NaN rows: the estimator refused the sample
+        pp[sched[done]], cc[sched[done]] = out.p[done], out.cov[done]
+        coupled[sched[done]] = out.coupled[done]
+        pub[sched] = ok
+    gaps = int(np.count_nonzero(gap_s))
     return Estimates(stamps=out_stamp, log_ns=out_log, torque=tq, p=pp, cov=cc,
                      coupled=coupled, published=pub, rejected=rejected, gaps=gaps,
                      compute_s=time.perf_counter() - t0)
+
+
+def _localize(est: Any, th: Array, om: Array, tau: Array, gap_s: Array,
+              rejected: dict[str, int], rebuild: Any) -> Any:
+    """The estimator over the localizer's schedule; returns stacked outputs (NaN rows for
+    samples the estimator refused, counted in ``rejected['estimator']``)."""
+    from umd_localizer.base import LocalizerOutput
+
+    run = getattr(est, 'run_sequence', None)
+    if run is not None:
+        try:
+            return run(th, om, tau, gap_s)
+        except (ValueError, FloatingPointError, ArithmeticError):
+            est = rebuild()       # start over, one sample at a time, to count what failed
+    k = th.size
+    p = np.full((k, 3), np.nan)
+    cov = np.zeros((k, 3, 3))
+    coupled = np.zeros(k, bool)
+    valid = np.zeros(k, bool)
+    mask = np.array([True])
+    th_l, om_l, tau_l, gap_l = th.tolist(), om.tolist(), tau.tolist(), gap_s.tolist()
+    for j in range(k):
+        if gap_l[j] > 0.0:
+            est.notify_gap(mask, gap_l[j])
+        try:
+            o = est.update([th_l[j]], [om_l[j]], [tau_l[j]])
+        except (ValueError, FloatingPointError, ArithmeticError):
+            rejected['estimator'] = rejected.get('estimator', 0) + 1
+            continue
+        p[j], cov[j], coupled[j], valid[j] = o.p[0], o.cov[0], o.coupled[0], o.valid[0]
+    return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid)
 
 
 def _dob_segment(c: DobConfig, tau: Array, w: Array) -> Array:
     """DisturbanceObserver.update over one restart-free segment, vectorised.
 
     The first sample initialises the filter (y_0 = u_0), as ``update`` does; the recursion
-    y_k = a y_{k-1} + (1 - a) u_k is then run by ``lfilter`` with the same two products.
+    y_k = a y_{k-1} + (1 - a) u_k is then :func:`rpm_observer.dob.q_recursion`.
     """
-    from scipy.signal import lfilter
-
     jg = c.rotor_inertia * c.observer_cutoff
     u = tau - c.viscous_friction * w + jg * w
     if u.size == 0:
         return u
     a = q_coefficient(c.observer_cutoff, 1.0 / c.sample_rate)
-    y = np.empty_like(u)
-    y[0] = u[0]
-    if u.size > 1:
-        y[1:], _ = lfilter([1.0 - a], [1.0, -a], u[1:], zi=[a * u[0]])
-    return y - jg * w
+    return q_recursion(u, a) - jg * w
 
 
 def _first(seq: Any) -> float:
@@ -475,22 +502,56 @@ def _write(bag: Bag, out: Path, est: Estimates, prefix: str, *, overwrite: bool,
             ht = w.add_topic(new_torque, 'geometry_msgs/msg/WrenchStamped', qos=[make_qos()])
             hp = w.add_topic(new_pose, 'geometry_msgs/msg/PoseWithCovarianceStamped',
                              qos=[make_qos()])
-            ts = FastEncoders(w.typestore)
+            enc = FastEncoders(w.typestore)
             js_topic = prefix + JOINT_STATES
             js_name = next(n for n in bag.topics if norm_topic(n) == norm_topic(js_topic))
+            # Records go to the writer in batches (write_many), in the order of one write()
+            # each: every input message, and after a joint state the new estimates of all
+            # samples logged up to it. The new payloads are encoded a window at a time, so
+            # the memory they take stays bounded for long bags.
+            batch, window = 1024, 1024          # records per write_many, samples per encode
+            log_l: list[int] = est.log_ns.tolist()
+            kmax = len(log_l)
+            hs: list[Any] = []
+            ts: list[int] = []
+            ds: list[bytes] = []
+            win: tuple[int, list[bytes], list[bytes | None]] = (0, [], [])
             k = 0
-            kmax = est.stamps.size
+
+            def emit_upto(t: float) -> None:
+                nonlocal k, win
+                while k < kmax and log_l[k] <= t:
+                    base, tq_d, ps_d = win
+                    j = k - base
+                    if j >= len(tq_d):
+                        tq_d, ps_d = _emit(enc, est, k, k + window)
+                        base, j = k, 0
+                        win = base, tq_d, ps_d
+                    hs.append(ht)
+                    ts.append(log_l[k])
+                    ds.append(tq_d[j])
+                    pose = ps_d[j]
+                    if pose is not None:
+                        hs.append(hp)
+                        ts.append(log_l[k])
+                        ds.append(pose)
+                    k += 1
+
             for m in bag.messages():
                 h = handles.get(m.topic)
                 if h is not None:
-                    w.write(h, m.log_ns, m.data)
+                    hs.append(h)
+                    ts.append(m.log_ns)
+                    ds.append(m.data)
                 if m.topic == js_name:
-                    while k < kmax and est.log_ns[k] <= m.log_ns:
-                        _emit(w, ts, ht, hp, est, k)
-                        k += 1
-            while k < kmax:
-                _emit(w, ts, ht, hp, est, k)
-                k += 1
+                    emit_upto(m.log_ns)
+                if len(ds) >= batch:
+                    w.write_many(hs, ts, ds)
+                    hs.clear()
+                    ts.clear()
+                    ds.clear()
+            emit_upto(math.inf)
+            w.write_many(hs, ts, ds)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
@@ -503,11 +564,21 @@ def _write(bag: Bag, out: Path, est: Estimates, prefix: str, *, overwrite: bool,
         (out / 'metadata.yaml').write_text(meta)
 
 
-def _emit(w: BagWriter, enc: FastEncoders, ht: Any, hp: Any, est: Estimates, k: int) -> None:
-    t = int(est.log_ns[k])
-    w.write(ht, t, enc.torque(int(est.stamps[k]), float(est.torque[k])))
-    if est.published[k]:
-        w.write(hp, t, enc.pose(int(est.stamps[k]), est.p[k], est.cov[k]))
+def _emit(enc: FastEncoders, est: Estimates, a: int, b: int
+          ) -> tuple[list[bytes], list[bytes | None]]:
+    """Payloads of samples ``a:b``: the torque of each, and its pose estimate where the live
+    localizer would have published one (None elsewhere). Encoded in one vectorised pass."""
+    tq = enc.torque_many(est.stamps[a:b], est.torque[a:b])
+    pub = np.flatnonzero(est.published[a:b])
+    if pub.size == len(tq):                 # the usual case: every estimate is published
+        return tq, list(enc.pose_many(est.stamps[a:b], est.p[a:b], est.cov[a:b]))
+    ps: list[bytes | None] = [None] * len(tq)
+    if pub.size:
+        sel = pub + a
+        for i, d in zip(pub.tolist(), enc.pose_many(est.stamps[sel], est.p[sel],
+                                                     est.cov[sel])):
+            ps[i] = d
+    return tq, ps
 
 
 def main(argv: list[str] | None = None) -> None:
