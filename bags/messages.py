@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 from msg_defs.topics import FRAME_BASE, FRAME_RPM
 
 __all__ = ['UNKNOWN_ORIENTATION_VARIANCE', 'torque_cdr', 'pose_estimate_cdr', 'joint_state_cdr',
-           'stamp_ns_of', 'FastEncoders', 'decode_joint_state']
+           'stamp_ns_of', 'FastEncoders', 'decode_joint_state', 'decode_joint_states']
 
 #: Same value as ``msg_defs.convert.UNKNOWN_ORIENTATION_VARIANCE`` (rad^2); kept here so the
 #: offline tools need no ROS message packages. A test asserts both are equal.
@@ -271,3 +271,94 @@ def decode_joint_state(buf: bytes) -> tuple[int, list[str], float, float, float]
         return sec * 1_000_000_000 + nsec, names, vals[0], vals[1], vals[2]
     except (struct.error, UnicodeDecodeError, IndexError):
         return None
+
+
+def _joint_state_layout(buf: bytes) -> tuple[list[str], list[int | None]] | None:
+    """Names and the byte offsets of position[0], velocity[0], effort[0] (None for an empty
+    array) of a little-endian CDR JointState, parsed as :func:`decode_joint_state` does."""
+    try:
+        if buf[0:2] != b'\x00\x01':
+            return None
+        (n,) = struct.unpack_from('<I', buf, 12)
+        pos = 16 + n
+
+        def al(p: int, k: int) -> int:
+            return p + (-(p - 4)) % k
+
+        pos = al(pos, 4)
+        (count,) = struct.unpack_from('<I', buf, pos)
+        pos += 4
+        names = []
+        for _ in range(count):
+            pos = al(pos, 4)
+            (n,) = struct.unpack_from('<I', buf, pos)
+            names.append(buf[pos + 4:pos + 3 + n].decode())
+            pos += 4 + n
+        offs: list[int | None] = []
+        for _ in range(3):
+            pos = al(pos, 4)
+            (count,) = struct.unpack_from('<I', buf, pos)
+            pos += 4
+            if count:
+                pos = al(pos, 8)
+                offs.append(pos)
+                pos += 8 * count
+            else:
+                offs.append(None)
+        if pos > len(buf):
+            return None
+        return names, offs
+    except (struct.error, UnicodeDecodeError, IndexError):
+        return None
+
+
+def decode_joint_states(bufs: list[bytes]) -> tuple[NDArray[np.int64], list[list[str] | None],
+                                                      NDArray[np.float64], NDArray[np.float64],
+                                                      NDArray[np.float64]]:
+    """:func:`decode_joint_state` over many messages at once.
+
+    A driver publishes the same joint names, frame and array lengths in every message, so
+    most buffers are one template with only the stamp and the three values changed: those are
+    decoded together through numpy views (~0.1 us per message instead of ~4 us); every buffer
+    that differs from the template in any other byte goes through :func:`decode_joint_state`.
+
+    Returns stamps (ns), names per message (None where the caller must use the typestore; the
+    template's list is shared by the rows that match it), position[0], velocity[0], effort[0]
+    (NaN for an empty array or an undecodable message).
+    """
+    k = len(bufs)
+    stamps = np.zeros(k, dtype=np.int64)
+    th, w, tau = np.full(k, math.nan), np.full(k, math.nan), np.full(k, math.nan)
+    names: list[list[str] | None] = [None] * k
+    done = np.zeros(k, dtype=bool)
+    if k:
+        lengths = np.fromiter((len(b) for b in bufs), dtype=np.int64, count=k)
+        size = int(np.bincount(lengths).argmax())
+        rows = np.flatnonzero(lengths == size)
+        layout = _joint_state_layout(bufs[int(rows[0])])
+        if layout is not None and size >= 12:
+            tnames, offs = layout
+            arr = np.frombuffer(b''.join([bufs[i] for i in rows.tolist()]),
+                                dtype=np.uint8).reshape(rows.size, size)
+            fixed = np.ones(size, dtype=bool)
+            fixed[4:12] = False
+            for o in offs:
+                if o is not None:
+                    fixed[o:o + 8] = False
+            same = (arr[:, fixed] == arr[0, fixed]).all(axis=1)
+            sel = rows[same]
+            a = arr[same]
+            sec = a[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
+            nsec = a[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
+            stamps[sel] = sec * 1_000_000_000 + nsec
+            for out, o in zip((th, w, tau), offs):
+                if o is not None:
+                    out[sel] = a[:, o:o + 8].copy().view('<f8')[:, 0]
+            for i in sel.tolist():
+                names[i] = tnames
+            done[sel] = True
+    for i in np.flatnonzero(~done).tolist():
+        fast = decode_joint_state(bufs[i])
+        if fast is not None:
+            stamps[i], names[i], th[i], w[i], tau[i] = fast
+    return stamps, names, th, w, tau

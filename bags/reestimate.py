@@ -36,11 +36,11 @@ from numpy.typing import NDArray
 from msg_defs.errors import ParameterError, UmdError
 from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
-from msg_defs.validate import check_joint_state
+from msg_defs.validate import MAX_ABS_EFFORT, MAX_ABS_VELOCITY, check_joint_state
 from rpm_observer.dob import DobConfig, q_coefficient, q_recursion
 from umd_localizer.base import default_estimator
 
-from bags.messages import FastEncoders, decode_joint_state, stamp_ns_of
+from bags.messages import FastEncoders, decode_joint_states, stamp_ns_of
 from bags.reader import Bag, check_contract, norm_topic, open_bag, require_topic
 from bags.writer import BagWriter, make_qos, prepare_output
 
@@ -162,26 +162,14 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
     h_obs = 1.0 / dcfg.sample_rate
     h_loc = 1.0 / settings.localizer.sample_rate
     # -- pass 1: the observer node's validation and gap logic; which samples, which restarts
-    acc: list[int] = []
-    restart: list[int] = []          # positions in acc where the DOB (re)initialises
-    rejected: dict[str, int] = {}
-    last_obs: int | None = None
     jn = settings.observer_joint_name
-    for i in range(len(stamps)):
-        st = int(stamps[i])
-        s = check_joint_state(stamp_ns=st, names=[jn] if names is None else names[i],
-                              position=(theta[i],), velocity=(omega[i],), effort=(effort[i],),
-                              last_stamp_ns=last_obs, joint_name=jn)
-        if isinstance(s, str):
-            key = s.split(' ')[0]
-            rejected[key] = rejected.get(key, 0) + 1
-            continue
-        if observer_start_ns is not None and st < observer_start_ns:
-            continue
-        if last_obs is None or (st - last_obs) * 1e-9 > GAP_PERIODS * h_obs:
-            restart.append(len(acc))
-        last_obs = st
-        acc.append(i)
+    fast = _all_accepted(stamps, theta, omega, effort, names, jn)
+    if fast is not None:
+        acc, restart = _schedule_of_clean(fast, observer_start_ns, GAP_PERIODS * h_obs)
+        rejected: dict[str, int] = {}
+    else:
+        acc, restart, rejected = _validate_one_by_one(stamps, theta, omega, effort, names, jn,
+                                                      observer_start_ns, h_obs)
     idx = np.asarray(acc, dtype=np.intp)
     k = idx.size
     out_stamp = np.asarray(stamps, dtype=np.int64)[idx] if k else np.zeros(0, np.int64)
@@ -242,6 +230,68 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
                      compute_s=time.perf_counter() - t0)
 
 
+def _all_accepted(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
+                  effort: Sequence[float], names: Sequence[Sequence[str]] | None, jn: str
+                  ) -> NDArray[np.int64] | None:
+    """The stamps when every sample passes :func:`check_joint_state` (the usual bag: right
+    names, finite and plausible values, strictly increasing stamps), checked vectorised;
+    None when any might not, and the samples must be checked one by one."""
+    st = np.asarray(stamps, dtype=np.int64)
+    if names is not None:
+        want = [jn]
+        if not all(list(nm) == want for nm in names):
+            return None
+    vals = np.stack([np.asarray(theta, float), np.asarray(omega, float),
+                     np.asarray(effort, float)]) if st.size else np.zeros((3, 0))
+    if not np.isfinite(vals).all() or np.any(np.abs(vals[1]) > MAX_ABS_VELOCITY) or np.any(
+            np.abs(vals[2]) > MAX_ABS_EFFORT) or np.any(np.diff(st) <= 0):
+        return None
+    return st
+
+
+def _schedule_of_clean(st: NDArray[np.int64], start_ns: int | None, gap_s: float
+                       ) -> tuple[list[int], list[int]]:
+    """Accepted sample indices and DOB restarts when every sample is valid (see
+    :func:`_validate_one_by_one` for the rules, which this reproduces)."""
+    first = 0 if start_ns is None else int(np.searchsorted(st, start_ns, side='left'))
+    acc = np.arange(first, st.size)
+    if not acc.size:
+        return [], []
+    step = np.diff(st[first:]).astype(float) * 1e-9
+    restart = [0, *(np.flatnonzero(step > gap_s) + 1).tolist()]
+    return acc.tolist(), restart
+
+
+def _validate_one_by_one(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
+                         effort: Sequence[float], names: Sequence[Sequence[str]] | None,
+                         jn: str, start_ns: int | None, h_obs: float
+                         ) -> tuple[list[int], list[int], dict[str, int]]:
+    """The observer node's rules, sample by sample: a sample failing
+    :func:`check_joint_state` (against the last accepted stamp) is counted by reason and
+    skipped; samples before ``start_ns`` are skipped; a stamp step above ``GAP_PERIODS``
+    periods restarts the DOB."""
+    acc: list[int] = []
+    restart: list[int] = []          # positions in acc where the DOB (re)initialises
+    rejected: dict[str, int] = {}
+    last_obs: int | None = None
+    for i in range(len(stamps)):
+        st = int(stamps[i])
+        s = check_joint_state(stamp_ns=st, names=[jn] if names is None else names[i],
+                              position=(theta[i],), velocity=(omega[i],), effort=(effort[i],),
+                              last_stamp_ns=last_obs, joint_name=jn)
+        if isinstance(s, str):
+            key = s.split(' ')[0]
+            rejected[key] = rejected.get(key, 0) + 1
+            continue
+        if start_ns is not None and st < start_ns:
+            continue
+        if last_obs is None or (st - last_obs) * 1e-9 > GAP_PERIODS * h_obs:
+            restart.append(len(acc))
+        last_obs = st
+        acc.append(i)
+    return acc, restart, rejected
+
+
 def _localize(est: Any, th: Array, om: Array, tau: Array, gap_s: Array,
               rejected: dict[str, int], rebuild: Any) -> Any:
     """The estimator over the localizer's schedule; returns stacked outputs (NaN rows for
@@ -294,19 +344,34 @@ def _first(seq: Any) -> float:
 def read_joint_states(bag: Bag, topic: str) -> tuple[list[int], list[int], list[float],
                                                      list[float], list[float], list[list[str]]]:
     """(log_ns, stamps, theta, omega, effort, names) of every message on ``topic``."""
-    log, st, th, w, tau, names = [], [], [], [], [], []
+    log: list[int] = []
+    st: list[int] = []
+    th: list[float] = []
+    w: list[float] = []
+    tau: list[float] = []
+    names: list[list[str]] = []
+    batch: list[Any] = []
+
+    def decode() -> None:     # in batches, so a long bag's raw messages are not all held
+        b_st, b_names, b_th, b_w, b_tau = decode_joint_states([m.data for m in batch])
+        for i in [i for i, nm in enumerate(b_names) if nm is None]:
+            msg = bag.decode(batch[i])    # not little-endian CDR, or unusual: the typestore
+            b_st[i], b_names[i] = stamp_ns_of(msg), list(msg.name)
+            b_th[i], b_w[i] = _first(msg.position), _first(msg.velocity)
+            b_tau[i] = _first(msg.effort)
+        log.extend([m.log_ns for m in batch])
+        st.extend(b_st.tolist())
+        th.extend(b_th.tolist())
+        w.extend(b_w.tolist())
+        tau.extend(b_tau.tolist())
+        names.extend(b_names)  # type: ignore[arg-type]
+        batch.clear()
+
     for m in bag.messages([topic]):
-        fast = decode_joint_state(m.data)
-        if fast is None:
-            msg = bag.decode(m)
-            fast = (stamp_ns_of(msg), list(msg.name), _first(msg.position),
-                    _first(msg.velocity), _first(msg.effort))
-        log.append(m.log_ns)
-        st.append(fast[0])
-        names.append(fast[1])
-        th.append(fast[2])
-        w.append(fast[3])
-        tau.append(fast[4])
+        batch.append(m)
+        if len(batch) >= 65536:
+            decode()
+    decode()
     return log, st, th, w, tau, names
 
 

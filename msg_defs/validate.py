@@ -7,7 +7,13 @@ from typing import Sequence
 
 from msg_defs.topics import JOINT_NAME
 
-__all__ = ['JointSample', 'check_joint_state', 'RejectionCounter']
+__all__ = ['JointSample', 'check_joint_state', 'RejectionCounter', 'MAX_ABS_VELOCITY',
+           'MAX_ABS_EFFORT']
+
+#: rad/s; a larger |velocity| is rejected as implausible
+MAX_ABS_VELOCITY = 1e4
+#: N*m; a larger |effort| is rejected as implausible
+MAX_ABS_EFFORT = 100.0
 
 
 @dataclass(frozen=True)
@@ -23,7 +29,8 @@ class JointSample:
 def check_joint_state(*, stamp_ns: int, names: Sequence[str], position: Sequence[float],
                       velocity: Sequence[float], effort: Sequence[float],
                       last_stamp_ns: int | None, joint_name: str = JOINT_NAME,
-                      max_abs_velocity: float = 1e4, max_abs_effort: float = 100.0
+                      max_abs_velocity: float = MAX_ABS_VELOCITY,
+                      max_abs_effort: float = MAX_ABS_EFFORT
                       ) -> JointSample | str:
     """Validate one JointState's fields against the contract.
 

@@ -465,3 +465,67 @@ def test_namespaced_bag_and_player_refuses_wrong_type(tmp_path: Path) -> None:
     assert all(x in r.stderr for x in ('/umd/pose_true', 'geometry_msgs/msg/PointStamped',
                                        'geometry_msgs/msg/PoseStamped'))
     del h
+
+
+def test_vectorised_validation_equals_the_node_rules() -> None:
+    """run_cores' vectorised pass 1 (the usual, clean bag) gives the schedule of the node's
+    sample-by-sample rules, and gives way to them whenever any sample could be refused."""
+    from bags.reestimate import GAP_PERIODS, _all_accepted, _schedule_of_clean, \
+        _validate_one_by_one
+
+    n = 300
+    st = [T0 + k * H for k in range(n)]
+    st[120:] = [x + 7 * H for x in st[120:]]             # a gap: the DOB restarts
+    st[200:] = [x + 3 * H for x in st[200:]]             # 4 periods: also a restart
+    th = [0.01 * k for k in range(n)]
+    w = [5.0] * n
+    tau = [1e-3] * n
+    names = [['rpm_joint']] * n
+    h = H * 1e-9
+    for start in (None, T0 + 50 * H, T0 + 500 * H):
+        clean = _all_accepted(st, th, w, tau, names, 'rpm_joint')
+        assert clean is not None
+        got = _schedule_of_clean(clean, start, GAP_PERIODS * h)
+        ref = _validate_one_by_one(st, th, w, tau, names, 'rpm_joint', start, h)
+        assert got == ref[:2] and ref[2] == {}
+        assert start is not None or len(got[1]) == 3     # the test exercises the restarts
+    # each kind of refusable sample sends the whole bag down the one-by-one path
+    bad = {'nan': (2, th[:2] + [math.nan] + th[3:]), 'velocity': (3, w[:5] + [2e4] + w[6:]),
+           'effort': (4, tau[:5] + [200.0] + tau[6:])}
+    for _, (slot, vals) in bad.items():
+        args = [st, th, w, tau]
+        args[slot - 1] = vals
+        assert _all_accepted(*args, names, 'rpm_joint') is None
+    assert _all_accepted(st, th, w, tau, names[:5] + [['other']] + names[6:], 'rpm_joint') \
+        is None
+    assert _all_accepted(st[:9] + [st[8]] + st[10:], th, w, tau, names, 'rpm_joint') is None
+    # and run_cores counts the refusals as the node would
+    e = run_cores(st[:9] + [st[8]] + st[10:], th, w[:5] + [2e4] + w[6:], tau, None,
+                  settings_from_file(None, 'thesis'))
+    assert e.rejected == {'stamp': 1, 'velocity': 1} and e.stamps.size == n - 2
+
+
+def test_bulk_joint_state_decoding_equals_one_by_one() -> None:
+    from bags.messages import decode_joint_state, decode_joint_states
+    from bags.reader import jazzy_typestore
+
+    ts = jazzy_typestore(fresh=False)
+    bufs = [joint_state_cdr(ts, T0 + k * H + (k % 7) * 10**9, 0.1 * k - 3.0, -2.0 * k,
+                            1e-3 * math.sin(k)) for k in range(40)]
+    bufs[5] = joint_state_cdr(ts, T0, 1.0, 2.0, 3.0, name='other')     # differs elsewhere
+    bufs[9] = bufs[9][:-3]                                            # truncated
+    msg = ts.types['sensor_msgs/msg/JointState'](
+        header=ts.types['std_msgs/msg/Header'](
+            stamp=ts.types['builtin_interfaces/msg/Time'](sec=5, nanosec=6), frame_id=''),
+        name=['rpm_joint'], position=np.array([1.5]), velocity=np.zeros(0),
+        effort=np.array([0.25, 9.0]))
+    bufs[11] = bytes(ts.serialize_cdr(msg, 'sensor_msgs/msg/JointState'))   # odd arrays
+    st, names, th, w, tau = decode_joint_states(bufs)
+    for i, b in enumerate(bufs):
+        one = decode_joint_state(b)
+        if one is None:
+            assert names[i] is None
+            continue
+        assert (st[i], names[i]) == (one[0], one[1])
+        assert_array_equal([th[i], w[i], tau[i]], one[2:])
+    assert names[5] == ['other'] and math.isnan(w[11]) and tau[11] == 0.25
