@@ -5,10 +5,10 @@
 1. records ``rpm/joint_states`` published at ``--rate`` Hz (1 kHz) for ``--seconds`` (60 s) by
    ``bags.node_testpub`` and prints published / recorded / lost / duplicated counts and whether
    the recorded stamps are complete and in order;
-2. re-estimates a synthetic ``--reestimate-seconds`` (60 s) 500 Hz bag with each estimator, each
-   in a fresh ``umd_reestimate`` process run twice (the first run after an install or a change
-   of a kernel's source also compiles it, once), and prints the real-time factors inside the
-   command and of the whole command (the issue asks for >= 50x); then the bag side alone.
+2. re-estimates synthetic 500 Hz bags of ``--reestimate-seconds`` (60 s and 600 s) with each
+   estimator, by whole ``umd_reestimate`` commands (best of 3), and prints the real-time
+   factors, the fixed cost per command and the rate after it (the issue asks for >= 50x);
+   then the bag side alone (an estimator that costs nothing, in this process).
 
 ROS processes get ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and ``ROS_DOMAIN_ID`` from the
 environment (default: derived from the pid, as the tests do).
@@ -20,6 +20,7 @@ import json
 import math
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -80,42 +81,66 @@ def bench_record(rate: float, seconds: float, tmp: Path) -> None:
         print(rec_err[-2000:])
 
 
-def bench_reestimate(seconds: float, tmp: Path) -> None:
+def _synthetic_bag(path: Path, seconds: float) -> None:
     from bags.messages import joint_state_cdr
-    from bags.reestimate import reestimate, settings_from_file
     from bags.writer import BagWriter
 
-    bag = tmp / 're_in'
     n = int(seconds * 500)
-    with BagWriter(bag, chunk_seconds=0.0) as w:
+    with BagWriter(path, chunk_seconds=0.0) as w:
         h = w.add_topic('/rpm/joint_states', 'sensor_msgs/msg/JointState')
         for k in range(n):
             t = k / 500.0
             st = 10**12 + k * 2_000_000
             w.write(h, st, joint_state_cdr(w.typestore, st, 4 * math.pi * t, 4 * math.pi,
                                            2e-3 + 1e-4 * math.sin(3 * t)))
+
+
+def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
+    """Whole ``umd_reestimate`` commands, each estimator in its own process as a user runs
+    it, ``runs`` times per bag (the first run after an install or a kernel change also
+    compiles the kernel, once). The wall time of the whole command includes Python's start-up,
+    the imports, numba's initialisation and the Jazzy typestore (a fixed cost per process), so
+    two bag lengths give both the fixed cost and the rate per second of bag."""
+    from bags.reestimate import reestimate, settings_from_file
     from umd_localizer.base import ESTIMATORS, _load_builtin
 
     _load_builtin()
-    # each estimator in its own process, as a user runs it: the figures include numba's
-    # start-up (~0.5 s per process) and the whole command's wall time includes Python's own
-    # start-up and imports
-    for name in sorted(ESTIMATORS):
-        for attempt in ('first', 'again'):
-            out = tmp / f're_out_{name}_{attempt}'
-            t0 = time.monotonic()
-            r = subprocess.run([str(BIN / 'umd_reestimate'), str(bag), '--out', str(out),
-                                '--json', '--estimator', name], capture_output=True, text=True)
-            wall = time.monotonic() - t0
-            if r.returncode != 0:
-                print(f'reestimate {name}: exit {r.returncode}: {r.stderr[-500:]}')
-                break
-            tm = json.loads(r.stdout)['timing']
-            print(f'reestimate {seconds:g} s at 500 Hz, estimator {name} ({attempt} run): '
-                  f'{tm["speed_x_total"]:.1f}x real time by wall clock, '
-                  f'{tm["speed_x_cpu"]:.1f}x by process CPU time (read {tm["read_s"]:.2f} s, '
-                  f'cores {tm["compute_s"]:.2f} s, total {tm["total_s"]:.2f} s); whole command '
-                  f'{wall:.2f} s = {seconds / wall:.1f}x')
+    names = sorted(ESTIMATORS)
+    best: dict[tuple[str, float], float] = {}
+    for seconds in durations:
+        bag = tmp / f're_in_{seconds:g}'
+        _synthetic_bag(bag, seconds)
+        for name in names:
+            walls: list[float] = []
+            inside: list[float] = []
+            for i in range(runs):
+                out = tmp / f're_out_{name}_{seconds:g}_{i}'
+                t0 = time.monotonic()
+                r = subprocess.run([str(BIN / 'umd_reestimate'), str(bag), '--out', str(out),
+                                    '--json', '--estimator', name], capture_output=True,
+                                   text=True)
+                walls.append(time.monotonic() - t0)
+                if r.returncode != 0:
+                    print(f'reestimate {name}: exit {r.returncode}: {r.stderr[-500:]}')
+                    return
+                inside.append(json.loads(r.stdout)['timing']['total_s'])
+                shutil.rmtree(out, ignore_errors=True)
+            best[(name, seconds)] = min(walls)
+            print(f'reestimate {seconds:g} s at 500 Hz, estimator {name}: whole command '
+                  f'{seconds / min(walls):.1f}x real time (best of {runs}: {min(walls):.2f} s; '
+                  f'runs {", ".join(f"{x:.2f}" for x in walls)} s); inside the command '
+                  f'{seconds / min(inside):.1f}x ({min(inside):.2f} s)')
+    if len(durations) >= 2:
+        lo, hi = min(durations), max(durations)
+        for name in names:
+            w_lo, w_hi = best[(name, lo)], best[(name, hi)]
+            rate = (hi - lo) / max(w_hi - w_lo, 1e-9)
+            fixed = w_lo - lo / rate
+            need = fixed / (1.0 / 50.0 - 1.0 / rate) if rate > 50.0 else math.inf
+            print(f'reestimate, estimator {name}: {rate:.0f} s of bag per second after a fixed '
+                  f'{fixed:.2f} s per command; >= 50x real time for bags of >= {need:.0f} s')
+    bag = tmp / f're_in_{durations[0]:g}'
+    seconds = durations[0]
     # the bag side alone: the same run with an estimator that costs nothing
     from umd_localizer.base import LocalizerOutput, register
 
@@ -146,7 +171,8 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(prog='python -m bags.bench_record', description=__doc__)
     ap.add_argument('--rate', type=float, default=1000.0)
     ap.add_argument('--seconds', type=float, default=60.0)
-    ap.add_argument('--reestimate-seconds', type=float, default=60.0)
+    ap.add_argument('--reestimate-seconds', type=float, nargs='+', default=[60.0, 600.0],
+                    help='bag lengths (s); two or more also give the fixed cost and the rate')
     ap.add_argument('--skip-record', action='store_true')
     ap.add_argument('--skip-reestimate', action='store_true')
     args = ap.parse_args(argv)
