@@ -312,9 +312,11 @@ def _joint_state_layout(buf: bytes) -> tuple[list[str], list[int | None]] | None
         return None
 
 
-def decode_joint_states(bufs: list[bytes]) -> tuple[NDArray[np.int64], list[list[str] | None],
-                                                      NDArray[np.float64], NDArray[np.float64],
-                                                      NDArray[np.float64]]:
+_Decoded = tuple[NDArray[np.int64], list[list[str] | None], NDArray[np.float64],
+                 NDArray[np.float64], NDArray[np.float64]]
+
+
+def decode_joint_states(bufs: list[bytes]) -> _Decoded:
     """:func:`decode_joint_state` over many messages at once.
 
     A driver publishes the same joint names, frame and array lengths in every message, so

@@ -56,8 +56,6 @@ LOCALIZER_NODE = 'umd_localizer'
 _PHYS = set(PhysicalParams.__dataclass_fields__) - {'extra'}
 
 
-
-
 @dataclass(frozen=True)
 class Settings:
     """What the live observer and localizer nodes would have been configured with."""
@@ -640,8 +638,8 @@ def _emit(enc: FastEncoders, est: Estimates, a: int, b: int
     ps: list[bytes | None] = [None] * len(tq)
     if pub.size:
         sel = pub + a
-        for i, d in zip(pub.tolist(), enc.pose_many(est.stamps[sel], est.p[sel],
-                                                     est.cov[sel])):
+        poses = enc.pose_many(est.stamps[sel], est.p[sel], est.cov[sel])
+        for i, d in zip(pub.tolist(), poses):
             ps[i] = d
     return tq, ps
 
