@@ -83,7 +83,7 @@ def q_recursion(u: ArrayLike, a: float) -> Array:
     if not _RECURSION:
         try:
             import numba
-            _RECURSION.append(numba.njit(cache=True, nogil=True)(_recursion))
+            _RECURSION.append(numba.njit(cache=True, nogil=True, error_model='numpy')(_recursion))
         except ImportError:
             _RECURSION.append(None)
     fn = _RECURSION[0]

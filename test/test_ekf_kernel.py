@@ -104,3 +104,40 @@ def test_thesis_kernel_matches_numpy_estimator(run: dict[str, np.ndarray]) -> No
     # the state left behind: the next numpy update agrees
     assert abs(b.update(0.3, 10.0, 1e-3).cov[0, 1, 1] - refvar) < 1e-9 * refvar
     assert abs(float(b._py[0]) - float(a._py[0])) < 1e-9 and b._i == a._i
+
+
+def test_numpy_state_continues_in_the_kernel(run: dict[str, np.ndarray]) -> None:
+    """The other direction: a filter run by update() is packed into the kernel mid-block."""
+    a = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode='2d')
+    b = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode='2d')
+    half = 3211
+    args = [run[k] for k in ('th', 'w', 'tq', 'gaps')]
+    ref = a._run_loop(*args)
+    b._run_loop(*(v[:half] for v in args))
+    tail = b.run_sequence(*(v[half:] for v in args))
+    assert np.max(np.abs(tail.p - ref.p[half:])) < 1e-8
+    np.testing.assert_array_equal(tail.coupled, ref.coupled[half:])
+
+
+def test_kernel_follows_numpy_through_degenerate_arithmetic() -> None:
+    """A NaN angle and a roller at the magnet's centre (division by zero): the kernel gives
+    what numpy gives (inf / NaN, flagged invalid), it does not raise."""
+    for th_bad in (np.nan,):
+        a = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
+        b = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
+        th = np.linspace(0.0, 3.0, 60)
+        th[30] = th_bad
+        w, tq, gaps = np.full(60, 10.0), np.full(60, 1e-3), np.zeros(60)
+        with np.errstate(all='ignore'):
+            ref = a._run_loop(th, w, tq, gaps)
+        got = b.run_sequence(th, w, tq, gaps)
+        np.testing.assert_array_equal(got.valid, ref.valid)
+        assert not ref.valid[-1]
+    prm = PhysicalParams(gap=1e-300, umd_initial_position=0.0)
+    c, d = make_estimator('ekf', prm, 1), make_estimator('ekf', prm, 1)
+    seq = (np.linspace(0.0, 1.0, 20), np.full(20, 5.0), np.full(20, 1e-3), np.zeros(20))
+    with np.errstate(all='ignore'):
+        ref = d._run_loop(*seq)
+    out = c.run_sequence(*seq)
+    np.testing.assert_array_equal(out.valid, ref.valid)
+    assert not out.valid[1:].any()

@@ -44,6 +44,21 @@ _PERT = (0, 1, 2, 3, 5, 6, 7, 8)
 _EPS = (1e-6, 1e-6, 1e-5, 1e-7, 1e-5, 1e-5, 1e-8, 1e-7)
 
 
+# NaN-propagating max / clip, as np.maximum / np.clip (Python's max and min are not). They are
+# repeated in each kernel module on purpose: numba's cache of a function is invalidated by a
+# change of its own file only, so a kernel must not call compiled code from another module.
+def _maximum(a: float, b: float) -> float:
+    if a != a or b != b:
+        return math.nan
+    return a if a > b else b
+
+
+def _clip(a: float, lo: float, hi: float) -> float:
+    if a != a:
+        return a
+    return lo if a < lo else (hi if a > hi else a)
+
+
 def _eq_angle(th: float, py: float, pz: float) -> float:
     r2 = py * py + pz * pz
     inv3 = 1.0 / (r2 * math.sqrt(r2))
@@ -82,7 +97,7 @@ def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float) -> None:
             bz = 3.0 * pz * rm * inv5 - st * inv3
             cp, sp = math.cos(psi), math.sin(psi)
             g = cp * bz - sp * by
-            stiff = max(cp * by + sp * bz, 0.0)
+            stiff = _maximum(cp * by + sp * bz, 0.0)
             dpsi = hdt * kappa * g / (1.0 + hdt * kappa * stiff)
             psi = psi + dpsi
             py = py - a * dpsi
@@ -99,7 +114,7 @@ def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float) -> None:
         if not coupled:
             py = X[k, PY] + 0.5 * X[k, AA] * (th1 - th0)
             pz = X[k, PZ]
-        py = min(max(py, -lim), lim)
+        py = _clip(py, -lim, lim)
         X[k, PY], X[k, PZ], X[k, PSI] = py, pz, psi
         y = al * X[k, Y] + (1.0 - al) * (t + X[k, B])
         X[k, Y] = y
@@ -111,7 +126,7 @@ def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float) -> None:
     if math.isnan(s[S_AMP]):
         s[S_AMP] = amp
     else:
-        s[S_AMP] = max(0.999 * s[S_AMP], amp)
+        s[S_AMP] = _maximum(0.999 * s[S_AMP], amp)
 
 
 def _start(c: Any, s: Any, x: Any, P: Any, th: float, tau: float) -> None:
@@ -272,7 +287,7 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
     if upd:
         s[S_COH_N] += 1.0
     mag = math.hypot(s[S_C2R], s[S_C2I])
-    s[S_COH] = 2.0 * mag ** 2 / max(s[S_TVAR], 1e-30)
+    s[S_COH] = 2.0 * mag ** 2 / _maximum(s[S_TVAR], 1e-30)
     warm = s[S_COH_N] * c[C_BLOCK] * h > 1.5
     if c[C_STEPOUT] > 0.5:
         was = s[S_COUPLED] > 0.5
@@ -321,7 +336,7 @@ def _jump(c: Any, s: Any, P: Any, X: Any, th0: float, th1: float) -> None:
     d = th1 - th0
     lim = c[C_TUBE]
     for k in range(_K):
-        X[k, PY] = min(max(X[k, PY] + X[k, AA] * d, -lim), lim)
+        X[k, PY] = _clip(X[k, PY] + X[k, AA] * d, -lim, lim)
     eq = _eq_angle(th1, X[0, PY], X[0, PZ])
     for k in range(_K):
         X[k, PSI] = eq
@@ -408,9 +423,11 @@ def _compile() -> tuple[bool, Callable[..., None]]:
         import numba
     except ImportError:
         return False, _run
-    jit = numba.njit(cache=True, fastmath=False, nogil=True)
+    # error_model='numpy': a division by zero gives inf / NaN as in the numpy class, not an
+    # exception
+    jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model='numpy')
     g = globals()
-    for name in ('_eq_angle', '_propagate', '_start', '_begin_block', '_sandwich',
+    for name in ('_maximum', '_clip', '_eq_angle', '_propagate', '_start', '_begin_block', '_sandwich',
                  '_end_block', '_correct', '_jump', '_output'):
         g[name] = jit(g[name])
     return True, jit(_run)

@@ -22,6 +22,15 @@ _MU = MU0_4PI
 _BIG = float(np.finfo(np.float64).max)
 
 
+# NaN-propagating clip, as np.clip (Python's max and min are not). Repeated from ekf_kernel on
+# purpose: numba's cache of a function is invalidated by a change of its own file only, so a
+# kernel must not call compiled code from another module.
+def _clip(a: float, lo: float, hi: float) -> float:
+    if a != a:
+        return a
+    return lo if a < lo else (hi if a > hi else a)
+
+
 def _model(th: float, w: float, py: float, pz: float, big: float, small: float,
            drag: float) -> float:
     """load_torque(th, p, roller_angle(th, w, p, lag='thesis')) of umd_localizer.model."""
@@ -40,7 +49,7 @@ def _model(th: float, w: float, py: float, pz: float, big: float, small: float,
     bmag = math.sqrt(by * by + bz * bz)
     fr = (by * dbz - bz * dby) / (by * by + bz * bz) * w
     sgn = 1.0 if fr > 0 else (-1.0 if fr < 0 else 0.0)
-    x = min(max(drag * (abs(w) * sgn) / (small * bmag), -1.0), 1.0)
+    x = _clip(drag * (abs(w) * sgn) / (small * bmag), -1.0, 1.0)
     psi = beta - math.asin(x)
     uy, uz = small * math.cos(psi), small * math.sin(psi)
     my_, mz_ = big * c, big * s
@@ -77,7 +86,7 @@ def _run(cfg: Any, offs: Any, state: Any, hist: Any, theta: Any, omega: Any, tor
             r0, r1, r2 = res[kbest - 1], res[kbest], res[kbest + 1]
             den = r0 - 2.0 * r1 + r2
             shift = 0.5 * (r0 - r2) / den if den > 0 else 0.0
-            best = best + min(max(shift, -0.5), 0.5) * step
+            best = best + _clip(shift, -0.5, 0.5) * step
         state[0] = best
         i = int(state[1])
         hist[i] = best
@@ -98,8 +107,10 @@ def _compile() -> tuple[bool, Callable[..., None]]:
         import numba
     except ImportError:
         return False, _run
-    global _model
-    jit = numba.njit(cache=True, nogil=True)
+    global _model, _clip
+    # error_model='numpy': inf / NaN on a division by zero, as in the numpy estimator
+    jit = numba.njit(cache=True, nogil=True, error_model='numpy')
+    _clip = jit(_clip)
     _model = jit(_model)
     return True, jit(_run)
 
