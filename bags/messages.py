@@ -15,7 +15,8 @@ from numpy.typing import ArrayLike, NDArray
 from msg_defs.topics import FRAME_BASE, FRAME_RPM
 
 __all__ = ['UNKNOWN_ORIENTATION_VARIANCE', 'torque_cdr', 'pose_estimate_cdr', 'joint_state_cdr',
-           'stamp_ns_of', 'FastEncoders', 'decode_joint_state', 'decode_joint_states']
+           'stamp_ns_of', 'FastEncoders', 'decode_joint_state', 'decode_joint_states',
+           'decode_stamped']
 
 #: Same value as ``msg_defs.convert.UNKNOWN_ORIENTATION_VARIANCE`` (rad^2); kept here so the
 #: offline tools need no ROS message packages. A test asserts both are equal.
@@ -364,3 +365,57 @@ def decode_joint_states(bufs: list[bytes]) -> _Decoded:
         if fast is not None:
             stamps[i], names[i], th[i], w[i], tau[i] = fast
     return stamps, names, th, w, tau
+
+
+#: Offsets (bytes after the header's aligned end) and counts of the float64 values that
+#: ``decode_stamped`` returns, and the message's total size after the header: every field
+#: after std_msgs/Header in these types is a float64, so the layout is fixed once the
+#: frame_id's length is known.
+_STAMPED_LAYOUT = {
+    'geometry_msgs/msg/WrenchStamped': (24, 1, 48),                # wrench.torque.x
+    'geometry_msgs/msg/PoseStamped': (0, 3, 56),                   # pose.position
+    'geometry_msgs/msg/PoseWithCovarianceStamped': (0, 3, 56 + 288),   # pose.pose.position
+}
+
+
+def decode_stamped(bufs: list[bytes], msgtype: str) -> tuple[NDArray[np.int64],
+                                                              NDArray[np.float64],
+                                                              NDArray[np.bool_]]:
+    """Header stamps and the values the offline tools read (torque.x of a WrenchStamped, the
+    position of a PoseStamped / PoseWithCovarianceStamped) of many little-endian CDR messages.
+
+    Decoded together through numpy views (~0.2 us per message instead of ~40 us with the
+    typestore) for the messages with the most common length and frame_id; ``ok`` is False for
+    every other message, which the caller decodes with the typestore.
+    """
+    k = len(bufs)
+    off, width, tail = _STAMPED_LAYOUT[msgtype]
+    stamps = np.zeros(k, dtype=np.int64)
+    vals = np.full((k, width), math.nan)
+    ok = np.zeros(k, dtype=bool)
+    if not k:
+        return stamps, vals, ok
+    lengths = np.fromiter((len(b) for b in bufs), dtype=np.int64, count=k)
+    size = int(np.bincount(lengths).argmax())
+    rows = np.flatnonzero(lengths == size)
+    first = bufs[int(rows[0])]
+    if size < 16 or first[0:2] != b'\x00\x01':
+        return stamps, vals, ok
+    (n,) = struct.unpack_from('<I', first, 12)
+    pos = 16 + n
+    pos += (-(pos - 4)) % 8              # CDR aligns the first float64 to 8 from byte 4
+    if pos + tail != size:
+        return stamps, vals, ok
+    arr = np.frombuffer(b''.join([bufs[i] for i in rows.tolist()]),
+                        dtype=np.uint8).reshape(rows.size, size)
+    # the same encapsulation and frame_id (length and text) as the first: the same layout
+    same = (arr[:, :4] == arr[0, :4]).all(axis=1) & (arr[:, 12:16 + n] == arr[0, 12:16 + n]
+                                                       ).all(axis=1)
+    sel = rows[same]
+    a = arr[same]
+    sec = a[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
+    nsec = a[:, 8:12].copy().view('<u4')[:, 0].astype(np.int64)
+    stamps[sel] = sec * 1_000_000_000 + nsec
+    vals[sel] = a[:, pos + off:pos + off + 8 * width].copy().view('<f8')
+    ok[sel] = True
+    return stamps, vals, ok

@@ -40,7 +40,7 @@ from msg_defs.validate import MAX_ABS_EFFORT, MAX_ABS_VELOCITY, check_joint_stat
 from rpm_observer.dob import DobConfig, q_coefficient, q_recursion
 from umd_localizer.base import default_estimator
 
-from bags.messages import FastEncoders, decode_joint_states, stamp_ns_of
+from bags.messages import FastEncoders, decode_joint_states, decode_stamped, stamp_ns_of
 from bags.reader import Bag, check_contract, norm_topic, open_bag, require_topic
 from bags.writer import BagWriter, make_qos, prepare_output
 
@@ -375,20 +375,23 @@ def read_joint_states(bag: Bag, topic: str) -> tuple[list[int], list[int], list[
 
 def _stamped(bag: Bag, topic: str, what: str) -> tuple[NDArray[np.int64], Array]:
     """Stamps and values (position (k,3) for poses, torque.x (k,1) for wrenches)."""
-    st, vals = [], []
-    for m in bag.messages([topic]):
-        msg = bag.decode(m)
-        st.append(stamp_ns_of(msg))
+    raw = list(bag.messages([topic]))
+    msgtype = {'torque': 'geometry_msgs/msg/WrenchStamped', 'pose_cov':
+               'geometry_msgs/msg/PoseWithCovarianceStamped',
+               'pose': 'geometry_msgs/msg/PoseStamped'}[what]
+    st, vals, ok = decode_stamped([m.data for m in raw], msgtype)
+    for i in np.flatnonzero(~ok).tolist():    # unusual encoding or frame: the typestore
+        msg = bag.decode(raw[i])
+        st[i] = stamp_ns_of(msg)
         if what == 'torque':
-            vals.append([msg.wrench.torque.x])
+            vals[i] = [msg.wrench.torque.x]
         elif what == 'pose_cov':
             q = msg.pose.pose.position
-            vals.append([q.x, q.y, q.z])
+            vals[i] = [q.x, q.y, q.z]
         else:
             q = msg.pose.position
-            vals.append([q.x, q.y, q.z])
-    width = 1 if what == 'torque' else 3
-    return np.asarray(st, np.int64), np.asarray(vals, float).reshape(len(st), width)
+            vals[i] = [q.x, q.y, q.z]
+    return st, vals
 
 
 def _match(a: NDArray[np.int64], b: NDArray[np.int64]

@@ -529,3 +529,57 @@ def test_bulk_joint_state_decoding_equals_one_by_one() -> None:
         assert (st[i], names[i]) == (one[0], one[1])
         assert_array_equal([th[i], w[i], tau[i]], one[2:])
     assert names[5] == ['other'] and math.isnan(w[11]) and tau[11] == 0.25
+
+
+@pytest.mark.parametrize('msgtype', ['geometry_msgs/msg/WrenchStamped',
+                                     'geometry_msgs/msg/PoseStamped',
+                                     'geometry_msgs/msg/PoseWithCovarianceStamped'])
+def test_bulk_stamped_decoding_equals_the_typestore(msgtype: str) -> None:
+    """decode_stamped reads what the typestore reads, for every frame_id length (CDR
+    alignment) and refuses (ok = False) whatever it cannot read the same way."""
+    from bags.messages import decode_stamped
+    from bags.reader import jazzy_typestore
+
+    ts = jazzy_typestore(fresh=False)
+    t = ts.types
+    rng = np.random.default_rng(4)
+
+    def make(k: int, frame: str, little: bool = True) -> bytes:
+        hdr = t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
+            sec=1000 + k, nanosec=17 * k), frame_id=frame)
+        v = rng.normal(size=9)
+        v3 = t['geometry_msgs/msg/Vector3']
+        pose = t['geometry_msgs/msg/Pose'](
+            position=t['geometry_msgs/msg/Point'](x=v[0], y=v[1], z=v[2]),
+            orientation=t['geometry_msgs/msg/Quaternion'](x=v[3], y=v[4], z=v[5], w=v[6]))
+        if msgtype.endswith('WrenchStamped'):
+            msg = t[msgtype](header=hdr, wrench=t['geometry_msgs/msg/Wrench'](
+                force=v3(x=v[0], y=v[1], z=v[2]), torque=v3(x=v[3], y=v[4], z=v[5])))
+        elif msgtype.endswith('PoseStamped'):
+            msg = t[msgtype](header=hdr, pose=pose)
+        else:
+            msg = t[msgtype](header=hdr, pose=t['geometry_msgs/msg/PoseWithCovariance'](
+                pose=pose, covariance=rng.normal(size=36)))
+        return bytes(ts.serialize_cdr(msg, msgtype, little_endian=little))
+
+    def want(b: bytes) -> tuple[int, list[float]]:
+        m = ts.deserialize_cdr(b, msgtype)
+        if msgtype.endswith('WrenchStamped'):
+            vals = [m.wrench.torque.x]
+        elif msgtype.endswith('PoseStamped'):
+            vals = [m.pose.position.x, m.pose.position.y, m.pose.position.z]
+        else:
+            p = m.pose.pose.position
+            vals = [p.x, p.y, p.z]
+        return stamp_ns_of(m), vals
+
+    for frame in ('', 'r', 'rpm', 'rpm_base', 'a_longer_frame_name'):
+        bufs = [make(k, frame) for k in range(12)]
+        bufs[3] = make(3, frame + 'x' if frame else 'q')       # another frame: typestore
+        bufs[5] = make(5, frame, little=False)                 # big-endian: typestore
+        st, vals, ok = decode_stamped(bufs, msgtype)
+        assert ok.sum() == 10 and not ok[5]
+        for i in np.flatnonzero(ok):
+            s0, v0 = want(bufs[i])
+            assert st[i] == s0
+            assert_array_equal(vals[i], v0)
