@@ -22,6 +22,7 @@ import os
 import re
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -81,18 +82,64 @@ def bench_record(rate: float, seconds: float, tmp: Path) -> None:
         print(rec_err[-2000:])
 
 
-def _synthetic_bag(path: Path, seconds: float) -> None:
-    from bags.messages import joint_state_cdr
+def _synthetic_bag(path: Path, seconds: float, graph: bool = False) -> None:
+    """A 500 Hz bag of ``rpm/joint_states``; with ``graph``, what ``umd_bag_record`` keeps of a
+    live run instead: also the velocity command, the live torques and pose estimates and the
+    true pose (all at 500 Hz), and one sample with a repeated stamp (refused by the observer,
+    so the per-sample validation path runs)."""
+    from bags.messages import FastEncoders, joint_state_cdr
+    from bags.reader import jazzy_typestore
     from bags.writer import BagWriter
 
     n = int(seconds * 500)
+    stamps = [10**12 + k * 2_000_000 for k in range(n)]
     with BagWriter(path, chunk_seconds=0.0) as w:
         h = w.add_topic('/rpm/joint_states', 'sensor_msgs/msg/JointState')
-        for k in range(n):
-            t = k / 500.0
-            st = 10**12 + k * 2_000_000
-            w.write(h, st, joint_state_cdr(w.typestore, st, 4 * math.pi * t, 4 * math.pi,
-                                           2e-3 + 1e-4 * math.sin(3 * t)))
+        js = [joint_state_cdr(w.typestore, st, 4 * math.pi * k / 500.0, 4 * math.pi,
+                              2e-3 + 1e-4 * math.sin(3 * k / 500.0))
+              for k, st in enumerate(stamps)]
+        if not graph:
+            w.write_many(h, stamps, js)
+            return
+        js[n // 2] = js[n // 2 - 1]                  # a repeated stamp
+        ts = jazzy_typestore(fresh=False)
+        enc = FastEncoders(ts)
+        t = ts.types
+        cmd0 = bytes(ts.serialize_cdr(t['std_msgs/msg/Float64MultiArray'](
+            layout=t['std_msgs/msg/MultiArrayLayout'](dim=[], data_offset=0),
+            data=np.array([1.25e-300])), 'std_msgs/msg/Float64MultiArray'))
+        at = cmd0.find(struct.pack('<d', 1.25e-300))
+        hdr = t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
+                                       frame_id='rpm_base')
+        pose = t['geometry_msgs/msg/Pose'](
+            position=t['geometry_msgs/msg/Point'](x=0.0, y=1.25e-300, z=-0.1),
+            orientation=t['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0))
+        true0 = bytes(ts.serialize_cdr(t['geometry_msgs/msg/PoseStamped'](header=hdr, pose=pose),
+                                       'geometry_msgs/msg/PoseStamped'))
+        at_y = true0.find(struct.pack('<d', 1.25e-300))
+        cmds, trues = [], []
+        for k, st in enumerate(stamps):
+            b = bytearray(cmd0)
+            struct.pack_into('<d', b, at, 4 * math.pi)
+            cmds.append(bytes(b))
+            b = bytearray(true0)
+            struct.pack_into('<iI', b, 4, st // 10**9, st % 10**9)
+            struct.pack_into('<d', b, at_y, 0.02 * k / n)
+            trues.append(bytes(b))
+        p = np.zeros((n, 3))
+        p[:, 1] = 0.02 * np.arange(n) / n
+        p[:, 2] = -0.1
+        tq = enc.torque_many(stamps, 2e-3 + 1e-4 * np.sin(3 * np.arange(n) / 500.0))
+        ps = enc.pose_many(stamps, p, np.broadcast_to(np.eye(3) * 1e-8, (n, 3, 3)))
+        topics = [('/rpm/joint_states', 'sensor_msgs/msg/JointState', js),
+                  ('/rpm/velocity_command', 'std_msgs/msg/Float64MultiArray', cmds),
+                  ('/rpm/disturbance_torque', 'geometry_msgs/msg/WrenchStamped', tq),
+                  ('/umd/pose_estimate', 'geometry_msgs/msg/PoseWithCovarianceStamped', ps),
+                  ('/umd/pose_true', 'geometry_msgs/msg/PoseStamped', trues)]
+        hs = [h if i == 0 else w.add_topic(name, typ) for i, (name, typ, _) in enumerate(topics)]
+        for k, st in enumerate(stamps):      # interleaved, as a recorder writes them
+            w.write_many(hs, [st + i * 1000 for i in range(len(hs))],
+                         [d[k] for _, _, d in topics])
 
 
 def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
@@ -106,10 +153,11 @@ def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
 
     _load_builtin()
     names = sorted(ESTIMATORS)
-    best: dict[tuple[str, float], float] = {}
-    for seconds in durations:
-        bag = tmp / f're_in_{seconds:g}'
-        _synthetic_bag(bag, seconds)
+    best: dict[tuple[str, float, str], float] = {}
+    kinds = ('joint states only', 'recorded graph, 5 topics')
+    for seconds, kind in [(s_, k_) for k_ in kinds for s_ in durations]:
+        bag = tmp / f're_in_{seconds:g}_{kinds.index(kind)}'
+        _synthetic_bag(bag, seconds, graph=kind != kinds[0])
         for name in names:
             walls: list[float] = []
             inside: list[float] = []
@@ -125,21 +173,22 @@ def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
                     return
                 inside.append(json.loads(r.stdout)['timing']['total_s'])
                 shutil.rmtree(out, ignore_errors=True)
-            best[(name, seconds)] = min(walls)
-            print(f'reestimate {seconds:g} s at 500 Hz, estimator {name}: whole command '
+            best[(name, seconds, kind)] = min(walls)
+            print(f'reestimate {seconds:g} s at 500 Hz ({kind}), estimator {name}: whole command '
                   f'{seconds / min(walls):.1f}x real time (best of {runs}: {min(walls):.2f} s; '
                   f'runs {", ".join(f"{x:.2f}" for x in walls)} s); inside the command '
                   f'{seconds / min(inside):.1f}x ({min(inside):.2f} s)')
     if len(durations) >= 2:
         lo, hi = min(durations), max(durations)
-        for name in names:
-            w_lo, w_hi = best[(name, lo)], best[(name, hi)]
+        for name, kind in [(n_, k_) for k_ in kinds for n_ in names]:
+            w_lo, w_hi = best[(name, lo, kind)], best[(name, hi, kind)]
             rate = (hi - lo) / max(w_hi - w_lo, 1e-9)
             fixed = w_lo - lo / rate
             need = fixed / (1.0 / 50.0 - 1.0 / rate) if rate > 50.0 else math.inf
-            print(f'reestimate, estimator {name}: {rate:.0f} s of bag per second after a fixed '
-                  f'{fixed:.2f} s per command; >= 50x real time for bags of >= {need:.0f} s')
-    bag = tmp / f're_in_{durations[0]:g}'
+            print(f'reestimate ({kind}), estimator {name}: {rate:.0f} s of bag per second '
+                  f'after a fixed {fixed:.2f} s per command; >= 50x real time for bags of '
+                  f'>= {need:.0f} s')
+    bag = tmp / f're_in_{durations[0]:g}_0'
     seconds = durations[0]
     # the bag side alone: the same run with an estimator that costs nothing
     from umd_localizer.base import LocalizerOutput, register
