@@ -16,7 +16,8 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ['MAGIC', 'ScanSchema', 'ScanChannel', 'ScanMessage', 'ScanResult', 'scan_mcap']
+__all__ = ['MAGIC', 'ScanSchema', 'ScanChannel', 'ScanMessage', 'ScanResult', 'scan_mcap',
+           'ChunkRef', 'Unsupported', 'chunk_plan', 'chunk_messages']
 
 MAGIC = b'\x89MCAP0\r\n'
 
@@ -255,3 +256,110 @@ def scan_mcap(path: str | Path) -> ScanResult:
         res.problems.append(f'{res.orphans} messages refer to channels whose definition was lost')
     res.messages = known
     return res
+
+
+# -- fast reading of a sound, time-ordered file ------------------------------------------------
+class Unsupported(Exception):
+    """The file is not one :func:`chunk_plan` can read as rosbags would; use rosbags."""
+
+
+@dataclass(frozen=True)
+class ChunkRef:
+    offset: int          #: byte offset of the chunk record
+    start: int           #: message start time, ns
+    end: int             #: message end time, ns
+    usize: int
+    crc: int
+    compression: str
+    data_at: int         #: byte offset of the compressed records
+    size: int            #: compressed size
+
+
+def chunk_plan(path: str | Path) -> tuple[list[ChunkRef], dict[int, ScanChannel],
+                                          dict[int, ScanSchema]]:
+    """The chunks of a finalised MCAP file, and its top-level channels and schemas, read from
+    the record headers only (the chunks' contents are not read).
+
+    Raises :class:`Unsupported` unless reading the chunks one after the other, each sorted by
+    log time (stably), gives the order in which rosbags yields the messages (it merges the
+    chunks by time, ties by file offset): every message must be in a chunk, and every chunk
+    must start no earlier than all earlier chunks end.
+    """
+    chunks: list[ChunkRef] = []
+    channels: dict[int, ScanChannel] = {}
+    schemas: dict[int, ScanSchema] = {}
+    latest = -1
+    in_summary = False
+    with open(path, 'rb') as f:
+        if f.read(8) != MAGIC:
+            raise Unsupported('no MCAP magic')
+        pos = 8
+        while True:
+            head = f.read(_REC.size)
+            if len(head) < _REC.size:
+                raise Unsupported('no footer')
+            op, length = _REC.unpack(head)
+            start = pos + _REC.size
+            if op == OP_FOOTER:
+                break
+            if op == OP_DATA_END:
+                in_summary = True     # the summary repeats schemas and channels: keep reading
+            if op == OP_MESSAGE:
+                raise Unsupported('messages outside chunks')
+            if op == OP_CHUNK and not in_summary:
+                fixed = f.read(_CHUNK.size + 4)
+                t0, t1, usize, crc = _CHUNK.unpack_from(fixed, 0)
+                (n,) = _U32.unpack_from(fixed, _CHUNK.size)
+                comp = f.read(n).decode()
+                (size,) = _U64.unpack(f.read(8))
+                data_at = start + _CHUNK.size + 4 + n + 8
+                if data_at + size > start + length or t0 < latest:
+                    raise Unsupported('chunk layout or order')
+                latest = max(latest, t1)
+                chunks.append(ChunkRef(pos, t0, t1, usize, crc, comp, data_at, size))
+            elif op in (OP_SCHEMA, OP_CHANNEL):
+                content = f.read(length)
+                try:
+                    if op == OP_SCHEMA:
+                        s = _schema(memoryview(content))
+                        schemas[s.id] = s
+                    else:
+                        ch = _channel(memoryview(content))
+                        channels[ch.id] = ch
+                except (_Bad, struct.error, UnicodeDecodeError) as exc:
+                    raise Unsupported(str(exc)) from exc
+            pos = start + length
+            f.seek(pos)
+    return chunks, channels, schemas
+
+
+def chunk_messages(f: object, c: ChunkRef, wanted: set[int] | None
+                   ) -> list[tuple[int, int, bytes]]:
+    """(log time, channel id, data) of the messages of chunk ``c`` on ``wanted`` channels
+    (None: all), stably sorted by log time; channel records found in the chunk are added to
+    ``channels``. Raises :class:`_Bad` for a chunk that does not decompress or check."""
+    f.seek(c.data_at)  # type: ignore[attr-defined]
+    plain = _decompress(f.read(c.size), c.compression, c.usize)  # type: ignore[attr-defined]
+    if len(plain) != c.usize:
+        raise _Bad(f'chunk at byte {c.offset} decompresses to {len(plain)} bytes, '
+                   f'header says {c.usize}')
+    if c.crc and zlib.crc32(plain) != c.crc:
+        raise _Bad(f'chunk at byte {c.offset} fails its CRC')
+    out: list[tuple[int, int, bytes]] = []
+    add = out.append
+    rec, msg = _REC.unpack_from, _MSG.unpack_from
+    hs, ms = _REC.size, _MSG.size
+    pos, n = 0, len(plain)
+    while pos < n:
+        op, length = rec(plain, pos)
+        body = pos + hs
+        end = body + length
+        if end > n:
+            raise _Bad(f'chunk at byte {c.offset}: record 0x{op:02x} runs past the chunk')
+        if op == OP_MESSAGE:
+            cid, _seq, log_t, _pub = msg(plain, body)
+            if wanted is None or cid in wanted:
+                add((log_t, cid, plain[body + ms:end]))
+        pos = end
+    out.sort(key=lambda m: m[0])
+    return out

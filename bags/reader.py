@@ -20,7 +20,8 @@ from typing import Any, Iterable, Iterator, NamedTuple, Sequence
 from msg_defs.errors import BagError
 from msg_defs.topics import JOINT_STATES, TOPIC_TYPES
 
-from bags.mcapscan import ScanResult, scan_mcap
+from bags.mcapscan import ChunkRef, ScanResult, Unsupported, chunk_messages, chunk_plan, \
+    scan_mcap
 
 __all__ = ['RawMessage', 'TopicInfo', 'SalvageReport', 'Bag', 'open_bag', 'norm_topic',
            'contract_topics', 'check_contract', 'require_topic', 'jazzy_typestore',
@@ -123,6 +124,11 @@ class Bag:
         self._reader = reader
         self._scanned = scanned
         self._typestore: Any = None
+        #: read a sound single-file MCAP bag chunk by chunk here instead of through rosbags
+        #: (same messages in the same order, ~5x less time per message); the tests compare
+        #: both paths
+        self.fast_read = True
+        self._plan: tuple[list[ChunkRef], dict[int, tuple[str, str]]] | None | bool = False
 
     # -- lifecycle ------------------------------------------------------------------------
     def close(self) -> None:
@@ -166,6 +172,10 @@ class Bag:
                 if wanted is None or m.topic in wanted:
                     yield m
             return
+        plan = self._fast_plan() if self.fast_read else None
+        if plan is not None:
+            yield from self._fast_messages(plan, wanted)
+            return
         from rosbags.rosbag2 import ReaderError
 
         conns = [c for c in self._reader.connections
@@ -178,6 +188,50 @@ class Bag:
                 n += 1
                 yield RawMessage(conn.topic, conn.msgtype, int(t), bytes(data))
         except (ReaderError, ValueError, KeyError, OSError, EOFError) as exc:
+            raise _damaged(self.path, f'reading failed after {n} messages: {exc}',
+                           self.files) from exc
+
+    def _fast_plan(self) -> tuple[list[ChunkRef], dict[int, tuple[str, str]]] | None:
+        """The chunks and channel id -> (topic, type) of a bag :meth:`_fast_messages` can read
+        as rosbags would, or None (then rosbags reads it)."""
+        if self._plan is not False:
+            return self._plan  # type: ignore[return-value]
+        self._plan = None
+        if self.storage != 'mcap' or len(self.files) != 1 or self.files[0].suffix != '.mcap':
+            return None
+        try:
+            chunks, channels, _ = chunk_plan(self.files[0])
+        except (Unsupported, OSError, ValueError, UnicodeDecodeError):
+            return None
+        cmap: dict[int, tuple[str, str]] = {}
+        for cid, ch in channels.items():
+            t = self.topics.get(ch.topic)
+            if t is None:
+                return None
+            cmap[cid] = (ch.topic, t.msgtype)
+        seen = {topic for topic, _ in cmap.values()}
+        if any(t.count and t.name not in seen for t in self.topics.values()):
+            return None
+        self._plan = (chunks, cmap)
+        return self._plan
+
+    def _fast_messages(self, plan: tuple[list[ChunkRef], dict[int, tuple[str, str]]],
+                       wanted: set[str] | None) -> Iterator[RawMessage]:
+        chunks, cmap = plan
+        cids = None if wanted is None else {c for c, (t, _) in cmap.items() if t in wanted}
+        if cids is not None and not cids:
+            return
+        n = 0
+        try:
+            with open(self.files[0], 'rb') as f:
+                for c in chunks:
+                    for log_t, cid, data in chunk_messages(f, c, cids):
+                        topic, msgtype = cmap.get(cid, ('', ''))
+                        if not topic:
+                            continue          # a channel rosbags does not know either
+                        n += 1
+                        yield RawMessage(topic, msgtype, log_t, data)
+        except Exception as exc:  # noqa: BLE001 - _Bad, zstd, struct and OS errors alike
             raise _damaged(self.path, f'reading failed after {n} messages: {exc}',
                            self.files) from exc
 

@@ -468,41 +468,50 @@ def test_namespaced_bag_and_player_refuses_wrong_type(tmp_path: Path) -> None:
 
 
 def test_vectorised_validation_equals_the_node_rules() -> None:
-    """run_cores' vectorised pass 1 (the usual, clean bag) gives the schedule of the node's
-    sample-by-sample rules, and gives way to them whenever any sample could be refused."""
-    from bags.reestimate import GAP_PERIODS, _all_accepted, _schedule_of_clean, \
-        _validate_one_by_one
+    """run_cores' vectorised pass 1 gives exactly the schedule and the refusal counts of the
+    node's sample-by-sample rules, on bags with every kind of bad sample."""
+    from bags.reestimate import _validate, _validate_one_by_one
 
-    n = 300
-    st = [T0 + k * H for k in range(n)]
-    st[120:] = [x + 7 * H for x in st[120:]]             # a gap: the DOB restarts
-    st[200:] = [x + 3 * H for x in st[200:]]             # 4 periods: also a restart
-    th = [0.01 * k for k in range(n)]
-    w = [5.0] * n
-    tau = [1e-3] * n
-    names = [['rpm_joint']] * n
+    rng = np.random.default_rng(7)
     h = H * 1e-9
-    for start in (None, T0 + 50 * H, T0 + 500 * H):
-        clean = _all_accepted(st, th, w, tau, names, 'rpm_joint')
-        assert clean is not None
-        got = _schedule_of_clean(clean, start, GAP_PERIODS * h)
+    kinds = 0
+    for trial in range(40):
+        n = 400
+        st = (T0 + np.cumsum(rng.choice([1, 1, 1, 1, 2, 5], size=n)) * H).tolist()
+        th = rng.normal(size=n).tolist()
+        w = rng.normal(size=n).tolist()
+        tau = (1e-3 * rng.normal(size=n)).tolist()
+        names: list[list[str]] | None = [['rpm_joint']] * n
+        bad = rng.integers(0, n, size=int(rng.integers(0, 25)))
+        for i in bad.tolist():
+            what = int(rng.integers(0, 7))
+            if what == 0:
+                th[i] = math.nan
+            elif what == 1:
+                w[i] = 2e4
+            elif what == 2:
+                tau[i] = -500.0
+            elif what == 3 and names is not None:
+                names[i] = ['other']
+            elif what == 4:
+                st[i] = st[max(i - 1, 0)]                  # repeated stamp
+            elif what == 5:
+                st[i] = st[max(i - 30, 0)] - H             # out of order, far back
+            else:
+                st[i] = T0 - 10 * H                        # before everything
+        if trial % 5 == 4:
+            names = None
+        start = [None, T0 + 100 * H, st[n // 2]][trial % 3]
+        got = _validate(st, th, w, tau, names, 'rpm_joint', start, h)
         ref = _validate_one_by_one(st, th, w, tau, names, 'rpm_joint', start, h)
-        assert got == ref[:2] and ref[2] == {}
-        assert start is not None or len(got[1]) == 3     # the test exercises the restarts
-    # each kind of refusable sample sends the whole bag down the one-by-one path
-    bad = {'nan': (2, th[:2] + [math.nan] + th[3:]), 'velocity': (3, w[:5] + [2e4] + w[6:]),
-           'effort': (4, tau[:5] + [200.0] + tau[6:])}
-    for _, (slot, vals) in bad.items():
-        args = [st, th, w, tau]
-        args[slot - 1] = vals
-        assert _all_accepted(*args, names, 'rpm_joint') is None
-    assert _all_accepted(st, th, w, tau, names[:5] + [['other']] + names[6:], 'rpm_joint') \
-        is None
-    assert _all_accepted(st[:9] + [st[8]] + st[10:], th, w, tau, names, 'rpm_joint') is None
-    # and run_cores counts the refusals as the node would
-    e = run_cores(st[:9] + [st[8]] + st[10:], th, w[:5] + [2e4] + w[6:], tau, None,
-                  settings_from_file(None, 'thesis'))
-    assert e.rejected == {'stamp': 1, 'velocity': 1} and e.stamps.size == n - 2
+        assert got == ref
+        kinds |= 1 if ref[2] else 0
+        kinds |= 2 if len(ref[1]) > 3 else 0
+        kinds |= 4 if 'stamp' in ref[2] and len(ref[2]) >= 3 else 0
+    assert kinds == 7          # refusals, DOB restarts and several reasons were exercised
+    e = run_cores([T0, T0 + H, T0 + H, T0 + 2 * H], [0.0] * 4, [1.0, 2e4, 1.0, 1.0],
+                  [0.0] * 4, None, settings_from_file(None, 'thesis'))
+    assert e.rejected == {'velocity': 1} and e.stamps.tolist() == [T0, T0 + H, T0 + 2 * H]
 
 
 def test_bulk_joint_state_decoding_equals_one_by_one() -> None:
@@ -583,3 +592,73 @@ def test_bulk_stamped_decoding_equals_the_typestore(msgtype: str) -> None:
             s0, v0 = want(bufs[i])
             assert st[i] == s0
             assert_array_equal(vals[i], v0)
+
+
+@pytest.mark.parametrize('compress', [False, True])
+def test_fast_chunk_reader_yields_what_rosbags_yields(tmp_path: Path, compress: bool) -> None:
+    """Bag.messages reads sound MCAP files chunk by chunk itself; same messages, same order
+    (ties across chunk boundaries included) as rosbags, with and without a topic filter; a
+    file whose chunks overlap in time goes to rosbags."""
+    from bags.reader import jazzy_typestore
+
+    ts = jazzy_typestore(fresh=False)
+    path = tmp_path / 'b'
+    with BagWriter(path, chunk_seconds=0.0, compress=compress) as w:
+        hs = [w.add_topic('/rpm/joint_states', 'sensor_msgs/msg/JointState'),
+              w.add_topic('/rpm/disturbance_torque', 'geometry_msgs/msg/WrenchStamped'),
+              w.add_topic('/other', 'std_msgs/msg/String')]
+        s = ts.types['std_msgs/msg/String']
+        for k in range(600):
+            t = T0 + (k // 3) * H                      # three messages share each log time
+            h = hs[k % 3]
+            if h is hs[0]:
+                data = joint_state_cdr(ts, t, 0.1 * k, 1.0, 2e-3)
+            elif h is hs[1]:
+                data = torque_cdr(ts, t, 1e-3 * k)
+            else:
+                data = bytes(ts.serialize_cdr(s(data=f'm{k}'), 'std_msgs/msg/String'))
+            w.write(h, t, data)
+            if k % 97 == 50:
+                w.flush()                              # chunk boundaries inside a tie
+    with open_bag(path) as b:
+        assert b._fast_plan() is not None and len(b._fast_plan()[0]) >= 6  # type: ignore
+        for topics in (None, ['/rpm/joint_states'], ['/other', '/rpm/disturbance_torque']):
+            fast = list(b.messages(topics))
+            b.fast_read = False
+            slow = list(b.messages(topics))
+            b.fast_read = True
+            assert fast == slow and len(fast) == (600 if topics is None else 200 * len(topics))
+    # chunks out of time order: rosbags merges them, so the fast path must not take the file
+    late = tmp_path / 'late'
+    with BagWriter(late, chunk_seconds=0.0) as w:
+        h = w.add_topic('/rpm/disturbance_torque', 'geometry_msgs/msg/WrenchStamped')
+        for k in list(range(50, 100)) + list(range(50)):
+            w.write(h, T0 + k * H, torque_cdr(ts, T0 + k * H, float(k)))
+            if k in (99, 49):
+                w.flush()
+    with open_bag(late) as b:
+        assert b._fast_plan() is None
+        got = [m.log_ns for m in b.messages()]
+        assert got == sorted(got) and len(got) == 100
+
+
+def test_fast_chunk_reader_reports_a_damaged_chunk(tmp_path: Path) -> None:
+    from bags.reader import jazzy_typestore
+
+    ts = jazzy_typestore(fresh=False)
+    path = tmp_path / 'b'
+    with BagWriter(path, chunk_seconds=0.0) as w:
+        h = w.add_topic('/rpm/disturbance_torque', 'geometry_msgs/msg/WrenchStamped')
+        for k in range(300):
+            w.write(h, T0 + k * H, torque_cdr(ts, T0 + k * H, float(k)))
+            if k % 100 == 99:
+                w.flush()
+    f = path / 'b.mcap'
+    raw = bytearray(f.read_bytes())
+    at = raw.find(torque_cdr(ts, T0 + 150 * H, 150.0))
+    raw[at + 40] ^= 0xFF                               # inside chunk 2: its CRC fails
+    f.write_bytes(bytes(raw))
+    with open_bag(path) as b:
+        assert b._fast_plan() is not None
+        with pytest.raises(BagError, match='after 100 messages.*salvage'):
+            list(b.messages())
