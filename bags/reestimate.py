@@ -161,13 +161,8 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
     h_loc = 1.0 / settings.localizer.sample_rate
     # -- pass 1: the observer node's validation and gap logic; which samples, which restarts
     jn = settings.observer_joint_name
-    fast = _all_accepted(stamps, theta, omega, effort, names, jn)
-    if fast is not None:
-        acc, restart = _schedule_of_clean(fast, observer_start_ns, GAP_PERIODS * h_obs)
-        rejected: dict[str, int] = {}
-    else:
-        acc, restart, rejected = _validate_one_by_one(stamps, theta, omega, effort, names, jn,
-                                                      observer_start_ns, h_obs)
+    acc, restart, rejected = _validate(stamps, theta, omega, effort, names, jn,
+                                       observer_start_ns, h_obs)
     idx = np.asarray(acc, dtype=np.intp)
     k = idx.size
     out_stamp = np.asarray(stamps, dtype=np.int64)[idx] if k else np.zeros(0, np.int64)
@@ -228,36 +223,52 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
                      compute_s=time.perf_counter() - t0)
 
 
-def _all_accepted(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
-                  effort: Sequence[float], names: Sequence[Sequence[str]] | None, jn: str
-                  ) -> NDArray[np.int64] | None:
-    """The stamps when every sample passes :func:`check_joint_state` (the usual bag: right
-    names, finite and plausible values, strictly increasing stamps), checked vectorised;
-    None when any might not, and the samples must be checked one by one."""
+def _validate(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
+              effort: Sequence[float], names: Sequence[Sequence[str]] | None, jn: str,
+              start_ns: int | None, h_obs: float
+              ) -> tuple[list[int], list[int], dict[str, int]]:
+    """:func:`_validate_one_by_one`'s result, computed vectorised.
+
+    The sequential rule is "accept a sample whose values pass and whose stamp is newer than the
+    last accepted one". The newest accepted stamp before sample i equals the running maximum of
+    the stamps of all value-valid samples at or after ``start_ns`` before i (one refused for
+    its stamp is no newer than that maximum anyway), so the rule needs no loop; the reasons of
+    the few refused samples come from :func:`check_joint_state` itself.
+    """
     st = np.asarray(stamps, dtype=np.int64)
-    if names is not None:
-        want = [jn]
-        if not all(list(nm) == want for nm in names):
-            return None
-    vals = np.stack([np.asarray(theta, float), np.asarray(omega, float),
-                     np.asarray(effort, float)]) if st.size else np.zeros((3, 0))
-    if not np.isfinite(vals).all() or np.any(np.abs(vals[1]) > MAX_ABS_VELOCITY) or np.any(
-            np.abs(vals[2]) > MAX_ABS_EFFORT) or np.any(np.diff(st) <= 0):
-        return None
-    return st
-
-
-def _schedule_of_clean(st: NDArray[np.int64], start_ns: int | None, gap_s: float
-                       ) -> tuple[list[int], list[int]]:
-    """Accepted sample indices and DOB restarts when every sample is valid (see
-    :func:`_validate_one_by_one` for the rules, which this reproduces)."""
-    first = 0 if start_ns is None else int(np.searchsorted(st, start_ns, side='left'))
-    acc = np.arange(first, st.size)
-    if not acc.size:
-        return [], []
-    step = np.diff(st[first:]).astype(float) * 1e-9
-    restart = [0, *(np.flatnonzero(step > gap_s) + 1).tolist()]
-    return acc.tolist(), restart
+    k = st.size
+    if k == 0:
+        return [], [], {}
+    th, w, ef = (np.asarray(v, dtype=float) for v in (theta, omega, effort))
+    want = [jn]
+    names_ok = np.ones(k, bool) if names is None else np.fromiter(
+        (list(nm) == want for nm in names), dtype=bool, count=k)
+    with np.errstate(invalid='ignore'):
+        vals_ok = (np.isfinite(th) & np.isfinite(w) & np.isfinite(ef)
+                   & (np.abs(w) <= MAX_ABS_VELOCITY) & (np.abs(ef) <= MAX_ABS_EFFORT))
+    ok = names_ok & vals_ok
+    eligible = ok if start_ns is None else ok & (st >= start_ns)
+    lowest = np.iinfo(np.int64).min
+    run = np.maximum.accumulate(np.where(eligible, st, lowest))
+    last = np.empty(k, np.int64)
+    last[0] = lowest
+    last[1:] = run[:-1]
+    has_last = last != lowest
+    stale = ok & has_last & (st <= last)
+    accepted = eligible & ~stale
+    rejected: dict[str, int] = {}
+    for i in np.flatnonzero(~ok | stale).tolist():
+        reason = check_joint_state(stamp_ns=int(st[i]), names=want if names is None
+                                   else names[i], position=(theta[i],), velocity=(omega[i],),
+                                   effort=(effort[i],), joint_name=jn,
+                                   last_stamp_ns=int(last[i]) if has_last[i] else None)
+        key = reason.split(' ')[0] if isinstance(reason, str) else 'unknown'
+        rejected[key] = rejected.get(key, 0) + 1
+    acc = np.flatnonzero(accepted)
+    step = np.diff(st[acc]).astype(float) * 1e-9
+    restart = [0, *(np.flatnonzero(step > GAP_PERIODS * h_obs) + 1).tolist()] if acc.size \
+        else []
+    return acc.tolist(), restart, rejected
 
 
 def _validate_one_by_one(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
@@ -339,49 +350,35 @@ def _first(seq: Any) -> float:
     return float(seq[0]) if len(seq) else math.nan
 
 
-def read_joint_states(bag: Bag, topic: str) -> tuple[list[int], list[int], list[float],
-                                                     list[float], list[float], list[list[str]]]:
-    """(log_ns, stamps, theta, omega, effort, names) of every message on ``topic``."""
-    log: list[int] = []
-    st: list[int] = []
-    th: list[float] = []
-    w: list[float] = []
-    tau: list[float] = []
-    names: list[list[str]] = []
-    batch: list[Any] = []
-
-    def decode() -> None:     # in batches, so a long bag's raw messages are not all held
-        b_st, b_names, b_th, b_w, b_tau = decode_joint_states([m.data for m in batch])
-        for i in [i for i, nm in enumerate(b_names) if nm is None]:
-            msg = bag.decode(batch[i])    # not little-endian CDR, or unusual: the typestore
-            b_st[i], b_names[i] = stamp_ns_of(msg), list(msg.name)
-            b_th[i], b_w[i] = _first(msg.position), _first(msg.velocity)
-            b_tau[i] = _first(msg.effort)
-        log.extend([m.log_ns for m in batch])
-        st.extend(b_st.tolist())
-        th.extend(b_th.tolist())
-        w.extend(b_w.tolist())
-        tau.extend(b_tau.tolist())
-        names.extend(b_names)  # type: ignore[arg-type]
-        batch.clear()
-
-    for m in bag.messages([topic]):
-        batch.append(m)
-        if len(batch) >= 65536:
-            decode()
-    decode()
-    return log, st, th, w, tau, names
+JsColumns = tuple[list[int], list[int], list[float], list[float], list[float], list[list[str]]]
+Stamped = tuple[NDArray[np.int64], Array]
+_KINDS = {DISTURBANCE_TORQUE: 'torque', POSE_ESTIMATE: 'pose_cov', POSE_TRUE: 'pose'}
+_KIND_TYPES = {'torque': 'geometry_msgs/msg/WrenchStamped',
+               'pose_cov': 'geometry_msgs/msg/PoseWithCovarianceStamped',
+               'pose': 'geometry_msgs/msg/PoseStamped'}
+_BATCH = 65536      # messages decoded at a time, so a long bag's raw messages are not all held
 
 
-def _stamped(bag: Bag, topic: str, what: str) -> tuple[NDArray[np.int64], Array]:
-    """Stamps and values (position (k,3) for poses, torque.x (k,1) for wrenches)."""
-    raw = list(bag.messages([topic]))
-    msgtype = {'torque': 'geometry_msgs/msg/WrenchStamped', 'pose_cov':
-               'geometry_msgs/msg/PoseWithCovarianceStamped',
-               'pose': 'geometry_msgs/msg/PoseStamped'}[what]
-    st, vals, ok = decode_stamped([m.data for m in raw], msgtype)
+def _decode_js(bag: Bag, batch: list[Any], out: JsColumns) -> None:
+    b_st, b_names, b_th, b_w, b_tau = decode_joint_states([m.data for m in batch])
+    for i in [i for i, nm in enumerate(b_names) if nm is None]:
+        msg = bag.decode(batch[i])    # not little-endian CDR, or unusual: the typestore
+        b_st[i], b_names[i] = stamp_ns_of(msg), list(msg.name)
+        b_th[i], b_w[i] = _first(msg.position), _first(msg.velocity)
+        b_tau[i] = _first(msg.effort)
+    log, st, th, w, tau, names = out
+    log.extend([m.log_ns for m in batch])
+    st.extend(b_st.tolist())
+    th.extend(b_th.tolist())
+    w.extend(b_w.tolist())
+    tau.extend(b_tau.tolist())
+    names.extend(b_names)  # type: ignore[arg-type]
+
+
+def _decode_stamped(bag: Bag, batch: list[Any], what: str) -> Stamped:
+    st, vals, ok = decode_stamped([m.data for m in batch], _KIND_TYPES[what])
     for i in np.flatnonzero(~ok).tolist():    # unusual encoding or frame: the typestore
-        msg = bag.decode(raw[i])
+        msg = bag.decode(batch[i])
         st[i] = stamp_ns_of(msg)
         if what == 'torque':
             vals[i] = [msg.wrench.torque.x]
@@ -392,6 +389,53 @@ def _stamped(bag: Bag, topic: str, what: str) -> tuple[NDArray[np.int64], Array]
             q = msg.pose.position
             vals[i] = [q.x, q.y, q.z]
     return st, vals
+
+
+def read_inputs(bag: Bag, js_topic: str, found: dict[str, Any] | None = None
+                ) -> tuple[JsColumns, dict[str, Stamped]]:
+    """One pass over the bag: the joint-state columns (log_ns, stamps, theta, omega, effort,
+    names) of ``js_topic``, and stamps and values of the recorded torques, pose estimates and
+    true poses among ``found`` (the contract topics), keyed by stored topic name."""
+    kinds = {found[c].name: k for c, k in _KINDS.items()
+             if found and c in found and found[c].count}
+    js: JsColumns = ([], [], [], [], [], [])
+    parts: dict[str, list[Stamped]] = {t: [] for t in kinds}
+    batches: dict[str, list[Any]] = {t: [] for t in [js_topic, *kinds]}
+
+    def flush(topic: str) -> None:
+        batch = batches[topic]
+        if topic == js_topic:
+            _decode_js(bag, batch, js)
+        elif batch:
+            parts[topic].append(_decode_stamped(bag, batch, kinds[topic]))
+        batch.clear()
+
+    for m in bag.messages(list(batches)):
+        b = batches[m.topic]
+        b.append(m)
+        if len(b) >= _BATCH:
+            flush(m.topic)
+    for t in batches:
+        flush(t)
+    stamped = {t: (np.concatenate([p[0] for p in ps]) if ps else np.zeros(0, np.int64),
+                   np.concatenate([p[1] for p in ps]) if ps else
+                   np.zeros((0, 1 if kinds[t] == 'torque' else 3)))
+               for t, ps in parts.items()}
+    return js, stamped
+
+
+def read_joint_states(bag: Bag, topic: str) -> JsColumns:
+    """(log_ns, stamps, theta, omega, effort, names) of every message on ``topic``."""
+    return read_inputs(bag, topic)[0]
+
+
+def _stamped(bag: Bag, topic: str, what: str, pre: dict[str, Stamped] | None = None
+             ) -> Stamped:
+    """Stamps and values (position (k,3) for poses, torque.x (k,1) for wrenches), from
+    ``pre`` (:func:`read_inputs`) when it has the topic."""
+    if pre is not None and topic in pre:
+        return pre[topic]
+    return _decode_stamped(bag, list(bag.messages([topic])), what)
 
 
 def _match(a: NDArray[np.int64], b: NDArray[np.int64]
@@ -422,12 +466,12 @@ def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settin
     with open_bag(bag_path, salvage=salvage) as bag:
         found = check_contract(bag, namespace)
         js = require_topic(bag, JOINT_STATES, namespace)
-        log, st, th, w, tau, names = read_joint_states(bag, js.name)
+        (log, st, th, w, tau, names), pre = read_inputs(bag, js.name, found)
         starts: dict[str, int | None] = {'observer': None, 'localizer': None}
         notes: list[str] = []
         inputs: dict[int, float] | None = None
         if align:
-            starts, notes, inputs = _live_starts(bag, found, min(st) if st else 0)
+            starts, notes, inputs = _live_starts(bag, found, min(st) if st else 0, pre)
         t_read = time.perf_counter()
         est = run_cores(st, th, w, tau, names, settings, log,
                         observer_start_ns=starts['observer'],
@@ -435,7 +479,7 @@ def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settin
         prefix = js.name[:-len(JOINT_STATES)]          # '/' or '/ns/'
         if not prefix.startswith('/'):
             prefix = '/' + prefix
-        summary = _summary(bag, found, est, settings, prefix)
+        summary = _summary(bag, found, est, settings, prefix, pre)
         summary['warnings'] += notes
         if align:
             summary['aligned_starts_ns'] = starts
@@ -453,7 +497,8 @@ def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settin
     return summary
 
 
-def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int
+def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int,
+                 pre: dict[str, Stamped] | None = None
                  ) -> tuple[dict[str, int | None], list[str], dict[int, float] | None]:
     """--align: where the live observer started, and the live localizer's exact inputs.
 
@@ -466,7 +511,7 @@ def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int
     inputs: dict[int, float] | None = None
     recorded: dict[int, float] = {}
     if DISTURBANCE_TORQUE in found and found[DISTURBANCE_TORQUE].count:
-        st, tv = _stamped(bag, found[DISTURBANCE_TORQUE].name, 'torque')
+        st, tv = _stamped(bag, found[DISTURBANCE_TORQUE].name, 'torque', pre)
         recorded = dict(zip(st.tolist(), tv[:, 0].tolist()))
         first = int(st.min())
         if first < first_sample:
@@ -478,7 +523,7 @@ def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int
         notes.append('--align: no recorded rpm/disturbance_torque; the observer starts at the '
                      'first sample')
     if POSE_ESTIMATE in found and found[POSE_ESTIMATE].count:
-        st, _ = _stamped(bag, found[POSE_ESTIMATE].name, 'pose_cov')
+        st, _ = _stamped(bag, found[POSE_ESTIMATE].name, 'pose_cov', pre)
         inputs = {int(x): recorded.get(int(x), math.nan) for x in st.tolist()}
         out['localizer'] = int(st.min())
         if int(st.min()) < first_sample:
@@ -490,7 +535,7 @@ def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int
 
 
 def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings,
-             prefix: str) -> dict[str, Any]:
+             prefix: str, pre: dict[str, Stamped] | None = None) -> dict[str, Any]:
     n_acc = int(est.stamps.size)
     dur = float(est.stamps[-1] - est.stamps[0]) * 1e-9 if n_acc > 1 else 0.0
     dt = np.diff(est.stamps) * 1e-9
@@ -517,7 +562,7 @@ def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings
         s['warnings'].append(f'input bag was damaged: {bag.salvage.summary()}')
     ps, pv = est.stamps[pub], est.p[pub]
     if POSE_TRUE in found and found[POSE_TRUE].count:
-        ts, tv = _stamped(bag, found[POSE_TRUE].name, 'pose')
+        ts, tv = _stamped(bag, found[POSE_TRUE].name, 'pose', pre)
         ia, ib = _match(ps, ts)
         if ia.size:
             s['error_vs_true'] = {'matched': int(ia.size), **_errors(pv[ia] - tv[ib])}
@@ -525,13 +570,13 @@ def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings
             s['warnings'].append('umd/pose_true has no stamps in common with the samples')
     cmp: dict[str, Any] = {}
     if DISTURBANCE_TORQUE in found and found[DISTURBANCE_TORQUE].count:
-        ts, tv = _stamped(bag, found[DISTURBANCE_TORQUE].name, 'torque')
+        ts, tv = _stamped(bag, found[DISTURBANCE_TORQUE].name, 'torque', pre)
         ia, ib = _match(est.stamps, ts)
         if ia.size:
             cmp['torque'] = {'matched': int(ia.size), 'recorded': int(ts.size),
                              'max_abs_diff_nm': float(np.max(np.abs(est.torque[ia] - tv[ib, 0])))}
     if POSE_ESTIMATE in found and found[POSE_ESTIMATE].count:
-        ts, tv = _stamped(bag, found[POSE_ESTIMATE].name, 'pose_cov')
+        ts, tv = _stamped(bag, found[POSE_ESTIMATE].name, 'pose_cov', pre)
         ia, ib = _match(ps, ts)
         if ia.size:
             cmp['pose'] = {'matched': int(ia.size), 'recorded': int(ts.size),
