@@ -161,6 +161,7 @@ def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
         for name in names:
             walls: list[float] = []
             inside: list[float] = []
+            cores: list[float] = []
             for i in range(runs):
                 out = tmp / f're_out_{name}_{seconds:g}_{i}'
                 t0 = time.monotonic()
@@ -171,13 +172,16 @@ def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
                 if r.returncode != 0:
                     print(f'reestimate {name}: exit {r.returncode}: {r.stderr[-500:]}')
                     return
-                inside.append(json.loads(r.stdout)['timing']['total_s'])
+                tm = json.loads(r.stdout)['timing']
+                inside.append(tm['total_s'])
+                cores.append(tm['compute_s'])
                 shutil.rmtree(out, ignore_errors=True)
             best[(name, seconds, kind)] = min(walls)
             print(f'reestimate {seconds:g} s at 500 Hz ({kind}), estimator {name}: whole command '
                   f'{seconds / min(walls):.1f}x real time (best of {runs}: {min(walls):.2f} s; '
                   f'runs {", ".join(f"{x:.2f}" for x in walls)} s); inside the command '
-                  f'{seconds / min(inside):.1f}x ({min(inside):.2f} s)')
+                  f'{seconds / min(inside):.1f}x ({min(inside):.2f} s); observer + localizer '
+                  f'cores {seconds / min(cores):.0f}x ({min(cores):.2f} s)')
     if len(durations) >= 2:
         lo, hi = min(durations), max(durations)
         for name, kind in [(n_, k_) for k_ in kinds for n_ in names]:

@@ -15,11 +15,13 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable, TypeVar
 
 __all__ = ['MAGIC', 'ScanSchema', 'ScanChannel', 'ScanMessage', 'ScanResult', 'scan_mcap',
            'ChunkRef', 'Unsupported', 'chunk_plan', 'chunk_messages']
 
 MAGIC = b'\x89MCAP0\r\n'
+T = TypeVar('T')
 
 OP_HEADER = 0x01
 OP_FOOTER = 0x02
@@ -333,11 +335,11 @@ def chunk_plan(path: str | Path) -> tuple[list[ChunkRef], dict[int, ScanChannel]
     return chunks, channels, schemas
 
 
-def chunk_messages(f: object, c: ChunkRef, wanted: set[int] | None
-                   ) -> list[tuple[int, int, bytes]]:
-    """(log time, channel id, data) of the messages of chunk ``c`` on ``wanted`` channels
-    (None: all), stably sorted by log time; channel records found in the chunk are added to
-    ``channels``. Raises :class:`_Bad` for a chunk that does not decompress or check."""
+def chunk_messages(f: object, c: ChunkRef, wanted: dict[int, tuple[str, str]],
+                   make: Callable[[str, str, int, bytes], T]) -> list[T]:
+    """``make(topic, type, log time, data)`` for each message of chunk ``c`` on a ``wanted``
+    channel (channel id -> (topic, type)), stably sorted by log time. Raises :class:`_Bad`
+    for a chunk that does not decompress or check."""
     f.seek(c.data_at)  # type: ignore[attr-defined]
     plain = _decompress(f.read(c.size), c.compression, c.usize)  # type: ignore[attr-defined]
     if len(plain) != c.usize:
@@ -345,11 +347,13 @@ def chunk_messages(f: object, c: ChunkRef, wanted: set[int] | None
                    f'header says {c.usize}')
     if c.crc and zlib.crc32(plain) != c.crc:
         raise _Bad(f'chunk at byte {c.offset} fails its CRC')
-    out: list[tuple[int, int, bytes]] = []
+    out: list[T] = []
     add = out.append
     rec, msg = _REC.unpack_from, _MSG.unpack_from
     hs, ms = _REC.size, _MSG.size
+    get = wanted.get
     pos, n = 0, len(plain)
+    ordered, last = True, -1
     while pos < n:
         op, length = rec(plain, pos)
         body = pos + hs
@@ -358,8 +362,13 @@ def chunk_messages(f: object, c: ChunkRef, wanted: set[int] | None
             raise _Bad(f'chunk at byte {c.offset}: record 0x{op:02x} runs past the chunk')
         if op == OP_MESSAGE:
             cid, _seq, log_t, _pub = msg(plain, body)
-            if wanted is None or cid in wanted:
-                add((log_t, cid, plain[body + ms:end]))
+            tt = get(cid)
+            if tt is not None:
+                add(make(tt[0], tt[1], log_t, plain[body + ms:end]))
+                if log_t < last:
+                    ordered = False
+                last = log_t
         pos = end
-    out.sort(key=lambda m: m[0])
+    if not ordered:
+        out.sort(key=lambda m: m[2])   # type: ignore[index]  # stable, as rosbags sorts
     return out

@@ -218,19 +218,16 @@ class Bag:
     def _fast_messages(self, plan: tuple[list[ChunkRef], dict[int, tuple[str, str]]],
                        wanted: set[str] | None) -> Iterator[RawMessage]:
         chunks, cmap = plan
-        cids = None if wanted is None else {c for c, (t, _) in cmap.items() if t in wanted}
-        if cids is not None and not cids:
+        cids = cmap if wanted is None else {c: tt for c, tt in cmap.items() if tt[0] in wanted}
+        if not cids:
             return
         n = 0
         try:
             with open(self.files[0], 'rb') as f:
                 for c in chunks:
-                    for log_t, cid, data in chunk_messages(f, c, cids):
-                        topic, msgtype = cmap.get(cid, ('', ''))
-                        if not topic:
-                            continue          # a channel rosbags does not know either
-                        n += 1
-                        yield RawMessage(topic, msgtype, log_t, data)
+                    msgs = chunk_messages(f, c, cids, RawMessage)
+                    n += len(msgs)
+                    yield from msgs
         except Exception as exc:  # noqa: BLE001 - _Bad, zstd, struct and OS errors alike
             raise _damaged(self.path, f'reading failed after {n} messages: {exc}',
                            self.files) from exc
