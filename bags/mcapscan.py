@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Callable, TypeVar
 
 __all__ = ['MAGIC', 'ScanSchema', 'ScanChannel', 'ScanMessage', 'ScanResult', 'scan_mcap',
-           'ChunkRef', 'Unsupported', 'chunk_plan', 'chunk_messages']
+           'ChunkRef', 'Unsupported', 'chunk_plan', 'chunk_messages', 'chunk_records']
 
 MAGIC = b'\x89MCAP0\r\n'
 T = TypeVar('T')
@@ -372,3 +372,36 @@ def chunk_messages(f: object, c: ChunkRef, wanted: dict[int, tuple[str, str]],
     if not ordered:
         out.sort(key=lambda m: m[2])   # type: ignore[index]  # stable, as rosbags sorts
     return out
+
+
+def chunk_records(f: object, c: ChunkRef
+                  ) -> tuple[bytes, list[int], list[int], list[int], list[int]]:
+    """The decompressed bytes of chunk ``c`` and, for each of its message records in file
+    order: the record's byte offset, its size (header included), channel id and log time."""
+    f.seek(c.data_at)  # type: ignore[attr-defined]
+    plain = _decompress(f.read(c.size), c.compression, c.usize)  # type: ignore[attr-defined]
+    if len(plain) != c.usize:
+        raise _Bad(f'chunk at byte {c.offset} decompresses to {len(plain)} bytes, '
+                   f'header says {c.usize}')
+    if c.crc and zlib.crc32(plain) != c.crc:
+        raise _Bad(f'chunk at byte {c.offset} fails its CRC')
+    at: list[int] = []
+    sizes: list[int] = []
+    cids: list[int] = []
+    logs: list[int] = []
+    rec, msg = _REC.unpack_from, _MSG.unpack_from
+    hs = _REC.size
+    pos, n = 0, len(plain)
+    while pos < n:
+        op, length = rec(plain, pos)
+        end = pos + hs + length
+        if end > n:
+            raise _Bad(f'chunk at byte {c.offset}: record 0x{op:02x} runs past the chunk')
+        if op == OP_MESSAGE:
+            cid, _seq, log_t, _pub = msg(plain, pos + hs)
+            at.append(pos)
+            sizes.append(end - pos)
+            cids.append(cid)
+            logs.append(log_t)
+        pos = end
+    return plain, at, sizes, cids, logs

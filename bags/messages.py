@@ -201,14 +201,22 @@ class FastEncoders:
         stamp_ns : array_like of int, shape (k,), ns
         torque_x : array_like of float, shape (k,), N*m
         """
+        buf = self.torque_block(stamp_ns, torque_x)
+        if buf is None:
+            return [self.torque(s, v)
+                    for s, v in zip(stamp_ns, torque_x, strict=True)]  # type: ignore
+        return self._split(buf, len(self._tq))
+
+    def torque_block(self, stamp_ns: ArrayLike, torque_x: ArrayLike) -> bytearray | None:
+        """The payloads of :meth:`torque_many` back to back (each ``len(self.torque(0, 0))``
+        bytes), or None where only the per-message path is exact."""
         st = self._stamps(stamp_ns)
         x = np.asarray(torque_x, dtype=float)
         if st is None or x.shape != (st[0].size,):
-            return [self.torque(s, v)
-                    for s, v in zip(stamp_ns, torque_x, strict=True)]  # type: ignore
+            return None
         buf, rec = self._tiled(self._tq, self._tq_dtype, x.size)
         rec['sec'], rec['nsec'], rec['x'] = st[0], st[1], x
-        return self._split(buf, len(self._tq))
+        return buf
 
     def pose_many(self, stamp_ns: ArrayLike, p: ArrayLike, cov: ArrayLike | None
                   ) -> list[bytes]:
@@ -220,18 +228,28 @@ class FastEncoders:
         p : array_like, shape (k, 3), m
         cov : array_like, shape (k, 3, 3), m^2, or None (zeros for all)
         """
+        buf = self.pose_block(stamp_ns, p, cov)
+        if buf is None:
+            pa = np.asarray(p, dtype=float)
+            covs = [None] * len(pa) if cov is None else cov
+            return [self.pose(s, pi, ci) for s, pi, ci in
+                    zip(stamp_ns, pa, covs, strict=True)]  # type: ignore[call-overload]
+        return self._split(buf, len(self._ps))
+
+    def pose_block(self, stamp_ns: ArrayLike, p: ArrayLike, cov: ArrayLike | None
+                   ) -> bytearray | None:
+        """The payloads of :meth:`pose_many` back to back, or None where only the
+        per-message path is exact."""
         st = self._stamps(stamp_ns)
         pa = np.asarray(p, dtype=float)
         k = -1 if st is None else st[0].size
         ca = None if cov is None else np.asarray(cov, dtype=float)
-        if pa.shape != (k, 3) or (ca is not None and ca.shape != (k, 3, 3)):
-            covs = [None] * len(pa) if cov is None else cov
-            return [self.pose(s, pi, ci) for s, pi, ci in
-                    zip(stamp_ns, pa, covs, strict=True)]  # type: ignore[call-overload]
+        if st is None or pa.shape != (k, 3) or (ca is not None and ca.shape != (k, 3, 3)):
+            return None
         buf, rec = self._tiled(self._ps, self._ps_dtype, k)
         rec['sec'], rec['nsec'], rec['p'] = st[0], st[1], pa  # type: ignore[index]
         rec['cov'][:, :3, :3] = 0.0 if ca is None else ca
-        return self._split(buf, len(self._ps))
+        return buf
 
 
 def decode_joint_state(buf: bytes) -> tuple[int, list[str], float, float, float] | None:

@@ -648,21 +648,12 @@ def _write(bag: Bag, out: Path, est: Estimates, prefix: str, *, overwrite: bool,
                         ds.append(pose)
                     k += 1
 
-            for m in bag.messages():
-                h = handles.get(m.topic)
-                if h is not None:
-                    hs.append(h)
-                    ts.append(m.log_ns)
-                    ds.append(m.data)
-                if m.topic == js_name:
-                    emit_upto(m.log_ns)
-                if len(ds) >= batch:
-                    w.write_many(hs, ts, ds)
-                    hs.clear()
-                    ts.clear()
-                    ds.clear()
-            emit_upto(math.inf)
-            w.write_many(hs, ts, ds)
+            if _write_bulk(w, bag, est, enc, handles, js_name, ht, hp):
+                hs.clear()     # written chunk by chunk; nothing left for the loop below
+            else:
+                _write_loop(bag, w, handles, js_name, hs, ts, ds, emit_upto, batch)
+                emit_upto(math.inf)
+                w.write_many(hs, ts, ds)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
@@ -673,6 +664,161 @@ def _write(bag: Bag, out: Path, est: Estimates, prefix: str, *, overwrite: bool,
         meta = (out / 'metadata.yaml').read_text().replace(inner.name, f'{out.name}.mcap')
         inner.rename(out / f'{out.name}.mcap')
         (out / 'metadata.yaml').write_text(meta)
+
+
+def _write_loop(bag: Bag, w: BagWriter, handles: dict[str, Any], js_name: str,
+                hs: list[Any], ts: list[int], ds: list[bytes], emit_upto: Any,
+                batch: int) -> None:
+    """Copy every input message and, after each joint state, the new estimates up to it
+    (``emit_upto``), through ``write_many`` in batches."""
+    for m in bag.messages():
+        h = handles.get(m.topic)
+        if h is not None:
+            hs.append(h)
+            ts.append(m.log_ns)
+            ds.append(m.data)
+        if m.topic == js_name:
+            emit_upto(m.log_ns)
+        if len(ds) >= batch:
+            w.write_many(hs, ts, ds)
+            hs.clear()
+            ts.clear()
+            ds.clear()
+
+
+#: MCAP Message record header: opcode, record length, channel id, sequence, log and publish
+#: time (31 bytes, packed)
+_MSG_REC = np.dtype([('op', 'u1'), ('len', '<u8'), ('cid', '<u2'), ('seq', '<u4'),
+                     ('log', '<u8'), ('pub', '<u8')])
+
+
+def _new_records(payload: bytearray, size: int, cid: int, logs: NDArray[np.int64]
+                 ) -> NDArray[np.uint8]:
+    """(k, 31 + size) Message records of the k payloads in ``payload``."""
+    k = logs.size
+    rec = np.empty((k, _MSG_REC.itemsize + size), np.uint8)
+    hdr = np.zeros(k, _MSG_REC)
+    hdr['op'], hdr['len'], hdr['cid'] = 5, _MSG_REC.itemsize - 9 + size, cid
+    hdr['log'] = hdr['pub'] = logs
+    rec[:, :_MSG_REC.itemsize] = hdr.view(np.uint8).reshape(k, _MSG_REC.itemsize)
+    rec[:, _MSG_REC.itemsize:] = np.frombuffer(payload, np.uint8).reshape(k, size)
+    return rec
+
+
+def _write_bulk(w: BagWriter, bag: Bag, est: Estimates, enc: FastEncoders,
+                handles: dict[str, Any], js_name: str, ht: Any, hp: Any) -> bool:
+    """What :func:`_write_loop` writes, built chunk by chunk with numpy: the input chunk's
+    message records (channel id, sequence and publish time rewritten as ``write`` writes
+    them) and the new records, in the loop's order, handed to ``BagWriter.write_records``.
+    Returns False, having written nothing, when the input or the writer does not allow it
+    (the caller then runs the loop)."""
+    from bags.mcapscan import chunk_records
+
+    plan = bag._fast_plan() if bag.fast_read else None
+    if plan is None or w._fast is None or enc._stamps(est.stamps) is None:
+        return False
+    chunks, cmap = plan
+    hlist = [*handles.values(), ht, hp]
+    hpos = {id(h): i for i, h in enumerate(hlist)}
+    i_ht, i_hp = len(hlist) - 2, len(hlist) - 1
+    lut = {cid: (hpos[id(handles[topic])] if topic in handles else -1)
+           for cid, (topic, _) in cmap.items()}
+    js_cids = {cid for cid, (topic, _) in cmap.items() if topic == js_name}
+    cid_of = np.array([h.connection.id for h in hlist], dtype=np.int64)
+    est_log = est.log_ns.astype(np.int64)
+    kmax = est_log.size
+    lt, lp = len(enc.torque(0, 0.0)), len(enc.pose(0, np.zeros(3), None))
+    k = 0
+
+    def put(plain: bytes, at: NDArray[np.int64], size: NDArray[np.int64],
+            hidx: NDArray[np.intp], logs: NDArray[np.int64], js_pos: NDArray[np.intp],
+            upto: NDArray[np.int64]) -> None:
+        """Records in order: input record i (rows of ``at``...), each joint state's new
+        samples after it (``upto[j]``: samples before this index are out after js j)."""
+        nonlocal k
+        keep = hidx >= 0
+        major = [np.flatnonzero(keep)]
+        minor = [np.zeros(int(keep.sum()), np.int64)]
+        starts = [at[keep]]
+        sizes = [size[keep]]
+        hid = [hidx[keep]]
+        lg = [logs[keep]]
+        srcs = [np.frombuffer(plain, np.uint8)]
+        base = len(plain)
+        end = int(upto[-1]) if upto.size else k
+        s_idx = np.arange(k, end)
+        if s_idx.size:
+            attach = js_pos[np.searchsorted(upto, s_idx, side='right')]
+            tq = enc.torque_block(est.stamps[s_idx], est.torque[s_idx])
+            assert tq is not None
+            rec_t = _new_records(tq, lt, int(cid_of[i_ht]), est_log[s_idx])
+            major.append(attach)
+            minor.append(1 + 2 * (s_idx - k))
+            starts.append(base + np.arange(s_idx.size) * rec_t.shape[1])
+            sizes.append(np.full(s_idx.size, rec_t.shape[1]))
+            hid.append(np.full(s_idx.size, i_ht))
+            lg.append(est_log[s_idx])
+            srcs.append(rec_t.ravel())
+            base += rec_t.size
+            pub = est.published[s_idx]
+            if pub.any():
+                sp = s_idx[pub]
+                ps = enc.pose_block(est.stamps[sp], est.p[sp], est.cov[sp])
+                assert ps is not None
+                rec_p = _new_records(ps, lp, int(cid_of[i_hp]), est_log[sp])
+                major.append(attach[pub])
+                minor.append(2 + 2 * (sp - k))
+                starts.append(base + np.arange(sp.size) * rec_p.shape[1])
+                sizes.append(np.full(sp.size, rec_p.shape[1]))
+                hid.append(np.full(sp.size, i_hp))
+                lg.append(est_log[sp])
+                srcs.append(rec_p.ravel())
+        order = np.lexsort((np.concatenate(minor), np.concatenate(major)))
+        st_src = np.concatenate(starts)[order]
+        sz = np.concatenate(sizes)[order].astype(np.int64)
+        hx = np.concatenate(hid)[order]
+        lgo = np.concatenate(lg)[order]
+        is_orig = order < int(keep.sum())
+        out_at = np.cumsum(sz) - sz
+        src = np.concatenate(srcs)
+        block = src[np.repeat(st_src - out_at, sz) + np.arange(int(sz.sum()))]
+        p0 = out_at[is_orig]
+        cid = cid_of[hx[is_orig]]
+        block[p0 + 9] = cid & 0xFF
+        block[p0 + 10] = cid >> 8
+        for o in range(4):
+            block[p0 + 11 + o] = 0
+        for o in range(8):
+            block[p0 + 23 + o] = block[p0 + 15 + o]
+        w.write_records(block, sz, hlist, hx, lgo)
+        k = end
+
+    n = 0
+    with open(bag.files[0], 'rb') as f:
+        for c in chunks:
+            try:
+                plain, at_l, size_l, cid_l, log_l = chunk_records(f, c)
+            except Exception as exc:  # noqa: BLE001 - as Bag.messages: a damaged chunk
+                from bags.reader import _damaged
+                raise _damaged(bag.path, f'reading failed after {n} messages: {exc}',
+                               bag.files) from exc
+            n += len(at_l)
+            logs = np.asarray(log_l, dtype=np.int64)
+            order = np.argsort(logs, kind='stable')   # rosbags' order within a chunk
+            cids = np.asarray(cid_l, dtype=np.int64)[order]
+            logs = logs[order]
+            hidx = np.array([lut.get(c_, -1) for c_ in cids.tolist()], dtype=np.intp)
+            js_pos = np.flatnonzero(np.isin(cids, list(js_cids)))
+            upto = np.maximum.accumulate(np.maximum(
+                np.searchsorted(est_log, logs[js_pos], side='right'), k)) \
+                if js_pos.size else np.zeros(0, np.int64)
+            put(plain, np.asarray(at_l, np.int64)[order],
+                np.asarray(size_l, np.int64)[order], hidx, logs, js_pos, upto)
+    if k < kmax:                 # estimates logged after the last joint state: at the end
+        empty = np.zeros(0, np.int64)
+        put(b'', empty, empty, np.zeros(0, np.intp), empty, np.zeros(1, np.intp),
+            np.array([kmax]))
+    return True
 
 
 def _emit(enc: FastEncoders, est: Estimates, a: int, b: int

@@ -399,6 +399,64 @@ class BagWriter:
                 self.write(hs[i], log_ns[i], datas[i])   # rosbags' checks and errors apply
                 i += 1
 
+    def write_records(self, block: Any, sizes: Any, handles: Sequence[Handle], hidx: Any,
+                      logs: Any) -> bool:
+        """Append complete MCAP Message records, already laid out back to back in ``block``
+        (uint8 array; record i is ``sizes[i]`` bytes, on topic ``handles[hidx[i]]`` with log
+        time ``logs[i]``, its channel id, sequence 0 and publish time = log time already in
+        place). The same bytes and bookkeeping as :meth:`write` of each, chunks closed at the
+        same records. Returns False, writing nothing, when the fast path is not in use.
+        """
+        import numpy as np
+
+        st = self._fast
+        if st is None or self._w.storage is not st:
+            return False
+        n = int(np.size(sizes))
+        if n == 0:
+            return True
+        if self._chunk_open_since is None:
+            self._chunk_open_since = time.monotonic()
+        sizes = np.asarray(sizes, dtype=np.int64)
+        hidx = np.asarray(hidx, dtype=np.intp)
+        logs = np.asarray(logs, dtype=np.int64)
+        cid_of = np.array([h.connection.id for h in handles], dtype=np.int64)
+        ends = np.cumsum(sizes)
+        starts = ends - sizes
+        raw = memoryview(np.ascontiguousarray(block, dtype=np.uint8)).cast('B')
+        w = self._w
+        i = 0
+        while i < n:
+            ch = st.chunk
+            pos0 = ch.bio.tell()
+            over = np.flatnonzero(pos0 + ends[i:] - starts[i] > _CHUNK_LIMIT)
+            j = i + int(over[0]) + 1 if over.size else n
+            ch.bio.write(raw[int(starts[i]):int(ends[j - 1])])
+            offs = (pos0 + starts[i:j] - starts[i]).tolist()
+            lg = logs[i:j]
+            cids = cid_of[hidx[i:j]]
+            # channels in order of first appearance: the message index records follow it
+            _, first = np.unique(cids, return_index=True)
+            for cid in cids[np.sort(first)].tolist():
+                sel = np.flatnonzero(cids == cid)
+                ch.msgs[cid].extend(zip(lg[sel].tolist(), [offs[x] for x in sel.tolist()]))
+                st.channel_stats[cid] += sel.size
+                w.counts[cid] += sel.size
+            lo, hi = int(lg.min()), int(lg.max())
+            st.message_start_time = min(st.message_start_time, lo)
+            st.message_end_time = max(st.message_end_time, hi)
+            ch.message_start_time = min(ch.message_start_time, lo)
+            ch.message_end_time = max(ch.message_end_time, hi)
+            w.min_timestamp = min(w.min_timestamp, lo)
+            w.max_timestamp = max(w.max_timestamp, hi)
+            if over.size:
+                st.close_chunk()
+            i = j
+        for h, c in zip(handles, np.bincount(hidx, minlength=len(handles)).tolist()):
+            if c:
+                self.counts[h.topic] += c
+        return True
+
     def _append_run(self, st: Any, hs: Sequence[Handle], log_ns: Sequence[int],
                     datas: Sequence[bytes], i: int) -> tuple[int, bool]:
         """Append records ``i:j`` of a :meth:`write_many` batch to the pending chunk.

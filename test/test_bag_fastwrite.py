@@ -218,3 +218,49 @@ def test_vectorised_encoders_fall_back_where_only_the_scalar_path_is_exact() -> 
         enc.torque_many([T0, T0 + H, T0 + 2 * H], [1.0, 2.0])
     with pytest.raises(ValueError):
         enc.pose_many([T0, T0 + H], np.zeros((2, 3)), np.zeros((3, 3, 3)))
+
+
+@pytest.mark.parametrize('variant', ['plain', 'drop_original', 'align'])
+def test_bulk_output_equals_the_message_loop(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                             variant: str) -> None:
+    """umd_reestimate's chunk-by-chunk writer (_write_bulk) writes the bytes of the
+    message-by-message loop, on a multi-chunk bag like a recorded graph (5 topics, a refused
+    sample), with dropped originals, and with --align (unpublished estimates)."""
+    import bags.reestimate as re_mod
+    from bags.bench_record import _synthetic_bag
+
+    src = tmp_path / 'in'
+    _synthetic_bag(tmp_path / 'full', 12.0, graph=True)
+    # the live localizer started 2 s late: its first 1000 estimates are not in the bag
+    with open_bag(tmp_path / 'full') as b, BagWriter(src, chunk_seconds=0.0) as w:
+        hs = {t.name: w.add_topic(t.name, t.msgtype, qos=t.qos) for t in b.topics.values()}
+        seen = 0
+        for m in b.messages():
+            if m.topic == '/umd/pose_estimate':
+                seen += 1
+                if seen <= 1000:
+                    continue
+            w.write(hs[m.topic], m.log_ns, m.data)
+    used: list[bool] = []
+    real = re_mod._write_bulk
+
+    def spy(*a: Any, **kw: Any) -> bool:
+        used.append(real(*a, **kw))
+        return used[-1]
+
+    kw = {'drop_original': variant == 'drop_original', 'align': variant == 'align'}
+    settings = re_mod.settings_from_file(None, 'ekf')
+    monkeypatch.setattr(re_mod, '_write_bulk', spy)
+    fast = tmp_path / 'fast' / 'out'
+    s1 = re_mod.reestimate(src, fast, settings=settings, **kw)
+    monkeypatch.setattr(re_mod, '_write_bulk', lambda *a, **k: False)
+    ref = tmp_path / 'ref' / 'out'
+    s2 = re_mod.reestimate(src, ref, settings=settings, **kw)
+    assert used == [True]
+    with open_bag(src) as b:
+        assert len(b._fast_plan()[0]) >= 4                        # type: ignore[index]
+    assert s1['rejected'] == s2['rejected'] == {'stamp': 1}
+    if variant == 'align':
+        assert s1['estimates'] < s1['accepted']                   # some not published
+    assert (fast / 'out.mcap').read_bytes() == (ref / 'out.mcap').read_bytes()
+    assert (fast / 'metadata.yaml').read_text() == (ref / 'metadata.yaml').read_text()
