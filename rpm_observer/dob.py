@@ -59,40 +59,24 @@ def q_filter(u: ArrayLike, *, g: float, h: float, y0: ArrayLike | None = None,
     return y
 
 
-def _recursion(u: Array, a: float, y: Array) -> None:
-    b = 1.0 - a
-    for k in range(1, u.shape[0]):
-        y[k] = a * y[k - 1] + b * u[k]
-
-
-_RECURSION: list[object] = []
-
-
 def q_recursion(u: ArrayLike, a: float) -> Array:
     """The recursion of :meth:`DisturbanceObserver.update` over one sequence, bit for bit:
     y_0 = u_0 (the start at steady state), y_k = a y_{k-1} + (1 - a) u_k.
 
-    Compiled with numba when it is installed (a plain loop costs ~0.3 us per sample, importing
-    scipy.signal for ``lfilter`` ~0.7 s); otherwise ``lfilter``.
+    A plain loop over Python floats: the same IEEE double operations as ``update``, ~0.17 us
+    per sample, and nothing to import or compile (scipy.signal's ``lfilter`` takes ~0.7 s to
+    import, a numba kernel ~0.5 s to load).
     """
-    u = np.ascontiguousarray(u, dtype=float)
-    y = np.empty_like(u)
-    if u.size == 0:
-        return y
-    y[0] = u[0]
-    if not _RECURSION:
-        try:
-            import numba
-            _RECURSION.append(numba.njit(cache=True, nogil=True, error_model='numpy')(_recursion))
-        except ImportError:
-            _RECURSION.append(None)
-    fn = _RECURSION[0]
-    if fn is not None:
-        fn(u, float(a), y)  # type: ignore[operator]
-    elif u.size > 1:
-        from scipy.signal import lfilter
-        y[1:], _ = lfilter([1.0 - a], [1.0, -a], u[1:], zi=[a * u[0]])
-    return y
+    x = np.ascontiguousarray(u, dtype=float).tolist()
+    if not x:
+        return np.zeros(0)
+    b = 1.0 - a
+    y = x[0]
+    out = [y] * len(x)
+    for k in range(1, len(x)):
+        y = a * y + b * x[k]
+        out[k] = y
+    return np.array(out)
 
 
 @dataclass(frozen=True)
