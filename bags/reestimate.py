@@ -648,9 +648,7 @@ def _write(bag: Bag, out: Path, est: Estimates, prefix: str, *, overwrite: bool,
                         ds.append(pose)
                     k += 1
 
-            if _write_bulk(w, bag, est, enc, handles, js_name, ht, hp):
-                hs.clear()     # written chunk by chunk; nothing left for the loop below
-            else:
+            if not _write_bulk(w, bag, est, enc, handles, js_name, ht, hp):
                 _write_loop(bag, w, handles, js_name, hs, ts, ds, emit_upto, batch)
                 emit_upto(math.inf)
                 w.write_many(hs, ts, ds)

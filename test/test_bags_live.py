@@ -2,10 +2,12 @@
 into live nodes using sim time, re-estimation equal to the live run, SIGKILL then --salvage.
 
 One 10 s recording of the real graph (rpm_sim, rpm_observer, umd_localizer) is shared by the
-tests of this module. Tolerances (see /work/notes/bags_README.md):
+tests of this module. Tolerances (README, *Recording, replaying and re-estimating bags*):
 
 * torque, re-estimated or replayed vs live: 1e-12 N*m (observed: bit-identical);
-* pose, re-estimated (``--align``) vs live: 1e-9 m (observed: bit-identical);
+* pose, re-estimated (``--align``) vs live: 1e-9 m (bit-identical while re-estimation ran the
+  numpy filter; it now runs the compiled port, umd_localizer/ekf_kernel.py, which agrees with the
+  numpy filter to rounding, ~1e-11 m over 10 s);
 * pose, replayed vs live: 1e-9 m when the replayed localizer starts at the live one's first
   sample, else :data:`POSE_REPLAY_TOL` (start-up state of the estimator).
 """
