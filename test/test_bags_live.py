@@ -7,7 +7,7 @@ tests of this module. Tolerances (README, *Recording, replaying and re-estimatin
 * torque, re-estimated or replayed vs live: 1e-12 N*m (observed: bit-identical);
 * pose, re-estimated (``--align``) vs live: 1e-9 m (bit-identical while re-estimation ran the
   numpy filter; it now runs the compiled port, umd_localizer/ekf_kernel.py, which agrees with the
-  numpy filter to rounding, ~1e-11 m over 10 s);
+  numpy filter to rounding: 5.6e-14 m max in one run);
 * pose, replayed vs live: 1e-9 m when the replayed localizer starts at the live one's first
   sample, else :data:`POSE_REPLAY_TOL` (start-up state of the estimator).
 """
