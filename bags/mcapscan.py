@@ -335,11 +335,8 @@ def chunk_plan(path: str | Path) -> tuple[list[ChunkRef], dict[int, ScanChannel]
     return chunks, channels, schemas
 
 
-def chunk_messages(f: object, c: ChunkRef, wanted: dict[int, tuple[str, str]],
-                   make: Callable[[str, str, int, bytes], T]) -> list[T]:
-    """``make(topic, type, log time, data)`` for each message of chunk ``c`` on a ``wanted``
-    channel (channel id -> (topic, type)), stably sorted by log time. Raises :class:`_Bad`
-    for a chunk that does not decompress or check."""
+def _chunk_plain(f: object, c: ChunkRef) -> bytes:
+    """The decompressed, checked records of chunk ``c`` (raises :class:`_Bad`)."""
     f.seek(c.data_at)  # type: ignore[attr-defined]
     plain = _decompress(f.read(c.size), c.compression, c.usize)  # type: ignore[attr-defined]
     if len(plain) != c.usize:
@@ -347,6 +344,15 @@ def chunk_messages(f: object, c: ChunkRef, wanted: dict[int, tuple[str, str]],
                    f'header says {c.usize}')
     if c.crc and zlib.crc32(plain) != c.crc:
         raise _Bad(f'chunk at byte {c.offset} fails its CRC')
+    return plain
+
+
+def chunk_messages(f: object, c: ChunkRef, wanted: dict[int, tuple[str, str]],
+                   make: Callable[[str, str, int, bytes], T]) -> list[T]:
+    """``make(topic, type, log time, data)`` for each message of chunk ``c`` on a ``wanted``
+    channel (channel id -> (topic, type)), stably sorted by log time. Raises :class:`_Bad`
+    for a chunk that does not decompress or check."""
+    plain = _chunk_plain(f, c)
     out: list[T] = []
     add = out.append
     rec, msg = _REC.unpack_from, _MSG.unpack_from
@@ -378,13 +384,7 @@ def chunk_records(f: object, c: ChunkRef
                   ) -> tuple[bytes, list[int], list[int], list[int], list[int]]:
     """The decompressed bytes of chunk ``c`` and, for each of its message records in file
     order: the record's byte offset, its size (header included), channel id and log time."""
-    f.seek(c.data_at)  # type: ignore[attr-defined]
-    plain = _decompress(f.read(c.size), c.compression, c.usize)  # type: ignore[attr-defined]
-    if len(plain) != c.usize:
-        raise _Bad(f'chunk at byte {c.offset} decompresses to {len(plain)} bytes, '
-                   f'header says {c.usize}')
-    if c.crc and zlib.crc32(plain) != c.crc:
-        raise _Bad(f'chunk at byte {c.offset} fails its CRC')
+    plain = _chunk_plain(f, c)
     at: list[int] = []
     sizes: list[int] = []
     cids: list[int] = []

@@ -255,41 +255,13 @@ class FastEncoders:
 def decode_joint_state(buf: bytes) -> tuple[int, list[str], float, float, float] | None:
     """(stamp ns, names, position[0], velocity[0], effort[0]) of a little-endian CDR
     JointState (NaN for an empty array), or None when the caller should use the typestore."""
-    try:
-        if buf[0:2] != b'\x00\x01':
-            return None
-        sec, nsec = _I32.unpack_from(buf, 4)
-        (n,) = struct.unpack_from('<I', buf, 12)
-        pos = 16 + n
-
-        def al(p: int, k: int) -> int:
-            return p + (-(p - 4)) % k
-
-        pos = al(pos, 4)
-        (count,) = struct.unpack_from('<I', buf, pos)
-        pos += 4
-        names = []
-        for _ in range(count):
-            pos = al(pos, 4)
-            (n,) = struct.unpack_from('<I', buf, pos)
-            names.append(buf[pos + 4:pos + 3 + n].decode())
-            pos += 4 + n
-        vals = []
-        for _ in range(3):
-            pos = al(pos, 4)
-            (count,) = struct.unpack_from('<I', buf, pos)
-            pos += 4
-            if count:
-                pos = al(pos, 8)
-                vals.append(_F64.unpack_from(buf, pos)[0])
-                pos += 8 * count
-            else:
-                vals.append(math.nan)
-        if pos > len(buf):
-            return None
-        return sec * 1_000_000_000 + nsec, names, vals[0], vals[1], vals[2]
-    except (struct.error, UnicodeDecodeError, IndexError):
+    layout = _joint_state_layout(buf)
+    if layout is None:
         return None
+    names, offs = layout
+    sec, nsec = _I32.unpack_from(buf, 4)
+    th, w, tau = (math.nan if o is None else _F64.unpack_from(buf, o)[0] for o in offs)
+    return sec * 1_000_000_000 + nsec, names, th, w, tau
 
 
 def _joint_state_layout(buf: bytes) -> tuple[list[str], list[int | None]] | None:
@@ -396,9 +368,10 @@ _STAMPED_LAYOUT = {
 }
 
 
-def decode_stamped(bufs: list[bytes], msgtype: str) -> tuple[NDArray[np.int64],
-                                                              NDArray[np.float64],
-                                                              NDArray[np.bool_]]:
+_Stamped = tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.bool_]]
+
+
+def decode_stamped(bufs: list[bytes], msgtype: str) -> _Stamped:
     """Header stamps and the values the offline tools read (torque.x of a WrenchStamped, the
     position of a PoseStamped / PoseWithCovarianceStamped) of many little-endian CDR messages.
 
@@ -427,8 +400,8 @@ def decode_stamped(bufs: list[bytes], msgtype: str) -> tuple[NDArray[np.int64],
     arr = np.frombuffer(b''.join([bufs[i] for i in rows.tolist()]),
                         dtype=np.uint8).reshape(rows.size, size)
     # the same encapsulation and frame_id (length and text) as the first: the same layout
-    same = (arr[:, :4] == arr[0, :4]).all(axis=1) & (arr[:, 12:16 + n] == arr[0, 12:16 + n]
-                                                       ).all(axis=1)
+    head = arr[:, 12:16 + n] == arr[0, 12:16 + n]
+    same = (arr[:, :4] == arr[0, :4]).all(axis=1) & head.all(axis=1)
     sel = rows[same]
     a = arr[same]
     sec = a[:, 4:8].copy().view('<i4')[:, 0].astype(np.int64)
