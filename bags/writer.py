@@ -21,7 +21,7 @@ import shutil
 import struct
 import time
 import zlib
-from collections import Counter, defaultdict
+from collections import defaultdict
 from dataclasses import dataclass
 from io import BytesIO
 from itertools import chain
@@ -178,7 +178,7 @@ class BagWriter:
 
         The record layouts are fixed by the MCAP spec; what could differ between rosbags
         versions is where the writer keeps its bookkeeping, so every attribute used by
-        :meth:`_append`, :meth:`write_many` and :meth:`_close_chunk_fast` is checked here,
+        :meth:`_append`, :meth:`write_records` and :meth:`_close_chunk_fast` is checked here,
         once.
         """
         try:
@@ -390,11 +390,9 @@ class BagWriter:
             for h, t, d in zip(hs, log_ns, datas):
                 self.write(h, t, d)
             return
-        if n and self._chunk_open_since is None:
-            self._chunk_open_since = time.monotonic()
         i = 0
         while i < n:
-            i, usual = self._append_run(st, hs, log_ns, datas, i)
+            i, usual = self._append_run(hs, log_ns, datas, i)
             if not usual:
                 self.write(hs[i], log_ns[i], datas[i])   # rosbags' checks and errors apply
                 i += 1
@@ -432,16 +430,17 @@ class BagWriter:
             over = np.flatnonzero(pos0 + ends[i:] - starts[i] > _CHUNK_LIMIT)
             j = i + int(over[0]) + 1 if over.size else n
             ch.bio.write(raw[int(starts[i]):int(ends[j - 1])])
-            offs = (pos0 + starts[i:j] - starts[i]).tolist()
+            offs = pos0 + starts[i:j] - starts[i]
             lg = logs[i:j]
             cids = cid_of[hidx[i:j]]
             # channels in order of first appearance: the message index records follow it
             _, first = np.unique(cids, return_index=True)
             for cid in cids[np.sort(first)].tolist():
-                sel = np.flatnonzero(cids == cid)
-                ch.msgs[cid].extend(zip(lg[sel].tolist(), [offs[x] for x in sel.tolist()]))
-                st.channel_stats[cid] += sel.size
-                w.counts[cid] += sel.size
+                sel = cids == cid
+                count = int(np.count_nonzero(sel))
+                ch.msgs[cid].extend(zip(lg[sel].tolist(), offs[sel].tolist()))
+                st.channel_stats[cid] += count
+                w.counts[cid] += count
             lo, hi = int(lg.min()), int(lg.max())
             st.message_start_time = min(st.message_start_time, lo)
             st.message_end_time = max(st.message_end_time, hi)
@@ -457,70 +456,49 @@ class BagWriter:
                 self.counts[h.topic] += c
         return True
 
-    def _append_run(self, st: Any, hs: Sequence[Handle], log_ns: Sequence[int],
-                    datas: Sequence[bytes], i: int) -> tuple[int, bool]:
-        """Append records ``i:j`` of a :meth:`write_many` batch to the pending chunk.
+    def _append_run(self, hs: Sequence[Handle], log_ns: Sequence[int], datas: Sequence[bytes],
+                    i: int) -> tuple[int, bool]:
+        """Append records ``i:j`` of a :meth:`write_many` batch through :meth:`write_records`.
 
-        Stops after the record that takes the chunk past rosbags' 1 MiB limit (and closes
-        the chunk, as rosbags does after that record), at the end of the batch, or before a
-        record the fast path does not take (returns ``(j, False)``; the caller hands it to
-        :meth:`write`). The records go to the chunk in one write and the bookkeeping of
-        :meth:`_append` is done once for the run: the result is the same as writing them one
-        by one. Nothing that can raise runs after the first index entry is added, so an
-        error leaves the writer as it was.
+        Stops at the end of the batch or before a record the fast path does not take (returns
+        ``(j, False)``; the caller hands it to :meth:`write`, so rosbags' checks and errors
+        apply): data that is not bytes, a handle of another writer, a time outside u64.
         """
-        ch = st.chunk
-        bio, msgs = ch.bio, ch.msgs
-        pos = bio.tell()
         known = self.handles
+        slot: dict[int, int] = {}
+        run_h: list[Handle] = []
         pack = _MSG_HEAD.pack
-        fixed, head_size, limit, raw_types = _MSG_FIXED, _MSG_HEAD.size, _CHUNK_LIMIT, _RAW_TYPES
+        fixed, raw_types = _MSG_FIXED, _RAW_TYPES
         parts: list[bytes] = []
-        add = parts.append
-        run_t: list[int] = []
-        run_topics: list[str] = []        # identify the handles: known[topic] is the handle
-        j, usual, full = i, True, False
+        sizes: list[int] = []
+        hidx: list[int] = []
+        logs: list[int] = []
+        j, usual = i, True
         for h, t, d in zip(hs[i:], log_ns[i:], datas[i:]):
             try:
                 t = int(t)
-                topic = h.topic
-                if type(d) not in raw_types or known.get(topic) is not h:
+                if type(d) not in raw_types or known.get(h.topic) is not h:
                     usual = False
                     break
-                cid = h.connection.id
-                size = len(d)
-                head = pack(5, fixed + size, cid, 0, t, t)
+                head = pack(5, fixed + len(d), h.connection.id, 0, t, t)
             except (TypeError, ValueError, AttributeError, struct.error):
                 usual = False
                 break
-            msgs[cid].append((t, pos))
-            add(head)
-            add(d)
-            pos += head_size + size
-            run_t.append(t)
-            run_topics.append(topic)
+            k = slot.get(id(h))
+            if k is None:
+                k = slot[id(h)] = len(run_h)
+                run_h.append(h)
+            parts.append(head)
+            parts.append(d)
+            sizes.append(len(head) + len(d))
+            hidx.append(k)
+            logs.append(t)
             j += 1
-            if pos > limit:
-                full = True
-                break
-        if j == i:
-            return j, usual
-        bio.write(b''.join(parts))
-        lo, hi = min(run_t), max(run_t)
-        st.message_start_time = min(st.message_start_time, lo)
-        st.message_end_time = max(st.message_end_time, hi)
-        ch.message_start_time = min(ch.message_start_time, lo)
-        ch.message_end_time = max(ch.message_end_time, hi)
-        w = self._w
-        w.min_timestamp = min(w.min_timestamp, lo)
-        w.max_timestamp = max(w.max_timestamp, hi)
-        for topic, c in Counter(run_topics).items():
-            cid = known[topic].connection.id
-            st.channel_stats[cid] += c
-            w.counts[cid] += c
-            self.counts[topic] += c
-        if full:
-            st.close_chunk()
+        if j > i:
+            import numpy as np
+
+            self.write_records(np.frombuffer(b''.join(parts), np.uint8), sizes, run_h, hidx,
+                               logs)
         return j, usual
 
     def maybe_flush(self, now: float | None = None) -> bool:
