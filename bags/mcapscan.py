@@ -351,7 +351,11 @@ def chunk_messages(f: object, c: ChunkRef, wanted: dict[int, tuple[str, str]],
                    make: Callable[[str, str, int, bytes], T]) -> list[T]:
     """``make(topic, type, log time, data)`` for each message of chunk ``c`` on a ``wanted``
     channel (channel id -> (topic, type)), stably sorted by log time. Raises :class:`_Bad`
-    for a chunk that does not decompress or check."""
+    for a chunk that does not decompress or check.
+
+    It walks the records itself rather than through :func:`chunk_records`: building that
+    function's four lists for every record and then a second loop made reading a recorded
+    graph ~30 % slower (measured on a 600 s, 5-topic bag)."""
     plain = _chunk_plain(f, c)
     out: list[T] = []
     add = out.append

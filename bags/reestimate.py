@@ -429,15 +429,6 @@ def read_joint_states(bag: Bag, topic: str) -> JsColumns:
     return read_inputs(bag, topic)[0]
 
 
-def _stamped(bag: Bag, topic: str, what: str, pre: dict[str, Stamped] | None = None
-             ) -> Stamped:
-    """Stamps and values (position (k,3) for poses, torque.x (k,1) for wrenches), from
-    ``pre`` (:func:`read_inputs`) when it has the topic."""
-    if pre is not None and topic in pre:
-        return pre[topic]
-    return _decode_stamped(bag, list(bag.messages([topic])), what)
-
-
 def _match(a: NDArray[np.int64], b: NDArray[np.int64]
            ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Indices (ia, ib) of equal stamps."""
@@ -498,7 +489,7 @@ def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settin
 
 
 def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int,
-                 pre: dict[str, Stamped] | None = None
+                 pre: dict[str, Stamped]
                  ) -> tuple[dict[str, int | None], list[str], dict[int, float] | None]:
     """--align: where the live observer started, and the live localizer's exact inputs.
 
@@ -511,7 +502,7 @@ def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int,
     inputs: dict[int, float] | None = None
     recorded: dict[int, float] = {}
     if DISTURBANCE_TORQUE in found and found[DISTURBANCE_TORQUE].count:
-        st, tv = _stamped(bag, found[DISTURBANCE_TORQUE].name, 'torque', pre)
+        st, tv = pre[found[DISTURBANCE_TORQUE].name]
         recorded = dict(zip(st.tolist(), tv[:, 0].tolist()))
         first = int(st.min())
         if first < first_sample:
@@ -523,7 +514,7 @@ def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int,
         notes.append('--align: no recorded rpm/disturbance_torque; the observer starts at the '
                      'first sample')
     if POSE_ESTIMATE in found and found[POSE_ESTIMATE].count:
-        st, _ = _stamped(bag, found[POSE_ESTIMATE].name, 'pose_cov', pre)
+        st, _ = pre[found[POSE_ESTIMATE].name]
         inputs = {int(x): recorded.get(int(x), math.nan) for x in st.tolist()}
         out['localizer'] = int(st.min())
         if int(st.min()) < first_sample:
@@ -535,7 +526,7 @@ def _live_starts(bag: Bag, found: dict[str, Any], first_sample: int,
 
 
 def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings,
-             prefix: str, pre: dict[str, Stamped] | None = None) -> dict[str, Any]:
+             prefix: str, pre: dict[str, Stamped]) -> dict[str, Any]:
     n_acc = int(est.stamps.size)
     dur = float(est.stamps[-1] - est.stamps[0]) * 1e-9 if n_acc > 1 else 0.0
     dt = np.diff(est.stamps) * 1e-9
@@ -562,7 +553,7 @@ def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings
         s['warnings'].append(f'input bag was damaged: {bag.salvage.summary()}')
     ps, pv = est.stamps[pub], est.p[pub]
     if POSE_TRUE in found and found[POSE_TRUE].count:
-        ts, tv = _stamped(bag, found[POSE_TRUE].name, 'pose', pre)
+        ts, tv = pre[found[POSE_TRUE].name]
         ia, ib = _match(ps, ts)
         if ia.size:
             s['error_vs_true'] = {'matched': int(ia.size), **_errors(pv[ia] - tv[ib])}
@@ -570,13 +561,13 @@ def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings
             s['warnings'].append('umd/pose_true has no stamps in common with the samples')
     cmp: dict[str, Any] = {}
     if DISTURBANCE_TORQUE in found and found[DISTURBANCE_TORQUE].count:
-        ts, tv = _stamped(bag, found[DISTURBANCE_TORQUE].name, 'torque', pre)
+        ts, tv = pre[found[DISTURBANCE_TORQUE].name]
         ia, ib = _match(est.stamps, ts)
         if ia.size:
             cmp['torque'] = {'matched': int(ia.size), 'recorded': int(ts.size),
                              'max_abs_diff_nm': float(np.max(np.abs(est.torque[ia] - tv[ib, 0])))}
     if POSE_ESTIMATE in found and found[POSE_ESTIMATE].count:
-        ts, tv = _stamped(bag, found[POSE_ESTIMATE].name, 'pose_cov', pre)
+        ts, tv = pre[found[POSE_ESTIMATE].name]
         ia, ib = _match(ps, ts)
         if ia.size:
             cmp['pose'] = {'matched': int(ia.size), 'recorded': int(ts.size),
