@@ -249,13 +249,7 @@ class EkfLocalizer:
             psi = psi + dpsi
             py = py - a * dpsi
         # load torque at th1: -(M x B_m(-p))_x for unit moments, scaled by Mm e^ls
-        r2 = py * py + pz * pz
-        inv3 = 1.0 / (r2 * np.sqrt(r2))
-        inv5 = inv3 / r2
-        uy, uz = np.cos(psi), np.sin(psi)
-        rm = py * uy + pz * uz
-        cy = 3.0 * py * rm * inv5 - uy * inv3
-        cz = 3.0 * pz * rm * inv5 - uz * inv3
+        cy, cz, _, _ = _unit_fields(psi, py, pz)   # the roller's field at the magnet (even in r)
         my_, mz_ = np.cos(th1), np.sin(th1)
         mm = self._Mm[:, None] if xs.ndim == 3 else self._Mm
         t = -(my_ * cz - mz_ * cy) * mm * np.exp(ls)

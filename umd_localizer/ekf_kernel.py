@@ -59,14 +59,18 @@ def _clip(a: float, lo: float, hi: float) -> float:
     return lo if a < lo else (hi if a > hi else a)
 
 
-def _eq_angle(th: float, py: float, pz: float) -> float:
+def _unit_field(th: float, py: float, pz: float) -> tuple[float, float]:
+    """(B_y, B_z) of a unit dipole at angle th, at (py, pz), over mu0/4pi (ekf._unit_fields)."""
     r2 = py * py + pz * pz
     inv3 = 1.0 / (r2 * math.sqrt(r2))
     inv5 = inv3 / r2
     c, s = math.cos(th), math.sin(th)
     rm = py * c + pz * s
-    by = 3.0 * py * rm * inv5 - c * inv3
-    bz = 3.0 * pz * rm * inv5 - s * inv3
+    return 3.0 * py * rm * inv5 - c * inv3, 3.0 * pz * rm * inv5 - s * inv3
+
+
+def _eq_angle(th: float, py: float, pz: float) -> float:
+    by, bz = _unit_field(th, py, pz)
     return math.atan2(bz, by)
 
 
@@ -88,26 +92,14 @@ def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float) -> None:
         kappa = c[C_KAPPA0] * math.exp(-lc)
         for j in range(ns):
             th = th0 + (th1 - th0) * ((j + 0.5) * dt)
-            r2 = py * py + pz * pz
-            inv3 = 1.0 / (r2 * math.sqrt(r2))
-            inv5 = inv3 / r2
-            ct, st = math.cos(th), math.sin(th)
-            rm = py * ct + pz * st
-            by = 3.0 * py * rm * inv5 - ct * inv3
-            bz = 3.0 * pz * rm * inv5 - st * inv3
+            by, bz = _unit_field(th, py, pz)
             cp, sp = math.cos(psi), math.sin(psi)
             g = cp * bz - sp * by
             stiff = _maximum(cp * by + sp * bz, 0.0)
             dpsi = hdt * kappa * g / (1.0 + hdt * kappa * stiff)
             psi = psi + dpsi
             py = py - a * dpsi
-        r2 = py * py + pz * pz
-        inv3 = 1.0 / (r2 * math.sqrt(r2))
-        inv5 = inv3 / r2
-        uy, uz = math.cos(psi), math.sin(psi)
-        rm = py * uy + pz * uz
-        cy = 3.0 * py * rm * inv5 - uy * inv3
-        cz = 3.0 * pz * rm * inv5 - uz * inv3
+        cy, cz = _unit_field(psi, py, pz)      # the roller's field at the magnet (even in r)
         t = -(my_ * cz - mz_ * cy) * c[C_MM] * math.exp(ls)
         if not is2d:
             pz = X[k, PZ]
@@ -427,8 +419,8 @@ def _compile() -> tuple[bool, Callable[..., None]]:
     # exception
     jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model='numpy')
     g = globals()
-    for name in ('_maximum', '_clip', '_eq_angle', '_propagate', '_start', '_begin_block', '_sandwich',
-                 '_end_block', '_correct', '_jump', '_output'):
+    for name in ('_maximum', '_clip', '_unit_field', '_eq_angle', '_propagate', '_start',
+                 '_begin_block', '_sandwich', '_end_block', '_correct', '_jump', '_output'):
         g[name] = jit(g[name])
     return True, jit(_run)
 
