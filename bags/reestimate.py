@@ -607,42 +607,8 @@ def _write(bag: Bag, out: Path, est: Estimates, prefix: str, *, overwrite: bool,
             enc = FastEncoders(w.typestore)
             js_topic = prefix + JOINT_STATES
             js_name = next(n for n in bag.topics if norm_topic(n) == norm_topic(js_topic))
-            # Records go to the writer in batches (write_many), in the order of one write()
-            # each: every input message, and after a joint state the new estimates of all
-            # samples logged up to it. The new payloads are encoded a window at a time, so
-            # the memory they take stays bounded for long bags.
-            batch, window = 1024, 1024          # records per write_many, samples per encode
-            log_l: list[int] = est.log_ns.tolist()
-            kmax = len(log_l)
-            hs: list[Any] = []
-            ts: list[int] = []
-            ds: list[bytes] = []
-            win: tuple[int, list[bytes], list[bytes | None]] = (0, [], [])
-            k = 0
-
-            def emit_upto(t: float) -> None:
-                nonlocal k, win
-                while k < kmax and log_l[k] <= t:
-                    base, tq_d, ps_d = win
-                    j = k - base
-                    if j >= len(tq_d):
-                        tq_d, ps_d = _emit(enc, est, k, k + window)
-                        base, j = k, 0
-                        win = base, tq_d, ps_d
-                    hs.append(ht)
-                    ts.append(log_l[k])
-                    ds.append(tq_d[j])
-                    pose = ps_d[j]
-                    if pose is not None:
-                        hs.append(hp)
-                        ts.append(log_l[k])
-                        ds.append(pose)
-                    k += 1
-
             if not _write_bulk(w, bag, est, enc, handles, js_name, ht, hp):
-                _write_loop(bag, w, handles, js_name, hs, ts, ds, emit_upto, batch)
-                emit_upto(math.inf)
-                w.write_many(hs, ts, ds)
+                _write_loop(w, bag, est, enc, handles, js_name, ht, hp)
     except BaseException:
         shutil.rmtree(partial, ignore_errors=True)
         raise
@@ -655,11 +621,39 @@ def _write(bag: Bag, out: Path, est: Estimates, prefix: str, *, overwrite: bool,
         (out / 'metadata.yaml').write_text(meta)
 
 
-def _write_loop(bag: Bag, w: BagWriter, handles: dict[str, Any], js_name: str,
-                hs: list[Any], ts: list[int], ds: list[bytes], emit_upto: Any,
-                batch: int) -> None:
-    """Copy every input message and, after each joint state, the new estimates up to it
-    (``emit_upto``), through ``write_many`` in batches."""
+def _write_loop(w: BagWriter, bag: Bag, est: Estimates, enc: FastEncoders,
+                handles: dict[str, Any], js_name: str, ht: Any, hp: Any) -> None:
+    """Message by message: every input message and, after a joint state, the new estimates
+    of all samples logged up to it, handed to ``write_many`` in batches. The new payloads are
+    encoded a window at a time, so the memory they take stays bounded for long bags."""
+    batch, window = 1024, 1024          # records per write_many, samples per encode
+    log_l: list[int] = est.log_ns.tolist()
+    kmax = len(log_l)
+    hs: list[Any] = []
+    ts: list[int] = []
+    ds: list[bytes] = []
+    win: tuple[int, list[bytes], list[bytes | None]] = (0, [], [])
+    k = 0
+
+    def emit_upto(t: float) -> None:
+        nonlocal k, win
+        while k < kmax and log_l[k] <= t:
+            base, tq_d, ps_d = win
+            j = k - base
+            if j >= len(tq_d):
+                tq_d, ps_d = _emit(enc, est, k, k + window)
+                base, j = k, 0
+                win = base, tq_d, ps_d
+            hs.append(ht)
+            ts.append(log_l[k])
+            ds.append(tq_d[j])
+            pose = ps_d[j]
+            if pose is not None:
+                hs.append(hp)
+                ts.append(log_l[k])
+                ds.append(pose)
+            k += 1
+
     for m in bag.messages():
         h = handles.get(m.topic)
         if h is not None:
@@ -673,6 +667,8 @@ def _write_loop(bag: Bag, w: BagWriter, handles: dict[str, Any], js_name: str,
             hs.clear()
             ts.clear()
             ds.clear()
+    emit_upto(math.inf)
+    w.write_many(hs, ts, ds)
 
 
 #: MCAP Message record header: opcode, record length, channel id, sequence, log and publish
