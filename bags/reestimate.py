@@ -37,8 +37,9 @@ from msg_defs.errors import ParameterError, UmdError
 from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
 from msg_defs.validate import MAX_ABS_EFFORT, MAX_ABS_VELOCITY, check_joint_state
-from rpm_observer.dob import DobConfig, q_coefficient, q_recursion
-from umd_localizer.base import default_estimator
+from rpm_observer.dob import DobConfig, q_recursion
+from umd_physics.qfilter import q_coefficient
+from umd_localizer.registry import default_estimator
 
 from bags.messages import FastEncoders, decode_joint_states, decode_stamped, stamp_ns_of
 from bags.reader import Bag, check_contract, norm_topic, open_bag, require_topic
@@ -145,7 +146,7 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
         localizer's inputs, known from its recorded estimates) instead of every sample with
         the offline torque. A NaN torque means: use the offline one.
     """
-    from umd_localizer.base import make_estimator
+    from umd_localizer.registry import make_estimator
 
     t0 = time.perf_counter()
     dcfg = DobConfig.from_params(settings.observer)

@@ -27,7 +27,7 @@ import numpy as np
 from msg_defs.params import PhysicalParams
 from rpm_observer.dob import DisturbanceObserver, DobConfig
 from rpm_sim.model import SimOptions, Simulator
-from umd_localizer.base import ESTIMATORS, _load_builtin, make_estimator
+from umd_localizer.registry import ESTIMATORS, make_estimator
 
 GAPS = (0.10, 0.12, 0.14, 0.16, 0.18, 0.20)
 OMEGAS_HZ = (0.5, 1.0, 2.0, 4.0)
@@ -109,7 +109,6 @@ def main(argv: list[str] | None = None) -> int:
 
     torque = DisturbanceObserver(DobConfig.from_params(plist[0]), n).run(
         rec['effort'].T, rec['omega'].T).T
-    _load_builtin()
     for name in sorted(ESTIMATORS):
         if name.startswith('_'):
             continue
@@ -126,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                     if cells == 1 else '')
             _line(f'estimator {name!r}, n={cells}', cells * args.seconds, t_e, note)
 
-    from rpm_sim.experiments import common
+    from umd_run.experiments import common
     for name in sorted(e for e in ESTIMATORS if not e.startswith('_')):
         cellspecs = [common.CellSpec(p, p, 0.0, i) for i, p in enumerate(plist)]
         tw = w.copy()
@@ -151,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         _line(f'1 mm roller at 30 mm, {model}, vector path n=2', 2 * args.seconds, t_v)
 
     if args.full:
-        from rpm_sim import experiments
+        from umd_run import experiments
         with tempfile.TemporaryDirectory() as tmp:
             ctx = common.Context(out=Path(tmp), jobs=args.jobs, progress=False,
                                  extra={'no_figures': True})

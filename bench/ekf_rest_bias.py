@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from msg_defs.params import PhysicalParams
-from rpm_sim.experiments import common
+from umd_run.experiments import common
 from rpm_sim.model import SimOptions
 
 OFFSETS = (-2e-3, 0.0, 2e-3)

@@ -17,8 +17,8 @@ import numpy as np
 
 from msg_defs.params import PhysicalParams
 from rpm_sim.model import SimOptions
-from rpm_sim.pipeline import run_pipeline
-from rpm_sim.scenarios import triangle_command
+from umd_run.pipeline import run_pipeline
+from umd_run.scenarios import triangle_command
 
 
 def main() -> None:

@@ -22,41 +22,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.params import check_range
+from umd_physics.qfilter import q_coefficient, q_filter
 
-__all__ = ['DobConfig', 'DisturbanceObserver', 'q_filter', 'q_coefficient', 'q_recursion']
+__all__ = ['DobConfig', 'DisturbanceObserver', 'q_recursion']
 
 Array = NDArray[np.float64]
-
-
-def q_coefficient(g: float, h: float) -> float:
-    """Pole a = exp(-g h) of the discrete Q-filter."""
-    return math.exp(-g * h)
-
-
-def q_filter(u: ArrayLike, *, g: float, h: float, y0: ArrayLike | None = None,
-             axis: int = -1) -> Array:
-    """Apply the DOB's discrete Q-filter to a sampled signal.
-
-    Parameters
-    ----------
-    u : array_like, shape (..., k)
-        Input samples along ``axis``.
-    g : float, rad/s
-        Cut-off frequency.
-    h : float, s
-        Sample period.
-    y0 : array_like, optional
-        Filter output before the first sample; default: the first input (steady state).
-    """
-    from scipy.signal import lfilter   # here, not at the top: scipy.signal takes ~0.7 s to import
-
-    u = np.asarray(u, dtype=float)
-    a = q_coefficient(g, h)
-    first = np.take(u, [0], axis=axis) if y0 is None else np.expand_dims(
-        np.asarray(y0, dtype=float), axis)
-    zi = a * first
-    y, _ = lfilter([1.0 - a], [1.0, -a], u, axis=axis, zi=zi)
-    return y
 
 
 def q_recursion(u: ArrayLike, a: float) -> Array:

@@ -32,10 +32,11 @@ from scipy.linalg import expm
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams, check_range
-from rpm_sim import physics
+from umd_physics import dipole as physics
+from umd_physics.dipole import coupling_x, field_lag
+from umd_physics.drag import rotational_drag
 
-__all__ = ['SimOptions', 'SimState', 'Sample', 'Simulator', 'coupling_x', 'field_lag',
-           'motor_discretisation']
+__all__ = ['SimOptions', 'SimState', 'Sample', 'Simulator', 'motor_discretisation']
 
 Array = NDArray[np.float64]
 MagnetPath = Callable[[float], Array]
@@ -146,53 +147,6 @@ def motor_discretisation(prm: PhysicalParams, dt: float) -> tuple[Array, Array]:
     return e[:3, :3], e[:3, 3:]
 
 
-def coupling_x(ry: Any, rz: Any, rx2: Any, theta: Any, psi: Any, kmm: Any,
-               cos: Callable[[Any], Any], sin: Callable[[Any], Any],
-               atan2: Callable[[Any, Any], Any], sqrt: Callable[[Any], Any]
-               ) -> tuple[Any, Any, Any, Any, Any]:
-    """Dipole-dipole coupling about x in angle form, for numpy arrays or plain floats.
-
-    With both moments in the y-z plane (magnet at angle theta, roller at psi), r = p - p_act,
-    rho^2 = r_y^2 + r_z^2, q = rho^2 / |r|^2 (1 on the y-z plane), alpha = atan2(r_z, r_y),
-    a = theta - alpha, b = psi - alpha and K = mu0/4pi |M| |m| / |r|^3:
-
-    * T_umd,x = (m x B_M(p))_x  = -K (3 q cos a sin b + sin(a - b))
-    * T_rpm,x = (M x B_m(-p))_x =  K (sin(a - b) - 3 q cos b sin a)
-    * m . B_M(p)                =  K (3 q cos a cos b - cos(a - b))
-
-    the same quantities as :func:`rpm_sim.physics.coupling` (checked in test_model), in about a
-    third of the numpy calls. The vector and the plain-float simulator paths both call this with
-    their own ``cos``/``sin``/... so they run the same operations in the same order.
-
-    Returns ``(T_umd, T_rpm, m.B, a, b, 3q)``; ``a``, ``b`` and ``3q`` feed :func:`field_lag`.
-    """
-    rho2 = ry * ry + rz * rz
-    r2 = rho2 + rx2
-    kk = kmm / (r2 * sqrt(r2))
-    q3 = 3.0 * (rho2 / r2)
-    alpha = atan2(rz, ry)
-    a = theta - alpha
-    b = psi - alpha
-    ca, sa, cb, sb = cos(a), sin(a), cos(b), sin(b)
-    s_ab = sa * cb - ca * sb
-    qca = q3 * ca
-    t_umd = -kk * (qca * sb + s_ab)
-    t_rpm = kk * (s_ab - q3 * cb * sa)
-    mdotb = kk * (qca * cb - (ca * cb + sa * sb))
-    return t_umd, t_rpm, mdotb, (a, b), q3
-
-
-def field_lag(ab: tuple[Any, Any], q3: Any, cos: Callable[[Any], Any],
-              sin: Callable[[Any], Any], atan2: Callable[[Any, Any], Any]) -> Any:
-    """Angle of B_M at the roller (projected on y-z) minus the roller's angle psi, unwrapped.
-
-    The in-plane field is |M| ((3q - 1) cos a, -sin a) in the frame of r's direction alpha, so
-    its angle is alpha + atan2(-sin a, (3q - 1) cos a), and alpha - psi = -b.
-    """
-    a, b = ab
-    return atan2(-sin(a), (q3 - 1.0) * cos(a)) - b
-
-
 class Simulator:
     """Batched simulator of ``n`` cells.
 
@@ -237,7 +191,7 @@ class Simulator:
                             self._phi[:, 1:2].copy(), self._gam[:, 0:1].copy(),
                             self._gam[:, 1:2].copy())
         self._a = col('slip_factor')
-        self._cr = np.array([physics.rotational_drag(
+        self._cr = np.array([rotational_drag(
             viscosity=p.fluid_viscosity, radius=p.umd_radius, film_thickness=p.film_thickness,
             slip_factor=p.slip_factor) for p in plist])
         rad = col('umd_radius')

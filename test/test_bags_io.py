@@ -316,8 +316,8 @@ def test_foreign_bare_mcap_with_only_joint_states(tmp_path: Path) -> None:
 
 @pytest.fixture(scope='module')
 def pipeline_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object]:
-    """A bag written from rpm_sim.pipeline's trace: joint states and pose_true."""
-    from rpm_sim.pipeline import run_pipeline
+    """A bag written from umd_run.pipeline's trace: joint states and pose_true."""
+    from umd_run.pipeline import run_pipeline
 
     tr = run_pipeline(truth=[PhysicalParams()], estimator='thesis',
                       estimator_options={'mode': '1d', 'delta': 1e-5, 'span': 1000},

@@ -1,4 +1,4 @@
-"""Pure tests of msg_defs.conformance: a good driver passes, each kind of broken driver fails
+"""Pure tests of rpm_driver.conformance: a good driver passes, each kind of broken driver fails
 with the right reason.
 
 The synthetic driver mimics a plain motor driver: a quantised 2000-count encoder, the velocity
@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from msg_defs.conformance import (CheckConfig, CommandSample, EndpointQos, RawSample, analyse,
+from rpm_driver.conformance import (CheckConfig, CommandSample, EndpointQos, RawSample, analyse,
                                   check_qos, diagnose_ratio, qos_compatible)
 
 RATE = 500.0
@@ -221,7 +221,7 @@ def test_endpoint_facts_from_rclpy_qos() -> None:
 
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from msg_defs.node_driver_check import endpoint_facts, parse_args
+    from rpm_driver.check import endpoint_facts, parse_args
 
     q = QoSProfile(depth=7, reliability=ReliabilityPolicy.BEST_EFFORT,
                    durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)

@@ -15,9 +15,10 @@ import pytest
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
 from rpm_sim.model import SimOptions, Simulator
-from umd_controller.pid import CONTROLLERS, PidController, make_controller
+from umd_controller.pid import PidController
+from umd_controller.registry import CONTROLLERS, make_controller
 from umd_controller.safe import STATES, SafeConfig, SafeController
-from umd_controller.stepout import (EPS_C, StepoutModel, critical_ratio, eq4_stepout_frequency,
+from umd_physics.stepout import (EPS_C, StepoutModel, critical_ratio, eq4_stepout_frequency,
                                     phase_locked, stepout_frequency_numeric)
 
 H = 1.0 / 500.0
@@ -334,7 +335,7 @@ def _closed_loop(*, estimator: str, steps: tuple[float, float], gap: float, dura
                  second: str = 'safe') -> dict[str, np.ndarray]:
     """Cell 0: safe controller, cell 1: ``second``; mismatch and 2 % cogging on."""
     from rpm_observer.dob import DisturbanceObserver, DobConfig
-    from umd_localizer.base import make_estimator
+    from umd_localizer.registry import make_estimator
     belief = PRM.replace(gap=gap)
     truth = _mismatched(belief)
     amp = 1e-7 * truth.rpm_moment * truth.umd_moment / gap**3

@@ -9,7 +9,8 @@ from numpy.testing import assert_allclose
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
-from rpm_observer.dob import DisturbanceObserver, DobConfig, q_coefficient, q_filter
+from rpm_observer.dob import DisturbanceObserver, DobConfig
+from umd_physics.qfilter import q_coefficient, q_filter
 from rpm_sim.model import motor_discretisation
 
 

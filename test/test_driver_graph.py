@@ -229,7 +229,7 @@ def test_hil_vendor_driver_through_adapter_reaches_goal(procs: Procs, rclpy_node
 
     from msg_defs.convert import goal_msg, stamp_to_ns, velocity_command_msg
     from msg_defs.ros_io import PUB_QOS, SUB_QOS
-    from rpm_sim.scenarios import get_scenario
+    from umd_run.scenarios import get_scenario
 
     sc = get_scenario('short')
     _vendor_chain(procs)

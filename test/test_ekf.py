@@ -14,10 +14,10 @@ import pytest
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
 from rpm_sim.model import SimOptions
-from rpm_sim.pipeline import Trace, run_pipeline
-from rpm_sim.scenarios import triangle_command
-from umd_localizer.base import make_estimator
-from umd_localizer.ekf import crlb
+from umd_run.pipeline import Trace, run_pipeline
+from umd_run.scenarios import triangle_command
+from umd_localizer.registry import make_estimator
+from umd_run.crlb import ekf_crlb as crlb
 
 CELLS = [(0.10, 1.0), (0.16, 2.0), (0.20, 0.5), (0.12, 4.0), (0.20, 4.0)]   # last: steps out
 STEPOUT = len(CELLS) - 1
@@ -133,7 +133,7 @@ def test_acceleration_residual_of_the_dob_is_learned_not_read_as_position() -> N
     the simulator's 5 kHz velocity loop). The EKF's j state learns it and the estimate stays on
     the truth; the same filter with j pinned at 0 (sigma_j0 = 0, the earlier model) drifts by
     more than a millimetre, so this test can tell them apart."""
-    from rpm_sim.experiments import common
+    from umd_run.experiments import common
 
     prm = PhysicalParams(gap=0.10, umd_initial_position=0.10)
     cell = common.CellSpec(prm, prm, 0.0, 0)

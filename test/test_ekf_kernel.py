@@ -14,7 +14,7 @@ from msg_defs.params import PhysicalParams
 from rpm_observer.dob import DisturbanceObserver, DobConfig
 from rpm_sim.model import SimOptions, Simulator
 from umd_localizer import ekf_kernel
-from umd_localizer.base import make_estimator
+from umd_localizer.registry import make_estimator
 
 GAP = 0.12
 

@@ -1,5 +1,5 @@
 """umd_experiment: every experiment on its reduced grid, the JSON fields, the figures, and the
-batched runner's equivalence with rpm_sim.pipeline.run_pipeline."""
+batched runner's equivalence with umd_run.pipeline.run_pipeline."""
 from __future__ import annotations
 
 import json
@@ -13,12 +13,12 @@ import pytest
 from numpy.testing import assert_array_equal
 
 from msg_defs.params import PhysicalParams
-from rpm_sim import experiments
-from rpm_sim.experiments import common
-from rpm_sim.experiments.common import CellSpec, Context, EstimatorSpec
-from rpm_sim.experiments.pid_steps import step_metrics
+from umd_run import experiments
+from umd_run.experiments import common
+from umd_run.experiments.common import CellSpec, Context, EstimatorSpec
+from umd_run.experiments.pid_steps import step_metrics
 from rpm_sim.model import SimOptions
-from rpm_sim.pipeline import run_pipeline
+from umd_run.pipeline import run_pipeline
 
 GRID_FIELDS = {'gap', 'omega_hz', 'coupled', 'v_over_omega', 'mae', 'std', 'max', 'estimator',
                'crlb', 'mae_over_crlb'}
@@ -119,7 +119,7 @@ def test_run_cells_equals_run_pipeline(closed_loop: bool) -> None:
     w = 2.0 * math.pi * 2.0
     duration = 1.0
     if closed_loop:
-        from umd_controller.pid import make_controller
+        from umd_controller.registry import make_controller
         schedule = lambda t: (np.full(2, np.nan), np.full(2, 0.005))  # noqa: E731
         ctl = make_controller('pid', 2, slip_factor=truth[0].slip_factor)
         kw = {'command': lambda t: np.full(2, np.nan), 'goal': lambda t: np.full(2, 0.005),
@@ -165,7 +165,7 @@ def test_per_cell_cogging_reaches_the_shaft() -> None:
 
 
 def test_crlb_hook_uses_the_estimator_module() -> None:
-    from umd_localizer.base import ESTIMATORS
+    from umd_localizer.registry import ESTIMATORS
     ESTIMATORS['_fake_crlb'] = _FakeEstimator
     try:
         val = common.crlb_hook(EstimatorSpec('_fake_crlb', {'k': 2}), PhysicalParams(gap=0.1),
@@ -198,7 +198,7 @@ def test_step_metrics() -> None:
 
 
 def test_cli_help_and_errors(tmp_path: Path) -> None:
-    out = subprocess.run([sys.executable, '-m', 'rpm_sim.experiments', '--help'],
+    out = subprocess.run([sys.executable, '-m', 'umd_run.experiments', '--help'],
                          capture_output=True, text=True)
     assert out.returncode == 0
     for name in experiments.EXPERIMENTS:

@@ -27,7 +27,7 @@ from msg_defs import convert
 from msg_defs.ros_io import PUB_QOS, SUB_QOS
 from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
                              POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
-from rpm_sim.graph import _Cdr
+from umd_run.graph import _Cdr
 
 #: Bounds stated in the README (default estimator, 'short' scenario, open-loop phase), m.
 ERROR_MEAN_BOUND = 1e-3
@@ -350,7 +350,7 @@ def test_monitor_raw_decoding_matches_rclpy() -> None:
     """The monitor's raw CDR readers give what rclpy's deserialisation gives."""
     import numpy as np
     from rclpy.serialization import serialize_message
-    from rpm_sim import graph as g
+    from umd_run import graph as g
 
     def cdr(msg: object) -> object:
         return g._Cdr(serialize_message(msg))

@@ -20,10 +20,10 @@ from scipy.integrate import solve_ivp
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
-from rpm_sim import physics
-from rpm_sim.model import (SimOptions, Simulator, coupling_x, field_lag,
-                           motor_discretisation)
-from rpm_sim.scenarios import triangle_command
+from umd_physics import dipole as physics
+from rpm_sim.model import SimOptions, Simulator, motor_discretisation
+from umd_physics.dipole import coupling_x, field_lag
+from umd_run.scenarios import triangle_command
 
 H = 1.0 / 500.0
 

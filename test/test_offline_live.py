@@ -37,8 +37,8 @@ from msg_defs.ros_io import SUB_QOS
 from msg_defs.topics import JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
 from rpm_observer.dob import DisturbanceObserver, DobConfig
 from rpm_sim.model import SimOptions, Simulator
-from rpm_sim.scenarios import get_scenario
-from umd_localizer.base import make_estimator
+from umd_run.scenarios import get_scenario
+from umd_localizer.registry import make_estimator
 
 TRUTH_TOL = 1e-9      #: m, live vs offline true p_y over the open-loop phase
 ESTIMATE_TOL = 1e-9   #: m, live vs offline estimated p_y over the open-loop phase
@@ -133,7 +133,7 @@ def _command(times: list[float], w: float, t: float) -> float:
 
 def _offline(prm: PhysicalParams, estimator: str, times: list[float], w: float,
              duration: float) -> dict[str, np.ndarray]:
-    """The offline cores, sample-synchronous as in rpm_sim.pipeline.run_pipeline, but with the
+    """The offline cores, sample-synchronous as in umd_run.pipeline.run_pipeline, but with the
     command of the FIRST interval free too (the live player may have spoken before the
     simulator's first step; run_pipeline always starts at 0)."""
     sim = Simulator(prm, SimOptions())

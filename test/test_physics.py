@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from rpm_sim import physics
+from umd_physics import dipole as physics
+from umd_physics import drag
 from umd_localizer import model as umodel
 
 RTOL = 1e-9
@@ -209,12 +210,12 @@ class TestDrag:
         t_t = -ln / 10.0 - 0.189
         t_r = 0.4 * ln - 0.3817
         ref = 8.0 * math.pi * eta * rad**3 * abs(t_r - t_t * a / rad)
-        got = physics.rotational_drag(viscosity=eta, radius=rad, film_thickness=delta,
+        got = drag.rotational_drag(viscosity=eta, radius=rad, film_thickness=delta,
                                       slip_factor=a)
         assert got == pytest.approx(ref, rel=RTOL)
 
     def test_wall_increases_drag_over_bulk(self) -> None:
         # near a wall the rotational drag exceeds the bulk value 8 pi eta R^3
-        c = physics.rotational_drag(viscosity=1.0, radius=6e-3, film_thickness=10e-6,
+        c = drag.rotational_drag(viscosity=1.0, radius=6e-3, film_thickness=10e-6,
                                     slip_factor=1.76e-4)
         assert c > 8.0 * math.pi * 6e-3**3

@@ -1,4 +1,4 @@
-"""Pure tests of msg_defs.units: driver unit conventions <-> the contract's SI units."""
+"""Pure tests of rpm_driver.units: driver unit conventions <-> the contract's SI units."""
 from __future__ import annotations
 
 import math
@@ -8,7 +8,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from msg_defs.errors import ParameterError
-from msg_defs.units import (DriverUnits, angle_scale, effort_scale, parse_effort_kind,
+from rpm_driver.units import (DriverUnits, angle_scale, effort_scale, parse_effort_kind,
                             parse_velocity_unit, velocity_scale)
 
 

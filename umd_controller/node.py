@@ -29,7 +29,8 @@ from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams
 from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declare_specs,
                              declare_value, main_for)
 from msg_defs.topics import DIAGNOSTICS, GOAL, POSE_ESTIMATE, VELOCITY_COMMAND
-from umd_controller.pid import CONTROLLERS, PositionController, make_controller
+from umd_controller.pid import PositionController
+from umd_controller.registry import CONTROLLERS, make_controller
 from umd_controller.safe import SAFE_PHYSICAL, SAFE_SPECS
 
 __all__ = ['ControllerNode', 'main', 'CONTROLLER_SPECS']

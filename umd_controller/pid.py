@@ -16,7 +16,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.params import check_range
 
-__all__ = ['PositionController', 'PidConfig', 'PidController', 'make_controller', 'CONTROLLERS']
+__all__ = ['PositionController', 'PidConfig', 'PidController']
 
 Array = NDArray[np.float64]
 
@@ -87,30 +87,3 @@ class PidController:
         self._i = np.where(sat & grow, self._i, np.clip(self._i + e * dt, -c.integral_limit,
                                                         c.integral_limit))
         return np.clip(u, -c.omega_max, c.omega_max)
-
-
-CONTROLLERS = ('safe', 'pid', 'thesis')
-
-
-def make_controller(name: str, n: int = 1, **cfg: Any) -> PositionController:
-    """Build controller ``name`` for ``n`` cells from flat keyword parameters.
-
-    'safe' (recommended default): PID with a step-out limit at the pessimistic end of the
-    estimate's uncertainty, slew limit and anti-windup (:mod:`umd_controller.safe`; takes
-    ``params=`` PhysicalParams or the shared physical names, plus SafeConfig fields).
-    'pid': PID with a fixed clamp. 'thesis': the unclamped PID of the thesis's Fig. 13.
-    Unknown keys are ignored.
-    """
-    from msg_defs.errors import ParameterError
-    if name == 'safe':
-        from umd_controller.safe import make_safe
-        return make_safe(n, **cfg)
-    known = {k: v for k, v in cfg.items() if k in PidConfig.__dataclass_fields__}
-    if name == 'pid':
-        return PidController(PidConfig(**known), n)
-    if name == 'thesis':
-        ctl = PidController(PidConfig(**known), n, unlimited=True)
-        ctl.name = 'thesis'
-        return ctl
-    msg = f'parameter controller = {name!r} is not one of {list(CONTROLLERS)}'
-    raise ParameterError(msg)

@@ -36,7 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import ParamSpec, PhysicalParams, check_range
-from umd_controller.stepout import EPS_C, StepoutModel
+from umd_physics.stepout import EPS_C, StepoutModel
 
 __all__ = ['SafeConfig', 'SafeController', 'STATES', 'SAFE_SPECS', 'SAFE_PHYSICAL', 'make_safe']
 

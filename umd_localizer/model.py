@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rpm_sim.physics import MU0_4PI
+from umd_physics.dipole import MU0_4PI
 
 __all__ = ['field_yz', 'field_rate', 'roller_angle', 'load_torque']
 

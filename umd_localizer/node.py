@@ -24,7 +24,8 @@ from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declar
                              declare_value, main_for)
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE
 from msg_defs.validate import JointSample
-from umd_localizer.base import Localizer, LocalizerOutput, default_estimator, make_estimator
+from umd_localizer.base import Localizer, LocalizerOutput
+from umd_localizer.registry import default_estimator, make_estimator
 
 __all__ = ['LocalizerNode', 'main', 'GAP_PERIODS', 'LOCALIZER_SPECS', 'default_estimator']
 

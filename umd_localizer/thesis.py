@@ -21,13 +21,12 @@ from numpy.typing import ArrayLike
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams, check_range
-from umd_localizer.base import LocalizerOutput, register
+from umd_localizer.base import LocalizerOutput
 from umd_localizer.model import load_torque, roller_angle
 
 __all__ = ['ThesisEstimator']
 
 
-@register('thesis')
 class ThesisEstimator:
     """Eq. 9 per sample within p0 +- delta, then a moving average over ``span`` samples.
 

@@ -14,7 +14,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from rpm_sim.physics import MU0_4PI
+from umd_physics.dipole import MU0_4PI
 
 __all__ = ['AVAILABLE', 'run_kernel']
 

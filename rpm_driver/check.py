@@ -2,7 +2,7 @@
 
 It listens to the driver's joint states for ``--duration`` seconds (10 by default), reads the
 QoS of the topic's publishers and subscribers from the ROS graph, and prints a pass/fail report
-with the measured figures (see :mod:`msg_defs.conformance`). Exit code 0 on a pass, 1 on a fail,
+with the measured figures (see :mod:`rpm_driver.conformance`). Exit code 0 on a pass, 1 on a fail,
 so scripts and CI can use it::
 
     umd_driver_check                                   # rpm/joint_states, 10 s, 500 Hz
@@ -31,7 +31,7 @@ from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from msg_defs.conformance import CheckConfig, CommandSample, EndpointQos, RawSample, Report, \
+from rpm_driver.conformance import CheckConfig, CommandSample, EndpointQos, RawSample, Report, \
     analyse
 from msg_defs.convert import stamp_to_ns, velocity_command_msg
 from msg_defs.ros_io import PUB_QOS

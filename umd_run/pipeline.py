@@ -16,7 +16,8 @@ from msg_defs.params import PhysicalParams
 from rpm_observer.dob import DisturbanceObserver, DobConfig
 from rpm_sim.model import SimOptions, Simulator
 from umd_controller.pid import PositionController
-from umd_localizer.base import Localizer, make_estimator
+from umd_localizer.base import Localizer
+from umd_localizer.registry import make_estimator
 
 __all__ = ['Trace', 'run_pipeline', 'Schedule']
 

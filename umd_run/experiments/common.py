@@ -11,7 +11,7 @@ Everything here is offline and deterministic given the seed. Design points:
 * **Per-cell cogging.** The mismatch scenario needs an unmodelled cogging torque scaled to each
   cell's coupling torque, which a single ``SimOptions.cogging_torque`` cannot express; a small
   Simulator subclass overrides :meth:`~rpm_sim.model.Simulator.cogging` per cell.
-* :func:`run_cells` is the loop of :func:`rpm_sim.pipeline.run_pipeline` (sample, DOB, localizer,
+* :func:`run_cells` is the loop of :func:`umd_run.pipeline.run_pipeline` (sample, DOB, localizer,
   controller) with those two additions, several estimators fed from one simulation, and a
   progress hook; ``test_experiments`` checks it equals ``run_pipeline`` bit for bit.
 
@@ -40,7 +40,8 @@ from msg_defs.params import PhysicalParams, load_params_file
 from rpm_observer.dob import DisturbanceObserver, DobConfig
 from rpm_sim.model import SimOptions, Simulator
 from umd_localizer import model as umodel
-from umd_localizer.base import ESTIMATORS, make_estimator
+from umd_localizer.registry import ESTIMATORS, make_estimator
+from umd_run.crlb import BOUNDS
 
 __all__ = [
     'Context', 'EstimatorSpec', 'CellSpec', 'CellRun', 'Progress', 'run_cells', 'run_chunks',
@@ -171,7 +172,7 @@ def make_cell(truth: PhysicalParams, index: int, *, mismatch: bool) -> CellSpec:
 def stepout_limit(prm: PhysicalParams, p: Sequence[float] | Array) -> float | None:
     """Step-out frequency (rad/s) at roller position p, if the step-out model is available."""
     try:
-        from umd_controller.stepout import StepoutModel
+        from umd_physics.stepout import StepoutModel
     except ImportError:  # pragma: no cover - optional
         return None
     return float(StepoutModel.from_params(prm).omega_c_at(np.asarray(p, dtype=float)))
@@ -186,11 +187,10 @@ def crlb_hook(spec: EstimatorSpec, prm: PhysicalParams, *, omega: float, duratio
     in the module that registered the estimator; it returns the bound on p_y or an array
     (p_y, p_z). Returns (None, None) when there is none; p_z is None when not given or 0.
     """
+    fn = BOUNDS.get(spec.name)
     cls = ESTIMATORS.get(spec.name)
-    if cls is None:
-        return None, None
-    mod = importlib.import_module(cls.__module__)
-    fn = getattr(mod, 'crlb', None)
+    if fn is None and cls is not None:
+        fn = getattr(importlib.import_module(cls.__module__), 'crlb', None)
     if fn is None:
         return None, None
     kw: dict[str, Any] = dict(omega=omega, duration=duration, sim_options=sim_options)
@@ -310,7 +310,7 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
     ests = [(s.label, make_estimator(s.name, belief, n, **s.options)) for s in estimators]
     ctl = None
     if controller is not None:
-        from umd_controller.pid import make_controller
+        from umd_controller.registry import make_controller
         ctl = make_controller(controller, n, params=belief, slip_factor=belief[0].slip_factor,
                               **(controller_options or {}))
     h = sim.h

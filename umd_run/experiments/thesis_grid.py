@@ -16,10 +16,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from rpm_sim.experiments import common
-from rpm_sim.experiments.common import CellSpec, Context, EstimatorSpec
+from umd_run.experiments import common
+from umd_run.experiments.common import CellSpec, Context, EstimatorSpec
 from rpm_sim.model import SimOptions
-from rpm_sim.scenarios import triangle_command
+from umd_run.scenarios import triangle_command
 
 NAME = 'thesis-grid'
 HELP = 'thesis Fig. 7/8/11: 32 s triangle at gaps 100:20:200 mm x 0.5/1/2/4 Hz'

@@ -16,9 +16,9 @@ from typing import Any, Callable
 import numpy as np
 
 from rpm_observer.dob import DisturbanceObserver, DobConfig
-from rpm_sim.experiments import common
-from rpm_sim.experiments.common import Context, EstimatorSpec
-from umd_localizer.base import make_estimator
+from umd_run.experiments import common
+from umd_run.experiments.common import Context, EstimatorSpec
+from umd_localizer.registry import make_estimator
 
 NAME = 'tuning'
 HELP = 'thesis Fig. 4: MAE over DOB cutoff g and moving-average span n at 100 mm / 2 Hz'

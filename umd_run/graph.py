@@ -44,7 +44,7 @@ from msg_defs.params import load_params_file
 from msg_defs.ros_io import EXECUTORS, NODE_EXECUTOR, PUB_QOS, SUB_QOS, make_executor
 from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
                              POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
-from rpm_sim.scenarios import SCENARIOS, Scenario, get_scenario
+from umd_run.scenarios import SCENARIOS, Scenario, get_scenario
 
 __all__ = ['ScenarioNode', 'MonitorNode', 'summarise', 'format_summary', 'main', 'NODE_NAMES']
 

@@ -32,7 +32,7 @@ from msg_defs.params import PHYSICAL_SPECS, check_range
 from msg_defs.ros_io import NODE_EXECUTOR, PUB_QOS, SENSOR_QOS, SUB_QOS, NodeHelper, \
     declare_specs, declare_value, main_for
 from msg_defs.topics import JOINT_NAME, JOINT_STATES, VELOCITY_COMMAND
-from msg_defs.units import DriverUnits
+from rpm_driver.units import DriverUnits
 from msg_defs.validate import check_joint_state
 
 __all__ = ['DriverAdapter', 'main']

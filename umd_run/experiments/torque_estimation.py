@@ -16,9 +16,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from rpm_observer.dob import q_filter
-from rpm_sim.experiments import common
-from rpm_sim.experiments.common import CellSpec, Context
+from umd_physics.qfilter import q_filter
+from umd_run.experiments import common
+from umd_run.experiments.common import CellSpec, Context
 from rpm_sim.model import SimOptions
 
 NAME = 'torque-estimation'

@@ -1,4 +1,4 @@
-"""Point-dipole magnetics (thesis eqs. 1-4) and near-wall drag (eqs. 12-16), vectorised.
+"""Point-dipole magnetics (thesis eqs. 1-4), vectorised; the one place the dipole formulas live.
 
 All functions broadcast over leading dimensions: vectors have shape ``(..., 3)`` in the
 ``rpm_base`` frame, SI units throughout (m, A*m^2, T, N, N*m).
@@ -6,13 +6,14 @@ All functions broadcast over leading dimensions: vectors have shape ``(..., 3)``
 from __future__ import annotations
 
 import math
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     'MU0_4PI', 'dipole_field', 'dipole_force', 'torque_on_dipole', 'coupling',
-    'rpm_dipole', 'umd_dipole', 'rotational_drag', 'wall_factors', 'field_angle',
+    'rpm_dipole', 'umd_dipole', 'field_angle', 'coupling_x', 'field_lag',
 ]
 
 MU0_4PI = 1e-7  #: mu_0 / (4 pi) in T*m/A
@@ -101,28 +102,48 @@ def field_angle(b: ArrayLike) -> Array:
     return np.arctan2(b[..., 2], b[..., 1])
 
 
-def wall_factors(film_thickness: float, radius: float) -> tuple[float, float, float, float]:
-    """Near-wall factors (f_t, f_r, T_t, T_r) of eqs. 13 and 16 for a gap delta/R.
+def coupling_x(ry: Any, rz: Any, rx2: Any, theta: Any, psi: Any, kmm: Any,
+               cos: Callable[[Any], Any], sin: Callable[[Any], Any],
+               atan2: Callable[[Any, Any], Any], sqrt: Callable[[Any], Any]
+               ) -> tuple[Any, Any, Any, Any, Any]:
+    """Dipole-dipole coupling about x in angle form, for numpy arrays or plain floats.
 
-    These are the Goldman-Cox-Brenner lubrication asymptotics as printed in the thesis; their
-    sign convention makes the translational and rotational self-terms negative (resistive).
+    With both moments in the y-z plane (magnet at angle theta, roller at psi), r = p - p_act,
+    rho^2 = r_y^2 + r_z^2, q = rho^2 / |r|^2 (1 on the y-z plane), alpha = atan2(r_z, r_y),
+    a = theta - alpha, b = psi - alpha and K = mu0/4pi |M| |m| / |r|^3:
+
+    * T_umd,x = (m x B_M(p))_x  = -K (3 q cos a sin b + sin(a - b))
+    * T_rpm,x = (M x B_m(-p))_x =  K (sin(a - b) - 3 q cos b sin a)
+    * m . B_M(p)                =  K (3 q cos a cos b - cos(a - b))
+
+    the same quantities as :func:`rpm_sim.physics.coupling` (checked in test_model), in about a
+    third of the numpy calls. The vector and the plain-float simulator paths both call this with
+    their own ``cos``/``sin``/... so they run the same operations in the same order.
+
+    Returns ``(T_umd, T_rpm, m.B, a, b, 3q)``; ``a``, ``b`` and ``3q`` feed :func:`field_lag`.
     """
-    ln = math.log(film_thickness / radius)
-    f_t = 8.0 / 15.0 * ln - 0.959
-    f_r = -2.0 / 15.0 * ln - 0.253
-    t_t = -1.0 / 10.0 * ln - 0.189
-    t_r = 2.0 / 5.0 * ln - 0.3817
-    return f_t, f_r, t_t, t_r
+    rho2 = ry * ry + rz * rz
+    r2 = rho2 + rx2
+    kk = kmm / (r2 * sqrt(r2))
+    q3 = 3.0 * (rho2 / r2)
+    alpha = atan2(rz, ry)
+    a = theta - alpha
+    b = psi - alpha
+    ca, sa, cb, sb = cos(a), sin(a), cos(b), sin(b)
+    s_ab = sa * cb - ca * sb
+    qca = q3 * ca
+    t_umd = -kk * (qca * sb + s_ab)
+    t_rpm = kk * (s_ab - q3 * cb * sa)
+    mdotb = kk * (qca * cb - (ca * cb + sa * sb))
+    return t_umd, t_rpm, mdotb, (a, b), q3
 
 
-def rotational_drag(*, viscosity: float, radius: float, film_thickness: float,
-                    slip_factor: float) -> float:
-    """Rotational drag coefficient c_r (N*m*s/rad) of a rolling sphere near a wall.
+def field_lag(ab: tuple[Any, Any], q3: Any, cos: Callable[[Any], Any],
+              sin: Callable[[Any], Any], atan2: Callable[[Any, Any], Any]) -> Any:
+    """Angle of B_M at the roller (projected on y-z) minus the roller's angle psi, unwrapped.
 
-    From eq. 15, T_d = 8 pi eta R^2 (T_t v + T_r R omega), with the rolling kinematics
-    v = -a omega (``INTERFACE.md``): c_r = 8 pi eta R^3 |T_r - T_t a / R|. The translational
-    coupling term is small (a = 0.03 R for the thesis roller) but kept.
+    The in-plane field is |M| ((3q - 1) cos a, -sin a) in the frame of r's direction alpha, so
+    its angle is alpha + atan2(-sin a, (3q - 1) cos a), and alpha - psi = -b.
     """
-    _, _, t_t, t_r = wall_factors(film_thickness, radius)
-    c = 8.0 * math.pi * viscosity * radius**3 * abs(t_r - t_t * slip_factor / radius)
-    return c
+    a, b = ab
+    return atan2(-sin(a), (q3 - 1.0) * cos(a)) - b

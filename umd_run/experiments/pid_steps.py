@@ -25,8 +25,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from rpm_sim.experiments import common
-from rpm_sim.experiments.common import CellSpec, Context, EstimatorSpec
+from umd_run.experiments import common
+from umd_run.experiments.common import CellSpec, Context, EstimatorSpec
 from rpm_sim.model import SimOptions
 
 NAME = 'pid-steps'
@@ -114,7 +114,7 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
                            controller_options=THESIS_OPTIONS if task.controller == 'thesis'
                            else None,
                            sim_options=task.sim_options, seed=task.seed, progress=report)
-    from umd_controller.stepout import StepoutModel
+    from umd_physics.stepout import StepoutModel
     lab = task.estimator.label
     rows, traces = [], []
     every = max(1, run.t.size // KEEP)

@@ -42,7 +42,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
-from rpm_sim import physics
+from umd_physics.dipole import MU0_4PI
+from umd_physics.drag import rotational_drag
 
 __all__ = ['EPS_C', 'critical_ratio', 'phase_locked', 'StepoutModel',
            'stepout_frequency_numeric', 'eq4_stepout_frequency']
@@ -106,7 +107,7 @@ EPS_C = 1.44622
 
 
 def _drag(prm: PhysicalParams) -> float:
-    return physics.rotational_drag(viscosity=prm.fluid_viscosity, radius=prm.umd_radius,
+    return rotational_drag(viscosity=prm.fluid_viscosity, radius=prm.umd_radius,
                                    film_thickness=prm.film_thickness,
                                    slip_factor=prm.slip_factor)
 
@@ -119,7 +120,7 @@ class StepoutModel:
     ----------
     rpm_moment, umd_moment : float, A*m^2
     drag : float, N*m*s/rad
-        Rotational drag c_r of the roller (``physics.rotational_drag``).
+        Rotational drag c_r of the roller (``umd_physics.drag.rotational_drag``).
     eps_c : float
         Critical ratio (default :data:`EPS_C`).
     """
@@ -137,7 +138,7 @@ class StepoutModel:
     @property
     def coefficient(self) -> float:
         """Omega_c |p|^3 in rad/s * m^3."""
-        return self.eps_c * self.umd_moment * physics.MU0_4PI * self.rpm_moment / self.drag
+        return self.eps_c * self.umd_moment * MU0_4PI * self.rpm_moment / self.drag
 
     def omega_c(self, distance: ArrayLike) -> Array:
         """Step-out frequency (rad/s) of the magnet at the roller distance |p| (m), any shape."""
@@ -161,7 +162,7 @@ def eq4_stepout_frequency(prm: PhysicalParams, distance: ArrayLike, *,
     ``field``: 'min' (B0), 'max' (2 B0) or 'mean' (the turn-average of |B|, about 1.54 B0).
     """
     d = np.asarray(distance, dtype=float)
-    b0 = physics.MU0_4PI * prm.rpm_moment / d**3
+    b0 = MU0_4PI * prm.rpm_moment / d**3
     fac = {'min': 1.0, 'max': 2.0, 'mean': 1.5425}[field]
     kev = 6.0 * prm.fluid_viscosity * 4.0 / 3.0 * math.pi * prm.umd_radius**3
     return prm.umd_moment * fac * b0 / kev
@@ -174,7 +175,7 @@ def _locked_at(omega: float, p: Array, prm: PhysicalParams, c_r: float, *, turns
     Locked if, over the last turn, the roller's net rotation is one full turn (no pole slip).
     """
     h = 2.0 * math.pi / omega / steps_per_turn
-    k = physics.MU0_4PI * prm.rpm_moment
+    k = MU0_4PI * prm.rpm_moment
     ry, rz = float(p[1]), float(p[2])
     r2 = ry * ry + rz * rz
     inv3 = 1.0 / (r2 * math.sqrt(r2))

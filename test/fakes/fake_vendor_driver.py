@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from msg_defs.ros_io import PUB_QOS, SUB_QOS
-from msg_defs.units import DriverUnits
+from rpm_driver.units import DriverUnits
 
 
 class FakeVendor(Node):

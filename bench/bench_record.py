@@ -149,9 +149,8 @@ def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
     the imports, numba's initialisation and the Jazzy typestore (a fixed cost per process), so
     two bag lengths give both the fixed cost and the rate per second of bag."""
     from bags.reestimate import reestimate, settings_from_file
-    from umd_localizer.base import ESTIMATORS, _load_builtin
+    from umd_localizer.registry import ESTIMATORS
 
-    _load_builtin()
     names = sorted(ESTIMATORS)
     best: dict[tuple[str, float, str], float] = {}
     kinds = ('joint states only', 'recorded graph, 5 topics')
@@ -195,7 +194,8 @@ def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
     bag = tmp / f're_in_{durations[0]:g}_0'
     seconds = durations[0]
     # the bag side alone: the same run with an estimator that costs nothing
-    from umd_localizer.base import LocalizerOutput, register
+    from umd_localizer.base import LocalizerOutput
+    from umd_localizer.registry import register
 
     @register('_bench_null')
     class _Null:

@@ -26,7 +26,7 @@ __all__ = ['EXPERIMENTS', 'main', 'run_experiment']
 
 
 def _modules() -> dict[str, ModuleType]:
-    from rpm_sim.experiments import pid_steps, thesis_grid, torque_estimation, tuning
+    from umd_run.experiments import pid_steps, thesis_grid, torque_estimation, tuning
     return {m.NAME: m for m in (torque_estimation, thesis_grid, tuning, pid_steps)}
 
 
@@ -58,9 +58,9 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def run_experiment(name: str, ctx: Any) -> dict[str, Any]:
-    """Run experiment ``name`` with a :class:`~rpm_sim.experiments.common.Context`; write
+    """Run experiment ``name`` with a :class:`~umd_run.experiments.common.Context`; write
     ``results.json`` and figures into ``ctx.out``; return the JSON payload."""
-    from rpm_sim.experiments import common
+    from umd_run.experiments import common
     mods = _modules()
     if name not in mods:
         from msg_defs.errors import ParameterError
@@ -89,7 +89,7 @@ def run_experiment(name: str, ctx: Any) -> dict[str, Any]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from rpm_sim.experiments import common
+    from umd_run.experiments import common
     args = _parser().parse_args(argv)
     mod = _modules()[args.experiment]
     extra = {k: v for k, v in vars(args).items() if k not in _COMMON}

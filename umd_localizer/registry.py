@@ -1,0 +1,46 @@
+"""The estimators by name: the one table the node, re-estimation and the experiments build from.
+
+A new estimator is a module with a class ``Cls(params: list[PhysicalParams], **options)`` that
+satisfies :class:`umd_localizer.base.Localizer`; add one line to :data:`ESTIMATORS`, or call
+:func:`register` from your own package.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from msg_defs.errors import ParameterError
+from msg_defs.params import PhysicalParams
+from umd_localizer.base import Localizer
+from umd_localizer.ekf import EkfLocalizer
+from umd_localizer.thesis import ThesisEstimator
+
+__all__ = ['ESTIMATORS', 'DEFAULT_ESTIMATOR', 'register', 'make_estimator', 'default_estimator']
+
+Factory = Callable[..., Localizer]
+
+#: The estimator the localizer node and the offline tools use unless told otherwise.
+DEFAULT_ESTIMATOR = 'ekf'
+ESTIMATORS: dict[str, Factory] = {'ekf': EkfLocalizer, 'thesis': ThesisEstimator}
+
+
+def register(name: str) -> Callable[[Factory], Factory]:
+    """Class decorator: make an estimator from another package available under ``name``."""
+    def deco(cls: Factory) -> Factory:
+        ESTIMATORS[name] = cls
+        return cls
+    return deco
+
+
+def make_estimator(name: str, params: PhysicalParams | list[PhysicalParams], n: int = 1,
+                   **options: Any) -> Localizer:
+    """Build estimator ``name`` for ``n`` cells from the (estimator's view of the) parameters."""
+    if name not in ESTIMATORS:
+        msg = f'parameter estimator = {name!r} is not one of {sorted(ESTIMATORS)}'
+        raise ParameterError(msg)
+    plist = list(params) if isinstance(params, (list, tuple)) else [params] * n
+    return ESTIMATORS[name](plist, **options)
+
+
+def default_estimator() -> str:
+    """:data:`DEFAULT_ESTIMATOR` (one place for the node, re-estimation and experiments)."""
+    return DEFAULT_ESTIMATOR

@@ -1,0 +1,117 @@
+"""Cramer-Rao bounds of the position for the thesis-grid cells, one function per estimator.
+
+A bound needs the simulator (to produce the noise-free trajectory) and the estimator's own
+measurement model, so it lives above both. :data:`BOUNDS` maps an estimator name to its bound;
+an estimator registered from outside may instead define ``crlb()`` in its own module.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from msg_defs.params import PhysicalParams
+from rpm_sim.model import SimOptions, Simulator
+from umd_localizer.ekf import _D, _NL, IDX, EkfLocalizer
+from umd_run.scenarios import triangle_command
+
+__all__ = ['BOUNDS', 'ekf_crlb']
+
+Array = NDArray[np.float64]
+
+
+def ekf_crlb(params: PhysicalParams, *, omega: float, duration: float = 32.0,
+         sim_options: Any = None, mode: str = '1d', flips: tuple[float, float] = (8.0, 24.0),
+         **options: Any) -> Array:
+    """Cramer-Rao bound of the position for one thesis-grid cell, at the configured noise.
+
+    The roller is driven by the Fig. 7 triangle at ``omega`` (rad/s). The parameters are the
+    filter's static unknowns: p_y(0), (p_z in 2-D), ls, lc, a and b, with the filter's own
+    priors as prior information (a Bayesian bound: in 2-D the coupling scale and the gap are
+    not separable without a prior, ``PHYSICS.md`` §2). The measurements are the same block
+    means of the Q-filtered model torque that the filter uses, with the white-noise part of R
+    (current noise and encoder quantisation; no model error), blocks around velocity reversals
+    excluded as in the filter. Process noise is ignored, so this bounds any unbiased estimator
+    that knows the model exactly. The DOB residual j is not a parameter here: the triangle runs
+    at constant speed between its reversals, whose blocks are excluded, so j has no effect.
+
+    Returns
+    -------
+    ndarray, shape (2,)
+        RMS over the run of the bound on sigma(p_y(t)) and on sigma(p_z) (0 in 1-D), m.
+    """
+    opts = {k: v for k, v in options.items() if k in (
+        'block', 'current_noise', 'encoder_counts', 'substeps', 'sigma_p0', 'sigma_gap0',
+        'sigma_b0')}
+    if sim_options is not None:
+        opts.setdefault('current_noise', getattr(sim_options, 'current_noise', 3e-3))
+        opts.setdefault('encoder_counts', getattr(sim_options, 'encoder_counts', 2000))
+    opts['substeps'] = 1   # sensitivities only; one sub-step is ample and 2x faster
+    est = EkfLocalizer([params], mode=mode, **opts)
+    sim = Simulator(params, SimOptions(current_noise=0.0))
+    h = sim.h
+    k_total = int(round(duration / h))
+    th = np.empty(k_total + 1)
+    w = np.empty(k_total + 1)
+    s = sim.step(0.0)
+    th[0], w[0] = s.theta_true[0], s.omega_true[0]
+    for k in range(1, k_total + 1):
+        s = sim.step(triangle_command(k * h, omega, flips))
+        th[k], w[k] = s.theta_true[0], s.omega_true[0]
+    names = [0, 1, 5, 6, 7, 8] if mode == '2d' else [0, 5, 6, 7, 8]   # x indices
+    eps = {0: 1e-6, 1: 1e-6, 5: 1e-5, 6: 1e-5, 7: 1e-8, 8: 1e-8}
+    kk = len(names) + 1
+    x0 = np.zeros(_D)
+    x0[IDX['py']] = params.umd_initial_position
+    x0[IDX['pz']] = -params.gap
+    x0[IDX['a']] = params.slip_factor
+    x0[IDX['psi']] = float(est._roller_eq_angle(th[:1], x0[:1], x0[1:2])[0])
+    X = np.repeat(x0[None, None, :], kk, axis=1)
+    for j, i in enumerate(names):
+        X[0, j + 1, i] += eps[i]
+    al = est._alpha
+    nb = est.block
+    y = np.zeros(kk)
+    acc = np.zeros(kk)
+    sens: list[Array] = []
+    grads: list[Array] = []
+    wprev = np.nan
+    gate = est._holdoff
+    wsum = 0.0
+    for k in range(1, k_total + 1):
+        py, pz, psi, t = est._nonlinear(X[..., _NL], th[k - 1:k, None], th[k:k + 1, None])
+        if mode == '1d':
+            pz = X[..., IDX['pz']]
+        X[..., IDX['py']], X[..., IDX['pz']], X[..., IDX['psi']] = py, pz, psi
+        u = t[0] + X[0, :, IDX['b']]
+        y = u if k == 1 else al * y + (1.0 - al) * u
+        acc += y
+        wsum += w[k]
+        if k % nb == 0:
+            wm = wsum / nb
+            gate = est._holdoff if abs(wm - wprev) > est._accel_gate else gate - 1
+            wprev, wsum = wm, 0.0
+            if gate < 0:
+                d = (acc[1:] - acc[0]) / nb
+                sens.append(d / np.array([eps[i] for i in names]))
+            acc[:] = 0.0
+            gp = (X[0, 1:, IDX['py']] - X[0, 0, IDX['py']]) / np.array([eps[i] for i in names])
+            gz = (X[0, 1:, IDX['pz']] - X[0, 0, IDX['pz']]) / np.array([eps[i] for i in names])
+            grads.append(np.stack([gp, gz]))
+    jac = np.array(sens)
+    info = jac.T @ jac / est._r_noise
+    prior_sd = {0: est._sigma_p0, 1: est._sigma_gap0, 5: 0.15, 6: 0.3,
+                7: 0.1 * params.slip_factor, 8: est._sigma_b0}
+    info += np.diag([1.0 / prior_sd[i] ** 2 for i in names])
+    cov = np.linalg.inv(info)
+    g = np.array(grads)                                  # (blocks, 2, params)
+    var = np.einsum('bip,pq,biq->bi', g, cov, g)
+    out = np.sqrt(np.mean(np.maximum(var, 0.0), axis=0))
+    if mode == '1d':
+        out[1] = 0.0
+    return out
+
+
+#: estimator name -> bound function ``f(params, *, omega, duration, sim_options, flips, **opts)``
+BOUNDS: dict[str, Callable[..., Array]] = {'ekf': ekf_crlb}
