@@ -38,14 +38,14 @@ test: $(STAMP)
 
 # Speed and loss figures (ratios against simulated/real time; nothing here is a test):
 #   bench/bench.py          real-time factors of simulator, observer, estimators, pipeline
-#   bags.bench_record       1 kHz x 60 s recording loss count, re-estimation speed
-#   test/bench_endurance.py full graph in separate processes: loss, memory, latency
+#   bench/bench_record.py   1 kHz x 60 s recording loss count, re-estimation speed
+#   bench/bench_endurance.py full graph in separate processes: loss, memory, latency
 #                           (BENCH_MINUTES=10 for the full 10-minute run; default 2)
 BENCH_MINUTES ?= 2
 bench: $(STAMP)
 	$(BIN)/python bench/bench.py
-	$(BIN)/python -m bags.bench_record
-	$(BIN)/python test/bench_endurance.py --minutes $(BENCH_MINUTES)
+	$(BIN)/python bench/bench_record.py
+	$(BIN)/python bench/bench_endurance.py --minutes $(BENCH_MINUTES)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -1,9 +1,11 @@
 from glob import glob
 
-from setuptools import setup
+from setuptools import find_packages, setup
 
 package_name = 'umd_rpm'
-packages = ['rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller', 'msg_defs', 'bags']
+# Every package and subpackage (a plain list once left umd_run.experiments out of non-editable
+# installs); test/ and bench/ are not installed.
+packages = find_packages(exclude=['test', 'test.*', 'bench', 'bench.*'])
 
 setup(
     name=package_name,
@@ -16,7 +18,6 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'rosbags', 'matplotlib', 'numba'],
-    zip_safe=True,
     maintainer='umd_rpm maintainers',
     maintainer_email='maintainers@umd-rpm.invalid',
     description='Sensorless localization and control of a magnetic milli-roller driven by a '

@@ -2,7 +2,7 @@
 
 Entry points: ``umd_bag_record`` (:mod:`bags.recorder`), ``umd_bag_play`` (:mod:`bags.player`),
 ``umd_reestimate`` (:mod:`bags.reestimate`), ``umd_bag_info`` (:mod:`bags.info`). Only the
-recorder, the player and ``node_testpub`` import rclpy; the reader, writer, scanner and
+recorder and the player import rclpy; the reader, writer, scanner and
 re-estimation need rosbags and numpy only. Import submodules explicitly.
 """
 from __future__ import annotations

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import os
 import signal
 import sys
 import time
@@ -27,7 +26,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from msg_defs.errors import BagError
-from msg_defs.ros_io import make_executor
+from msg_defs.ros_io import DEFAULT_EXECUTOR, EXECUTORS, make_executor
 from msg_defs.topics import TOPIC_TYPES
 
 from bags.reader import norm_topic
@@ -37,10 +36,6 @@ __all__ = ['Recorder', 'main', 'qos_to_rosbags']
 
 #: Reader history depth: 10 s at 1 kHz.
 RECORD_DEPTH = 10000
-#: rclpy's EventsExecutor costs ~3x less CPU per message than the SingleThreadedExecutor; a
-#: recorder that falls behind by more than the publishers' history (100 samples = 0.2 s at
-#: 500 Hz) loses messages even over reliable QoS. UMD_EXECUTOR=single selects the other one.
-RECORD_EXECUTOR = os.environ.get('UMD_EXECUTOR', 'events')
 
 
 def qos_to_rosbags(q: Any) -> Any:
@@ -212,6 +207,11 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument('--compress', action='store_true', help='zstd-compress chunks')
     ap.add_argument('--duration', type=float, default=None,
                     help='stop and finalise after this many seconds')
+    # rclpy's EventsExecutor costs ~3x less CPU per message than the SingleThreadedExecutor; a
+    # recorder that falls behind by more than the publishers' history (100 samples = 0.2 s at
+    # 500 Hz) loses messages even over reliable QoS.
+    ap.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
+                    help='rclpy executor (default: %(default)s)')
     return ap.parse_args(argv)
 
 
@@ -234,7 +234,7 @@ def main(argv: list[str] | None = None) -> None:
     code = 0
     try:
         node = Recorder(writer, topics, record_all=args.all)
-        ex = make_executor(RECORD_EXECUTOR)
+        ex = make_executor(args.executor)
         ex.add_node(node)
         print(f'umd_bag_record: recording {len(node._subs)} topics to {args.out} '
               f'(chunks every {args.chunk_seconds} s); Ctrl-C to stop', file=sys.stderr,

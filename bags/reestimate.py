@@ -1,14 +1,12 @@
 """``umd_reestimate BAG --out OUT``: run the observer and localizer cores offline over a bag.
 
-No rclpy and no ROS message packages: the bag's ``rpm/joint_states`` are decoded with rosbags,
-fed sample by sample through :class:`rpm_observer.dob.DisturbanceObserver` and the estimator of
-:func:`umd_localizer.base.make_estimator`, with exactly the live nodes' semantics
-(``rpm_observer/node.py``, ``umd_localizer/node.py``):
+No rclpy and no ROS message packages: the bag's ``rpm/joint_states`` are decoded with rosbags
+and run through the live nodes' own stream cores (:class:`rpm_observer.stream.ObserverStream`,
+:class:`umd_localizer.stream.LocalizerStream`), so every per-sample rule is the nodes' rule:
 
-* samples are validated like the nodes do (:func:`msg_defs.validate.check_joint_state`, stamps
-  strictly increasing, in arrival = log-time order); rejected samples are counted and skipped;
-* a stamp step above ``GAP_PERIODS`` nominal periods restarts the DOB and is passed to the
-  estimator's ``notify_gap``;
+* samples are validated (stamps strictly increasing, in arrival = log-time order); rejected
+  samples are counted by reason and skipped;
+* a data gap restarts the DOB and is passed to the estimator's ``notify_gap``;
 * one ``rpm/disturbance_torque`` per accepted sample and one ``umd/pose_estimate`` per valid,
   finite estimate, stamped with the sample's stamp and logged at the sample's log time.
 
@@ -36,25 +34,21 @@ from numpy.typing import NDArray
 from msg_defs.errors import ParameterError, UmdError
 from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
-from msg_defs.validate import MAX_ABS_EFFORT, MAX_ABS_VELOCITY, check_joint_state
-from rpm_observer.dob import DobConfig, q_recursion
-from umd_physics.qfilter import q_coefficient
-from umd_localizer.registry import default_estimator
+from rpm_observer.dob import DobConfig
+from rpm_observer.stream import ObserverStream
+from umd_localizer.settings import LocalizerSettings, flatten
+from umd_localizer.stream import LocalizerStream, publishable
 
 from bags.messages import FastEncoders, decode_joint_states, decode_stamped, stamp_ns_of
 from bags.reader import Bag, check_contract, norm_topic, open_bag, require_topic
 from bags.writer import BagWriter, make_qos, prepare_output
 
-__all__ = ['Settings', 'Estimates', 'settings_from_file', 'run_cores', 'reestimate', 'main',
-           'GAP_PERIODS']
+__all__ = ['Settings', 'Estimates', 'settings_from_file', 'run_cores', 'reestimate', 'main']
 
 Array = NDArray[np.float64]
 
-#: Same as ``rpm_observer.node.GAP_PERIODS`` and ``umd_localizer.node.GAP_PERIODS``.
-GAP_PERIODS = 3.0
 OBSERVER_NODE = 'rpm_observer'
 LOCALIZER_NODE = 'umd_localizer'
-_PHYS = set(PhysicalParams.__dataclass_fields__) - {'extra'}
 
 
 @dataclass(frozen=True)
@@ -62,52 +56,43 @@ class Settings:
     """What the live observer and localizer nodes would have been configured with."""
 
     observer: PhysicalParams = field(default_factory=PhysicalParams)
-    localizer: PhysicalParams = field(default_factory=PhysicalParams)
-    estimator: str = field(default_factory=default_estimator)
-    mode: str = '1d'
-    thesis_delta: float = 1e-5
-    thesis_span: int = 1000
+    localizer_settings: LocalizerSettings = field(default_factory=LocalizerSettings)
     observer_joint_name: str = JOINT_NAME
-    localizer_joint_name: str = JOINT_NAME
+
+    @property
+    def localizer(self) -> PhysicalParams:
+        """The localizer's physical parameters."""
+        return self.localizer_settings.params
+
+    @property
+    def estimator(self) -> str:
+        return self.localizer_settings.estimator
 
     def estimator_options(self) -> dict[str, Any]:
-        """The options ``umd_localizer/node.py`` passes to ``make_estimator``."""
-        opts: dict[str, Any] = {'mode': self.mode}
-        if self.estimator == 'thesis':
-            opts.update(delta=self.thesis_delta, span=self.thesis_span)
-        return opts
+        """The options the localizer node passes to ``make_estimator``."""
+        return self.localizer_settings.estimator_options()
 
 
 def settings_from_file(path: str | Path | None, estimator: str | None = None) -> Settings:
-    """Settings from a ROS parameter file (``/**`` plus the nodes' own blocks).
+    """Settings from a ROS parameter file (``/**`` plus the nodes' own blocks), read by the
+    same declarations the nodes use.
 
     ``estimator`` (the ``--estimator`` option) overrides the file's ``estimator``.
     """
     obs: dict[str, Any] = {}
     loc: dict[str, Any] = {}
     if path is not None:
-        obs = load_params_file(path, OBSERVER_NODE)
-        loc = load_params_file(path, LOCALIZER_NODE)
-
-    def phys(d: dict[str, Any]) -> PhysicalParams:
-        vals = {k: (float(v) if isinstance(v, int) and not isinstance(v, bool) else v)
-                for k, v in d.items() if k in _PHYS}
-        return PhysicalParams(**vals)
-
-    span = loc.get('thesis_span', 1000)
-    if isinstance(span, bool) or not isinstance(span, (int, float)) or span != int(span) \
-            or span < 1:
-        msg = f'parameter thesis_span = {span!r} must be a positive integer'
+        obs = flatten(load_params_file(path, OBSERVER_NODE))
+        loc = flatten(load_params_file(path, LOCALIZER_NODE))
+    if estimator:
+        loc['estimator'] = estimator
+    jn = obs.get('joint_name', JOINT_NAME)
+    if not isinstance(jn, str) or not jn:
+        msg = f'parameter joint_name must be a non-empty string, got {jn!r}'
         raise ParameterError(msg)
-    mode = loc.get('mode', '1d')
-    if mode not in ('1d', '2d'):
-        msg = f"parameter mode = {mode!r} is not one of ['1d', '2d']"
-        raise ParameterError(msg)
-    name = estimator or loc.get('estimator') or default_estimator()
-    return Settings(observer=phys(obs), localizer=phys(loc), estimator=str(name), mode=mode,
-                    thesis_delta=float(loc.get('thesis_delta', 1e-5)), thesis_span=int(span),
-                    observer_joint_name=str(obs.get('joint_name', JOINT_NAME)),
-                    localizer_joint_name=str(loc.get('joint_name', JOINT_NAME)))
+    return Settings(observer=PhysicalParams.from_mapping(obs),
+                    localizer_settings=LocalizerSettings.from_values(loc),
+                    observer_joint_name=jn)
 
 
 @dataclass
@@ -131,7 +116,9 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
               settings: Settings, log_ns: Sequence[int] | None = None, *,
               observer_start_ns: int | None = None, localizer_start_ns: int | None = None,
               localizer_inputs: dict[int, float] | None = None) -> Estimates:
-    """Observer + localizer over joint-state samples in arrival order (pure).
+    """Observer + localizer over joint-state samples in arrival order (pure): the nodes'
+    streams (:class:`rpm_observer.stream.ObserverStream`,
+    :class:`umd_localizer.stream.LocalizerStream`) over the whole recording.
 
     Parameters
     ----------
@@ -146,205 +133,42 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
         localizer's inputs, known from its recorded estimates) instead of every sample with
         the offline torque. A NaN torque means: use the offline one.
     """
-    from umd_localizer.registry import make_estimator
-
     t0 = time.perf_counter()
-    dcfg = DobConfig.from_params(settings.observer)
-    try:
-        est = make_estimator(settings.estimator, settings.localizer, 1,
-                             **settings.estimator_options())
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, ParameterError):
-            raise
-        msg = f'parameter estimator = {settings.estimator!r} cannot be built: {exc}'
-        raise ParameterError(msg) from exc
-    h_obs = 1.0 / dcfg.sample_rate
-    h_loc = 1.0 / settings.localizer.sample_rate
-    # -- pass 1: the observer node's validation and gap logic; which samples, which restarts
-    jn = settings.observer_joint_name
-    acc, restart, rejected = _validate(stamps, theta, omega, effort, names, jn,
-                                       observer_start_ns, h_obs)
-    idx = np.asarray(acc, dtype=np.intp)
+    loc = settings.localizer_settings
+    obs = ObserverStream(DobConfig.from_params(settings.observer),
+                         joint_name=settings.observer_joint_name).run(
+        stamps, theta, omega, effort, names, start_ns=observer_start_ns)
+    rejected = obs.rejected
+    idx = obs.accepted
     k = idx.size
     out_stamp = np.asarray(stamps, dtype=np.int64)[idx] if k else np.zeros(0, np.int64)
     out_log = (np.asarray(log_ns, dtype=np.int64)[idx] if log_ns is not None and k
                else out_stamp.copy())
     th = np.asarray(theta, dtype=float)[idx] if k else np.zeros(0)
     om = np.asarray(omega, dtype=float)[idx] if k else np.zeros(0)
-    ef = np.asarray(effort, dtype=float)[idx] if k else np.zeros(0)
-    # -- the DOB, vectorised per segment (bit-identical to DisturbanceObserver.update)
-    tq = np.zeros(k)
-    bounds = [*restart, k]
-    for a, b in zip(bounds[:-1], bounds[1:]):
-        tq[a:b] = _dob_segment(dcfg, ef[a:b], om[a:b])
-    # -- pass 2: the localizer node's schedule (which samples, with which torque, after which
-    # gap), then the estimator over it: in one call where it can run whole sequences
-    # (run_sequence, the compiled EKF), else one pair at a time as the node does
-    same_joint = settings.localizer_joint_name == settings.observer_joint_name
-    stamps_l = out_stamp.tolist()
-    tq_l = tq.tolist()
-    fed: list[int] = []
-    tau_fed: list[float] = []
-    gap_fed: list[float] = []
-    last_loc: int | None = None
-    for j in range(k if same_joint else 0):
-        st = stamps_l[j]
-        tau_loc = tq_l[j]
-        if localizer_inputs is not None:
-            tau_loc = localizer_inputs.get(st, math.inf)
-            if math.isnan(tau_loc):
-                tau_loc = tq_l[j]
-            elif math.isinf(tau_loc):
-                continue                   # the live localizer did not process this sample
-        if localizer_start_ns is not None and st < localizer_start_ns:
-            continue
-        step = 0.0 if last_loc is None else (st - last_loc) * 1e-9
-        gap_fed.append(step - h_loc if step > GAP_PERIODS * h_loc else 0.0)
-        last_loc = st
-        fed.append(j)
-        tau_fed.append(tau_loc)
-    sched = np.asarray(fed, dtype=np.intp)
-    gap_s = np.asarray(gap_fed, dtype=float)
-    out = _localize(est, th[sched], om[sched], np.asarray(tau_fed, dtype=float), gap_s,
-                    rejected, lambda: make_estimator(settings.estimator, settings.localizer, 1,
-                                                     **settings.estimator_options()))
     pp = np.zeros((k, 3))
     cc = np.zeros((k, 3, 3))
     coupled = np.zeros(k, bool)
     pub = np.zeros(k, bool)
-    if sched.size:
-        ok = out.valid & np.isfinite(out.p).all(axis=1) & np.isfinite(out.cov).all(axis=(1, 2))
+    gaps = 0
+    # the localizer validates the joint states itself: with another joint name it accepts
+    # none of the samples the observer accepted
+    if k and loc.joint_name == settings.observer_joint_name:
+        stream = LocalizerStream(loc.build(), sample_rate=loc.params.sample_rate,
+                                 joint_name=loc.joint_name)
+        out, fed, gap_s, failed = stream.run(out_stamp, th, om, obs.torque,
+                                             start_ns=localizer_start_ns,
+                                             inputs=localizer_inputs, rebuild=loc.build)
+        if failed:
+            rejected['estimator'] = rejected.get('estimator', 0) + failed
         done = ~np.isnan(out.p[:, 1])          # NaN rows: the estimator refused the sample
-        pp[sched[done]], cc[sched[done]] = out.p[done], out.cov[done]
-        coupled[sched[done]] = out.coupled[done]
-        pub[sched] = ok
-    gaps = int(np.count_nonzero(gap_s))
-    return Estimates(stamps=out_stamp, log_ns=out_log, torque=tq, p=pp, cov=cc,
+        pp[fed[done]], cc[fed[done]] = out.p[done], out.cov[done]
+        coupled[fed[done]] = out.coupled[done]
+        pub[fed] = publishable(out)
+        gaps = stream.gaps
+    return Estimates(stamps=out_stamp, log_ns=out_log, torque=obs.torque, p=pp, cov=cc,
                      coupled=coupled, published=pub, rejected=rejected, gaps=gaps,
                      compute_s=time.perf_counter() - t0)
-
-
-def _validate(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
-              effort: Sequence[float], names: Sequence[Sequence[str]] | None, jn: str,
-              start_ns: int | None, h_obs: float
-              ) -> tuple[list[int], list[int], dict[str, int]]:
-    """:func:`_validate_one_by_one`'s result, computed vectorised.
-
-    The sequential rule is "accept a sample whose values pass and whose stamp is newer than the
-    last accepted one". The newest accepted stamp before sample i equals the running maximum of
-    the stamps of all value-valid samples at or after ``start_ns`` before i (one refused for
-    its stamp is no newer than that maximum anyway), so the rule needs no loop; the reasons of
-    the few refused samples come from :func:`check_joint_state` itself.
-    """
-    st = np.asarray(stamps, dtype=np.int64)
-    k = st.size
-    if k == 0:
-        return [], [], {}
-    th, w, ef = (np.asarray(v, dtype=float) for v in (theta, omega, effort))
-    want = [jn]
-    names_ok = np.ones(k, bool) if names is None else np.fromiter(
-        (list(nm) == want for nm in names), dtype=bool, count=k)
-    with np.errstate(invalid='ignore'):
-        vals_ok = (np.isfinite(th) & np.isfinite(w) & np.isfinite(ef)
-                   & (np.abs(w) <= MAX_ABS_VELOCITY) & (np.abs(ef) <= MAX_ABS_EFFORT))
-    ok = names_ok & vals_ok
-    eligible = ok if start_ns is None else ok & (st >= start_ns)
-    lowest = np.iinfo(np.int64).min
-    run = np.maximum.accumulate(np.where(eligible, st, lowest))
-    last = np.empty(k, np.int64)
-    last[0] = lowest
-    last[1:] = run[:-1]
-    has_last = last != lowest
-    stale = ok & has_last & (st <= last)
-    accepted = eligible & ~stale
-    rejected: dict[str, int] = {}
-    for i in np.flatnonzero(~ok | stale).tolist():
-        reason = check_joint_state(stamp_ns=int(st[i]), names=want if names is None
-                                   else names[i], position=(theta[i],), velocity=(omega[i],),
-                                   effort=(effort[i],), joint_name=jn,
-                                   last_stamp_ns=int(last[i]) if has_last[i] else None)
-        key = reason.split(' ')[0] if isinstance(reason, str) else 'unknown'
-        rejected[key] = rejected.get(key, 0) + 1
-    acc = np.flatnonzero(accepted)
-    step = np.diff(st[acc]).astype(float) * 1e-9
-    restart = [0, *(np.flatnonzero(step > GAP_PERIODS * h_obs) + 1).tolist()] if acc.size \
-        else []
-    return acc.tolist(), restart, rejected
-
-
-def _validate_one_by_one(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
-                         effort: Sequence[float], names: Sequence[Sequence[str]] | None,
-                         jn: str, start_ns: int | None, h_obs: float
-                         ) -> tuple[list[int], list[int], dict[str, int]]:
-    """The observer node's rules, sample by sample: a sample failing
-    :func:`check_joint_state` (against the last accepted stamp) is counted by reason and
-    skipped; samples before ``start_ns`` are skipped; a stamp step above ``GAP_PERIODS``
-    periods restarts the DOB."""
-    acc: list[int] = []
-    restart: list[int] = []          # positions in acc where the DOB (re)initialises
-    rejected: dict[str, int] = {}
-    last_obs: int | None = None
-    for i in range(len(stamps)):
-        st = int(stamps[i])
-        s = check_joint_state(stamp_ns=st, names=[jn] if names is None else names[i],
-                              position=(theta[i],), velocity=(omega[i],), effort=(effort[i],),
-                              last_stamp_ns=last_obs, joint_name=jn)
-        if isinstance(s, str):
-            key = s.split(' ')[0]
-            rejected[key] = rejected.get(key, 0) + 1
-            continue
-        if start_ns is not None and st < start_ns:
-            continue
-        if last_obs is None or (st - last_obs) * 1e-9 > GAP_PERIODS * h_obs:
-            restart.append(len(acc))
-        last_obs = st
-        acc.append(i)
-    return acc, restart, rejected
-
-
-def _localize(est: Any, th: Array, om: Array, tau: Array, gap_s: Array,
-              rejected: dict[str, int], rebuild: Any) -> Any:
-    """The estimator over the localizer's schedule; returns stacked outputs (NaN rows for
-    samples the estimator refused, counted in ``rejected['estimator']``)."""
-    from umd_localizer.base import LocalizerOutput
-
-    run = getattr(est, 'run_sequence', None)
-    if run is not None:
-        try:
-            return run(th, om, tau, gap_s)
-        except (ValueError, FloatingPointError, ArithmeticError):
-            est = rebuild()       # start over, one sample at a time, to count what failed
-    k = th.size
-    p = np.full((k, 3), np.nan)
-    cov = np.zeros((k, 3, 3))
-    coupled = np.zeros(k, bool)
-    valid = np.zeros(k, bool)
-    mask = np.array([True])
-    th_l, om_l, tau_l, gap_l = th.tolist(), om.tolist(), tau.tolist(), gap_s.tolist()
-    for j in range(k):
-        if gap_l[j] > 0.0:
-            est.notify_gap(mask, gap_l[j])
-        try:
-            o = est.update([th_l[j]], [om_l[j]], [tau_l[j]])
-        except (ValueError, FloatingPointError, ArithmeticError):
-            rejected['estimator'] = rejected.get('estimator', 0) + 1
-            continue
-        p[j], cov[j], coupled[j], valid[j] = o.p[0], o.cov[0], o.coupled[0], o.valid[0]
-    return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid)
-
-
-def _dob_segment(c: DobConfig, tau: Array, w: Array) -> Array:
-    """DisturbanceObserver.update over one restart-free segment, vectorised.
-
-    The first sample initialises the filter (y_0 = u_0), as ``update`` does; the recursion
-    y_k = a y_{k-1} + (1 - a) u_k is then :func:`rpm_observer.dob.q_recursion`.
-    """
-    jg = c.rotor_inertia * c.observer_cutoff
-    u = tau - c.viscous_friction * w + jg * w
-    if u.size == 0:
-        return u
-    a = q_coefficient(c.observer_cutoff, 1.0 / c.sample_rate)
-    return q_recursion(u, a) - jg * w
 
 
 def _first(seq: Any) -> float:

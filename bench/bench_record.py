@@ -1,9 +1,9 @@
 """Benchmarks of the bag tools (prints counts and ratios; asserts nothing).
 
-``python -m bags.bench_record`` (``make bench`` runs it):
+``python bench/bench_record.py`` (``make bench`` runs it):
 
 1. records ``rpm/joint_states`` published at ``--rate`` Hz (1 kHz) for ``--seconds`` (60 s) by
-   ``bags.node_testpub`` and prints published / recorded / lost / duplicated counts and whether
+   ``test/fakes/testpub.py`` and prints published / recorded / lost / duplicated counts and whether
    the recorded stamps are complete and in order;
 2. re-estimates synthetic 500 Hz bags of ``--reestimate-seconds`` (60 s and 600 s) with each
    estimator, by whole ``umd_reestimate`` commands (best of 3), and prints the real-time
@@ -32,6 +32,10 @@ from pathlib import Path
 import numpy as np
 
 BIN = Path(sys.executable).parent
+REPO = Path(__file__).resolve().parents[1]
+FAKES = REPO / 'test' / 'fakes'
+sys.path.insert(0, str(FAKES))
+from synthetic_bag import synthetic_bag  # noqa: E402  (a test fake, shared with the tests)
 
 
 def _env() -> dict[str, str]:
@@ -52,7 +56,7 @@ def bench_record(rate: float, seconds: float, tmp: Path) -> None:
     rec = subprocess.Popen([str(BIN / 'umd_bag_record'), str(bag), '--topics',
                             'rpm/joint_states'], env=env, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
-    pub = subprocess.run([sys.executable, '-m', 'bags.node_testpub', '--rate', str(rate),
+    pub = subprocess.run([sys.executable, str(FAKES / 'testpub.py'), '--rate', str(rate),
                           '--count', str(count), '--subscribers', '1', '--wait', '60',
                           '--wait-for-node', 'umd_bag_recorder'], env=env,
                          capture_output=True, text=True)
@@ -82,66 +86,6 @@ def bench_record(rate: float, seconds: float, tmp: Path) -> None:
         print(rec_err[-2000:])
 
 
-def _synthetic_bag(path: Path, seconds: float, graph: bool = False) -> None:
-    """A 500 Hz bag of ``rpm/joint_states``; with ``graph``, what ``umd_bag_record`` keeps of a
-    live run instead: also the velocity command, the live torques and pose estimates and the
-    true pose (all at 500 Hz), and one sample with a repeated stamp (refused by the observer,
-    so the per-sample validation path runs)."""
-    from bags.messages import FastEncoders, joint_state_cdr
-    from bags.reader import jazzy_typestore
-    from bags.writer import BagWriter
-
-    n = int(seconds * 500)
-    stamps = [10**12 + k * 2_000_000 for k in range(n)]
-    with BagWriter(path, chunk_seconds=0.0) as w:
-        h = w.add_topic('/rpm/joint_states', 'sensor_msgs/msg/JointState')
-        js = [joint_state_cdr(w.typestore, st, 4 * math.pi * k / 500.0, 4 * math.pi,
-                              2e-3 + 1e-4 * math.sin(3 * k / 500.0))
-              for k, st in enumerate(stamps)]
-        if not graph:
-            w.write_many(h, stamps, js)
-            return
-        js[n // 2] = js[n // 2 - 1]                  # a repeated stamp
-        ts = jazzy_typestore(fresh=False)
-        enc = FastEncoders(ts)
-        t = ts.types
-        cmd0 = bytes(ts.serialize_cdr(t['std_msgs/msg/Float64MultiArray'](
-            layout=t['std_msgs/msg/MultiArrayLayout'](dim=[], data_offset=0),
-            data=np.array([1.25e-300])), 'std_msgs/msg/Float64MultiArray'))
-        at = cmd0.find(struct.pack('<d', 1.25e-300))
-        hdr = t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](sec=0, nanosec=0),
-                                       frame_id='rpm_base')
-        pose = t['geometry_msgs/msg/Pose'](
-            position=t['geometry_msgs/msg/Point'](x=0.0, y=1.25e-300, z=-0.1),
-            orientation=t['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0))
-        true0 = bytes(ts.serialize_cdr(t['geometry_msgs/msg/PoseStamped'](header=hdr, pose=pose),
-                                       'geometry_msgs/msg/PoseStamped'))
-        at_y = true0.find(struct.pack('<d', 1.25e-300))
-        cmds, trues = [], []
-        for k, st in enumerate(stamps):
-            b = bytearray(cmd0)
-            struct.pack_into('<d', b, at, 4 * math.pi)
-            cmds.append(bytes(b))
-            b = bytearray(true0)
-            struct.pack_into('<iI', b, 4, st // 10**9, st % 10**9)
-            struct.pack_into('<d', b, at_y, 0.02 * k / n)
-            trues.append(bytes(b))
-        p = np.zeros((n, 3))
-        p[:, 1] = 0.02 * np.arange(n) / n
-        p[:, 2] = -0.1
-        tq = enc.torque_many(stamps, 2e-3 + 1e-4 * np.sin(3 * np.arange(n) / 500.0))
-        ps = enc.pose_many(stamps, p, np.broadcast_to(np.eye(3) * 1e-8, (n, 3, 3)))
-        topics = [('/rpm/joint_states', 'sensor_msgs/msg/JointState', js),
-                  ('/rpm/velocity_command', 'std_msgs/msg/Float64MultiArray', cmds),
-                  ('/rpm/disturbance_torque', 'geometry_msgs/msg/WrenchStamped', tq),
-                  ('/umd/pose_estimate', 'geometry_msgs/msg/PoseWithCovarianceStamped', ps),
-                  ('/umd/pose_true', 'geometry_msgs/msg/PoseStamped', trues)]
-        hs = [h if i == 0 else w.add_topic(name, typ) for i, (name, typ, _) in enumerate(topics)]
-        for k, st in enumerate(stamps):      # interleaved, as a recorder writes them
-            w.write_many(hs, [st + i * 1000 for i in range(len(hs))],
-                         [d[k] for _, _, d in topics])
-
-
 def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
     """Whole ``umd_reestimate`` commands, each estimator in its own process as a user runs
     it, ``runs`` times per bag (the first run after an install or a kernel change also
@@ -156,7 +100,7 @@ def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
     kinds = ('joint states only', 'recorded graph, 5 topics')
     for seconds, kind in [(s_, k_) for k_ in kinds for s_ in durations]:
         bag = tmp / f're_in_{seconds:g}_{kinds.index(kind)}'
-        _synthetic_bag(bag, seconds, graph=kind != kinds[0])
+        synthetic_bag(bag, seconds, graph=kind != kinds[0])
         for name in names:
             walls: list[float] = []
             inside: list[float] = []
@@ -221,7 +165,7 @@ def bench_reestimate(durations: list[float], tmp: Path, runs: int = 3) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(prog='python -m bags.bench_record', description=__doc__)
+    ap = argparse.ArgumentParser(prog='python bench/bench_record.py', description=__doc__)
     ap.add_argument('--rate', type=float, default=1000.0)
     ap.add_argument('--seconds', type=float, default=60.0)
     ap.add_argument('--reestimate-seconds', type=float, nargs='+', default=[60.0, 600.0],

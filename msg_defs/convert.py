@@ -21,7 +21,8 @@ from msg_defs.topics import FRAME_BASE, FRAME_RPM, JOINT_NAME
 from msg_defs.validate import JointSample, check_joint_state
 
 __all__ = [
-    'stamp_to_ns', 'ns_to_stamp', 'joint_state', 'joint_sample', 'torque_msg', 'torque_of',
+    'stamp_to_ns', 'ns_to_stamp', 'joint_state', 'joint_fields', 'joint_sample', 'torque_msg',
+    'torque_of',
     'pose_estimate_msg', 'pose_estimate_of', 'pose_true_msg', 'velocity_command_msg',
     'velocity_command_of', 'goal_msg', 'goal_of', 'clock_msg', 'diagnostic_array',
     'UNKNOWN_ORIENTATION_VARIANCE',
@@ -55,12 +56,17 @@ def joint_state(stamp_ns: int, theta: float, omega: float, effort: float,
     return msg
 
 
+def joint_fields(msg: Any) -> dict[str, Any]:
+    """A JointState's (rclpy or rosbags object) fields as the keywords the validators take."""
+    return {'stamp_ns': stamp_to_ns(msg.header.stamp), 'names': list(msg.name),
+            'position': list(msg.position), 'velocity': list(msg.velocity),
+            'effort': list(msg.effort)}
+
+
 def joint_sample(msg: Any, last_stamp_ns: int | None, joint_name: str = JOINT_NAME
                  ) -> JointSample | str:
     """Validate a JointState (rclpy or rosbags object); return a sample or a reason."""
-    return check_joint_state(stamp_ns=stamp_to_ns(msg.header.stamp), names=list(msg.name),
-                             position=list(msg.position), velocity=list(msg.velocity),
-                             effort=list(msg.effort), last_stamp_ns=last_stamp_ns,
+    return check_joint_state(**joint_fields(msg), last_stamp_ns=last_stamp_ns,
                              joint_name=joint_name)
 
 

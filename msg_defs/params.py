@@ -12,35 +12,102 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
 
 from msg_defs.errors import ParameterError
 
-__all__ = ['ParamSpec', 'PhysicalParams', 'PHYSICAL_SPECS', 'load_params_file', 'check_range']
+__all__ = ['ParamSpec', 'PhysicalParams', 'PHYSICAL_SPECS', 'load_params_file', 'check_range',
+           'param', 'specs_of', 'check_fields']
 
 
 @dataclass(frozen=True)
 class ParamSpec:
-    """Declaration of one numeric parameter: default, description, unit and closed range."""
+    """Declaration of one parameter: default, unit, description, and what values are valid.
+
+    The kind follows the default's type: float (a closed range, ``lo_open`` opens its low end),
+    int (integral, in range), bool, str (one of ``choices`` when given) or a tuple of floats (a
+    ROS double array, every element finite).
+    """
 
     name: str
-    default: float
+    default: Any
     unit: str
     description: str
     lo: float = -math.inf
     hi: float = math.inf
     lo_open: bool = False
+    choices: tuple[str, ...] = ()
 
-    def check(self, value: float) -> float:
-        """Return ``value`` as float, or raise :class:`ParameterError` naming the parameter."""
-        return check_range(self.name, value, self.lo, self.hi, lo_open=self.lo_open)
+    @property
+    def kind(self) -> type:
+        """bool, int, float, str or tuple."""
+        return type(self.default) if not isinstance(self.default, list) else tuple
+
+    def check(self, value: Any) -> Any:
+        """Return ``value`` converted to the kind, or raise :class:`ParameterError` naming it."""
+        kind = self.kind
+        if kind is float:
+            return check_range(self.name, value, self.lo, self.hi, lo_open=self.lo_open)
+        if kind is bool:
+            if not isinstance(value, bool):
+                msg = f'parameter {self.name!r} must be true or false, got {value!r}'
+                raise ParameterError(msg)
+            return value
+        if kind is int:
+            v = check_range(self.name, value, self.lo, self.hi, lo_open=self.lo_open)
+            if v != int(v):
+                msg = f'parameter {self.name!r} = {value!r} must be an integer'
+                raise ParameterError(msg)
+            return int(v)
+        if kind is str:
+            if not isinstance(value, str) or (self.choices and value not in self.choices):
+                allowed = f' one of {list(self.choices)}' if self.choices else ' a string'
+                msg = f'parameter {self.name!r} = {value!r} must be{allowed}'
+                raise ParameterError(msg)
+            return value
+        try:
+            vals = tuple(check_range(self.name, v, self.lo, self.hi) for v in value)
+        except TypeError as exc:
+            msg = f'parameter {self.name!r} must be a list of numbers, got {value!r}'
+            raise ParameterError(msg) from exc
+        return vals
+
+    def describe(self) -> str:
+        """The description with the unit, as a ROS parameter descriptor shows it."""
+        return f'{self.description} [{self.unit}]' if self.unit else self.description
+
+
+def param(default: Any, unit: str, description: str, lo: float = -math.inf,
+          hi: float = math.inf, *, lo_open: bool = False, choices: tuple[str, ...] = ()) -> Any:
+    """A dataclass field carrying its parameter declaration (the field's name is its name)."""
+    spec = ParamSpec('', default, unit, description, lo, hi, lo_open, choices)
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda: tuple(default), metadata={'spec': spec})
+    return field(default=default, metadata={'spec': spec})
+
+
+def specs_of(cls: Any, prefix: str = '') -> tuple[ParamSpec, ...]:
+    """The :class:`ParamSpec` of every field of ``cls`` declared with :func:`param`, named
+    ``prefix + field name`` (e.g. ``'ekf.'`` for an estimator's options)."""
+    return tuple(dataclasses.replace(f.metadata['spec'], name=prefix + f.name)
+                 for f in dataclasses.fields(cls) if 'spec' in f.metadata)
+
+
+def check_fields(obj: Any) -> None:
+    """Validate (and convert) every :func:`param` field of a frozen dataclass, in place.
+
+    Call it from ``__post_init__``; raises :class:`ParameterError` naming the parameter.
+    """
+    for spec in specs_of(type(obj)):
+        object.__setattr__(obj, spec.name, spec.check(getattr(obj, spec.name)))
 
 
 def check_range(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = False) -> float:
     """Validate one scalar: finite, numeric and within ``[lo, hi]`` (or ``(lo, hi]``)."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         msg = f'parameter {name!r} must be a number, got {value!r}'
         raise ParameterError(msg)
     v = float(value)
@@ -54,58 +121,45 @@ def check_range(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = 
     return v
 
 
-PHYSICAL_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec('sample_rate', 500.0, 'Hz', 'driver sample rate', 1.0, 20000.0),
-    ParamSpec('torque_constant', 30.2e-3, 'N*m/A', 'motor torque constant K_t', 0.0, 10.0, True),
-    ParamSpec('rotor_inertia', 3.35e-5, 'kg*m^2', 'J = J_1 + J_2, rotor plus magnet', 0.0, 1.0,
-              True),
-    ParamSpec('viscous_friction', 2.0e-6, 'N*m*s', 'motor viscous friction B', 0.0, 1.0),
-    ParamSpec('winding_resistance', 0.3, 'ohm', 'winding resistance R', 0.0, 1e3, True),
-    ParamSpec('winding_inductance', 0.08e-3, 'H', 'winding inductance L', 0.0, 1.0, True),
-    ParamSpec('rpm_moment', 22.0, 'A*m^2', 'dipole moment |M| of the rotating magnet', 0.0, 1e4,
-              True),
-    ParamSpec('umd_moment', 0.9, 'A*m^2', 'dipole moment |m| of the roller', 0.0, 1e3, True),
-    ParamSpec('umd_radius', 6.0e-3, 'm', 'roller radius', 0.0, 0.1, True),
-    ParamSpec('fluid_viscosity', 0.97, 'Pa*s', 'dynamic viscosity eta of the fluid', 0.0, 1e3,
-              True),
-    ParamSpec('slip_factor', 1.76e-4, 'm/rad', 'a in v = a*omega_roller', 0.0, 0.1, True),
-    ParamSpec('film_thickness', 10e-6, 'm',
-              'fluid film between roller and wall, delta of eqs. 13/16 (extension)', 0.0, 0.1,
-              True),
-    ParamSpec('gap', 0.12, 'm', 'known gap p_z between magnet centre and line of travel', 0.0,
-              1.0, True),
-    ParamSpec('umd_initial_position', 0.0, 'm', 'p_y at start, where it is known', -1.0, 1.0),
-    ParamSpec('observer_cutoff', 50.0, 'rad/s', 'DOB cut-off frequency g', 0.0, 1e5, True),
-)
-_SPEC_BY_NAME = {s.name: s for s in PHYSICAL_SPECS}
-
-
 @dataclass(frozen=True)
 class PhysicalParams:
-    """All shared physical quantities (SI). Construct with keywords; values are validated."""
+    """All shared physical quantities (SI). Construct with keywords; values are validated.
 
-    sample_rate: float = 500.0
-    torque_constant: float = 30.2e-3
-    rotor_inertia: float = 3.35e-5
-    viscous_friction: float = 2.0e-6
-    winding_resistance: float = 0.3
-    winding_inductance: float = 0.08e-3
-    rpm_moment: float = 22.0
-    umd_moment: float = 0.9
-    umd_radius: float = 6.0e-3
-    fluid_viscosity: float = 0.97
-    slip_factor: float = 1.76e-4
-    film_thickness: float = 10e-6
-    gap: float = 0.12
-    umd_initial_position: float = 0.0
-    observer_cutoff: float = 50.0
+    Each field is declared once, with its unit, description and range (:func:`param`); the
+    nodes declare their ROS parameters from these (:data:`PHYSICAL_SPECS`).
+    """
+
+    sample_rate: float = param(500.0, 'Hz', 'driver sample rate', 1.0, 20000.0)
+    torque_constant: float = param(30.2e-3, 'N*m/A', 'motor torque constant K_t', 0.0, 10.0,
+                                   lo_open=True)
+    rotor_inertia: float = param(3.35e-5, 'kg*m^2', 'J = J_1 + J_2, rotor plus magnet', 0.0,
+                                 1.0, lo_open=True)
+    viscous_friction: float = param(2.0e-6, 'N*m*s', 'motor viscous friction B', 0.0, 1.0)
+    winding_resistance: float = param(0.3, 'ohm', 'winding resistance R', 0.0, 1e3,
+                                      lo_open=True)
+    winding_inductance: float = param(0.08e-3, 'H', 'winding inductance L', 0.0, 1.0,
+                                      lo_open=True)
+    rpm_moment: float = param(22.0, 'A*m^2', 'dipole moment |M| of the rotating magnet', 0.0,
+                              1e4, lo_open=True)
+    umd_moment: float = param(0.9, 'A*m^2', 'dipole moment |m| of the roller', 0.0, 1e3,
+                              lo_open=True)
+    umd_radius: float = param(6.0e-3, 'm', 'roller radius', 0.0, 0.1, lo_open=True)
+    fluid_viscosity: float = param(0.97, 'Pa*s', 'dynamic viscosity eta of the fluid', 0.0,
+                                   1e3, lo_open=True)
+    slip_factor: float = param(1.76e-4, 'm/rad', 'a in v = a*omega_roller', 0.0, 0.1,
+                               lo_open=True)
+    film_thickness: float = param(10e-6, 'm', 'fluid film between roller and wall, delta of '
+                                  'eqs. 13/16 (extension)', 0.0, 0.1, lo_open=True)
+    gap: float = param(0.12, 'm', 'known gap p_z between magnet centre and line of travel',
+                       0.0, 1.0, lo_open=True)
+    umd_initial_position: float = param(0.0, 'm', 'p_y at start, where it is known', -1.0,
+                                        1.0)
+    observer_cutoff: float = param(50.0, 'rad/s', 'DOB cut-off frequency g', 0.0, 1e5,
+                                   lo_open=True)
     extra: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            if f.name == 'extra':
-                continue
-            object.__setattr__(self, f.name, _SPEC_BY_NAME[f.name].check(getattr(self, f.name)))
+        check_fields(self)
         if self.film_thickness >= self.umd_radius:
             msg = (f'parameter film_thickness = {self.film_thickness} must be smaller than '
                    f'umd_radius = {self.umd_radius}')
@@ -125,6 +179,10 @@ class PhysicalParams:
         """Build from a mapping; keys that are not physical parameters are ignored."""
         names = {f.name for f in dataclasses.fields(cls)} - {'extra'}
         return cls(**{k: v for k, v in values.items() if k in names})
+
+
+#: The shared physical parameters, as every node declares them.
+PHYSICAL_SPECS: tuple[ParamSpec, ...] = specs_of(PhysicalParams)
 
 
 def load_params_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:

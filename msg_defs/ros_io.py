@@ -5,7 +5,6 @@ This is the only module of msg_defs that imports rclpy.
 from __future__ import annotations
 
 import math
-import os
 import sys
 from typing import Any, Callable, Iterable, Sequence
 
@@ -24,14 +23,15 @@ from msg_defs.params import ParamSpec
 from msg_defs.topics import DIAGNOSTICS, QOS_DEPTH
 from msg_defs.validate import RejectionCounter
 
-__all__ = ['PUB_QOS', 'SUB_QOS', 'SENSOR_QOS', 'declare_specs', 'declare_value', 'NodeHelper',
-           'run_nodes', 'main_for', 'make_executor', 'EXECUTORS', 'NODE_EXECUTOR']
+__all__ = ['PUB_QOS', 'SUB_QOS', 'SENSOR_QOS', 'LATCHED_QOS', 'declare_specs', 'declare_value',
+           'NodeHelper',
+           'run_nodes', 'main_for', 'make_executor', 'EXECUTORS', 'DEFAULT_EXECUTOR']
 
 #: Executor kinds: 'single' = rclpy SingleThreadedExecutor; 'events' =
 #: rclpy.experimental.EventsExecutor (also one thread, ~3x less overhead per message).
 EXECUTORS = ('events', 'single')
-#: Executor of the graph's own nodes (env UMD_EXECUTOR overrides; umd_graph --executor too).
-NODE_EXECUTOR = os.environ.get('UMD_EXECUTOR', 'events')
+#: Executor of the graph's own nodes unless their ``executor`` parameter says otherwise.
+DEFAULT_EXECUTOR = 'events'
 
 #: Publisher QoS of the contract: reliable, volatile, keep-last 100.
 PUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
@@ -40,30 +40,46 @@ PUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=Durabili
 SUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
                      history=HistoryPolicy.KEEP_LAST, depth=QOS_DEPTH * 10)
 SENSOR_QOS = qos_profile_sensor_data
+#: Latched state topics (``umd/estimate_state``): reliable, transient local, the last value.
+LATCHED_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                         history=HistoryPolicy.KEEP_LAST, depth=1)
 
 
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:
-    d = ParameterDescriptor(description=f'{spec.description} [{spec.unit}]')
-    if math.isfinite(spec.lo) and math.isfinite(spec.hi):
+    d = ParameterDescriptor(description=spec.describe())
+    if spec.kind is float and math.isfinite(spec.lo) and math.isfinite(spec.hi):
         d.floating_point_range = [FloatingPointRange(from_value=float(spec.lo),
                                                      to_value=float(spec.hi), step=0.0)]
+    if spec.choices:
+        d.additional_constraints = f'one of {list(spec.choices)}'
     return d
 
 
-def declare_specs(node: Node, specs: Iterable[ParamSpec]) -> dict[str, float]:
-    """Declare numeric parameters with descriptors and ranges; return validated values.
+def declare_specs(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
+    """Declare parameters with descriptors and ranges; return their validated values.
 
     Raises :class:`ParameterError` naming the parameter when a start value is invalid. (rclpy's
     own range check is bypassed at declaration so the error says which parameter and why.)
+    Numbers are dynamically typed, so ``-p sample_rate:=500`` and ``-p block:=15.0`` both work;
+    :meth:`ParamSpec.check` converts them.
     """
-    out: dict[str, float] = {}
+    out: dict[str, Any] = {}
     for spec in specs:
         desc = _descriptor(spec)
         desc.floating_point_range = []
-        # Accept integers for double parameters (-p sample_rate:=500); spec.check validates.
-        desc.dynamic_typing = True
-        val = node.declare_parameter(spec.name, float(spec.default), desc).value
-        if isinstance(val, int) and not isinstance(val, bool):
+        default: Any = spec.default
+        if spec.kind is float:
+            default = float(default)
+        elif spec.kind is tuple:
+            default = [float(v) for v in default]
+        desc.dynamic_typing = spec.kind in (float, int)
+        if spec.kind is tuple and not default:     # an empty list has no type of its own
+            default = Parameter.Type.DOUBLE_ARRAY
+        val = node.declare_parameter(spec.name, default, desc).value
+        if spec.kind is tuple:
+            val = [] if val is None else list(val)
+        if spec.kind is float and isinstance(val, int) and not isinstance(val, bool):
             val = float(val)
         out[spec.name] = spec.check(val)
     return out
@@ -85,6 +101,13 @@ class NodeHelper:
         self.rejections = RejectionCounter()
         self._diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, PUB_QOS)
         self._validators: list[Callable[[dict[str, Any]], str | None]] = []
+        if not node.has_parameter('executor'):
+            kind = declare_value(node, 'executor', DEFAULT_EXECUTOR,
+                                 f'executor the node spins on (at start-up): '
+                                 f'{" | ".join(EXECUTORS)}')
+            if kind not in EXECUTORS:
+                msg = f'parameter executor = {kind!r} is not one of {list(EXECUTORS)}'
+                raise ParameterError(msg)
         node.add_on_set_parameters_callback(self._on_set)
 
     def now_s(self) -> float:
@@ -132,10 +155,11 @@ def make_executor(kind: str = 'single') -> Executor:
 
 
 def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = None,
-              executor: str = 'single') -> int:
+              executor: str | None = None) -> int:
     """Init rclpy, build nodes, spin them on one single-threaded executor until shutdown.
 
-    ``executor`` is 'single' (SingleThreadedExecutor) or 'events' (EventsExecutor).
+    ``executor`` is 'single' (SingleThreadedExecutor) or 'events' (EventsExecutor); by default
+    the first node's ``executor`` parameter (:class:`NodeHelper` declares it).
     Returns a process exit code: 0 on a normal stop (Ctrl-C, SIGTERM), 2 on a parameter error.
     """
     rclpy.init(args=args)
@@ -144,6 +168,11 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     try:
         for f in factories:
             nodes.append(f())
+        if executor is None:
+            first = nodes[0] if nodes else None
+            executor = (str(first.get_parameter('executor').value)
+                        if first is not None and first.has_parameter('executor')
+                        else DEFAULT_EXECUTOR)
         ex = make_executor(executor)
         for n in nodes:
             ex.add_node(n)
@@ -174,9 +203,9 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     return code
 
 
-def main_for(factory: Callable[[], Node], executor: str = 'single'
+def main_for(factory: Callable[[], Node], executor: str | None = None
              ) -> Callable[[list[str] | None], None]:
-    """Build a console-script ``main(argv)`` that runs one node."""
+    """Build a console-script ``main(argv)`` that runs one node (on its ``executor``)."""
     def main(argv: list[str] | None = None) -> None:
         sys.exit(run_nodes([factory], argv if argv is not None else sys.argv, executor))
     return main

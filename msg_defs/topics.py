@@ -1,14 +1,16 @@
-"""Topic names, frame ids and joint names of the graph contract (``shared/INTERFACE.md``).
+"""Topic names, frame ids and joint names of the graph contract (``docs/contract.md``).
 
 Every node imports its names from here. Topic names are relative, so a namespace or a remap
 moves the whole graph; ``/clock`` and ``/diagnostics`` are absolute by ROS convention.
 """
 from __future__ import annotations
 
+from enum import IntEnum
+
 __all__ = [
     'JOINT_STATES', 'VELOCITY_COMMAND', 'DISTURBANCE_TORQUE', 'POSE_ESTIMATE', 'POSE_TRUE',
     'GOAL', 'CLOCK', 'DIAGNOSTICS', 'JOINT_NAME', 'FRAME_BASE', 'FRAME_RPM', 'TOPIC_TYPES',
-    'QOS_DEPTH',
+    'QOS_DEPTH', 'ESTIMATE_STATE', 'EstimateState',
 ]
 
 JOINT_STATES = 'rpm/joint_states'
@@ -17,6 +19,8 @@ DISTURBANCE_TORQUE = 'rpm/disturbance_torque'
 POSE_ESTIMATE = 'umd/pose_estimate'
 POSE_TRUE = 'umd/pose_true'
 GOAL = 'umd/goal'
+#: Extension: the localizer's state, std_msgs/UInt8 with an :class:`EstimateState` code.
+ESTIMATE_STATE = 'umd/estimate_state'
 CLOCK = '/clock'
 DIAGNOSTICS = '/diagnostics'
 
@@ -32,9 +36,23 @@ TOPIC_TYPES: dict[str, str] = {
     POSE_ESTIMATE: 'geometry_msgs/msg/PoseWithCovarianceStamped',
     POSE_TRUE: 'geometry_msgs/msg/PoseStamped',
     GOAL: 'geometry_msgs/msg/PointStamped',
+    ESTIMATE_STATE: 'std_msgs/msg/UInt8',
     CLOCK: 'rosgraph_msgs/msg/Clock',
     DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
 }
 
 #: Publisher history depth required by the contract (reliable, volatile, keep-last >= 100).
 QOS_DEPTH = 100
+
+
+class EstimateState(IntEnum):
+    """Codes of ``umd/estimate_state`` (std_msgs/UInt8): may a controller drive on the estimate?
+
+    Only ``COUPLED`` means yes. The localizer publishes the state when it changes and once a
+    second, latched (transient local), so a controller started later learns it at once.
+    """
+
+    COUPLED = 0        #: the roller follows the field; the estimate is usable
+    STEPPED_OUT = 1    #: the localizer saw a step-out; the position is uncertain
+    STALLED = 2        #: the localizer's inputs stopped
+    NO_ESTIMATE = 3    #: no valid estimate yet (warm-up)

@@ -3,17 +3,34 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Sequence
+
+import numpy as np
 
 from msg_defs.topics import JOINT_NAME
 
 __all__ = ['JointSample', 'check_joint_state', 'RejectionCounter', 'MAX_ABS_VELOCITY',
-           'MAX_ABS_EFFORT']
+           'MAX_ABS_EFFORT', 'GAP_PERIODS', 'missing_time', 'reason_key']
 
 #: rad/s; a larger |velocity| is rejected as implausible
 MAX_ABS_VELOCITY = 1e4
 #: N*m; a larger |effort| is rejected as implausible
 MAX_ABS_EFFORT = 100.0
+#: A stamp step of more than this many nominal sample periods is a data gap.
+GAP_PERIODS = 3.0
+
+
+def missing_time(step_s: Any, period_s: float) -> Any:
+    """Seconds of data missing before a sample that came ``step_s`` after the previous one.
+
+    The step is a data gap when it exceeds :data:`GAP_PERIODS` nominal periods ``period_s``;
+    then ``step_s - period_s`` is missing (positive), else 0.0. The observer restarts its
+    filter at a gap, and the localizer widens its state by the missing time. ``step_s`` may be
+    a float or an ndarray of steps (then an ndarray).
+    """
+    if isinstance(step_s, np.ndarray):
+        return np.where(step_s > GAP_PERIODS * period_s, step_s - period_s, 0.0)
+    return step_s - period_s if step_s > GAP_PERIODS * period_s else 0.0
 
 
 @dataclass(frozen=True)
@@ -55,6 +72,11 @@ def check_joint_state(*, stamp_ns: int, names: Sequence[str], position: Sequence
     return JointSample(stamp_ns=stamp_ns, theta=th, omega=w, effort=tau)
 
 
+def reason_key(reason: str) -> str:
+    """The key a rejection is counted under: the reason's first word."""
+    return reason.split(' ')[0] if reason else 'unknown'
+
+
 @dataclass
 class RejectionCounter:
     """Counts rejections by reason and decides when a log line is due (rate-limited)."""
@@ -68,7 +90,7 @@ class RejectionCounter:
     def reject(self, reason: str, now_s: float) -> str | None:
         """Count one rejection; return a log message when one is due, else None."""
         self.total += 1
-        key = reason.split(' ')[0] if reason else 'unknown'
+        key = reason_key(reason)
         self.by_reason[key] = self.by_reason.get(key, 0) + 1
         self._since_log += 1
         if now_s - self._last_log >= self.period_s:

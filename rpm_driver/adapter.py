@@ -29,7 +29,7 @@ from std_msgs.msg import Float64MultiArray
 from msg_defs.convert import joint_state, stamp_to_ns, velocity_command_of, velocity_command_msg
 from msg_defs.errors import ParameterError
 from msg_defs.params import PHYSICAL_SPECS, check_range
-from msg_defs.ros_io import NODE_EXECUTOR, PUB_QOS, SENSOR_QOS, SUB_QOS, NodeHelper, \
+from msg_defs.ros_io import PUB_QOS, SENSOR_QOS, SUB_QOS, NodeHelper, \
     declare_specs, declare_value, main_for
 from msg_defs.topics import JOINT_NAME, JOINT_STATES, VELOCITY_COMMAND
 from rpm_driver.units import DriverUnits
@@ -209,4 +209,4 @@ class DriverAdapter(Node):
             'effort_kind': self.units.effort_kind, 'torque_constant': self.units.torque_constant})
 
 
-main = main_for(DriverAdapter, NODE_EXECUTOR)
+main = main_for(DriverAdapter)

@@ -15,7 +15,6 @@ which is also the response a localizer must apply to its model torque to compare
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

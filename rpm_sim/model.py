@@ -24,14 +24,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Callable, Literal
+from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
 from msg_defs.errors import ParameterError
-from msg_defs.params import PhysicalParams, check_range
+from msg_defs.params import PhysicalParams, check_fields, param
 from umd_physics import dipole as physics
 from umd_physics.dipole import coupling_x, field_lag
 from umd_physics.drag import rotational_drag
@@ -44,40 +44,31 @@ MagnetPath = Callable[[float], Array]
 
 @dataclass(frozen=True)
 class SimOptions:
-    """Simulator-only settings (not shared with the estimator). SI units."""
+    """Simulator-only settings (not shared with the estimator), each declared once. SI units."""
 
-    substeps: int = 10
-    current_noise: float = 3e-3          #: A rms per sample
-    encoder_counts: int = 2000           #: counts per revolution (500-line quadrature)
-    supply_voltage: float = 24.0         #: V, PI output saturates at +-this
-    velocity_kp: float = 0.1             #: V*s/rad
-    velocity_ki: float = 6.0             #: V/rad
-    roller_model: Literal['overdamped', 'inertial'] = 'overdamped'
-    umd_density: float = 7500.0          #: kg/m^3, NdFeB; used by the inertial model only
-    cogging_torque: float = 0.0          #: N*m amplitude of an unmodelled cogging torque
-    cogging_order: int = 6               #: cogging periods per revolution
-    tube_half_length: float = 0.25       #: m, the roller stops at |p_y| = this
-    umd_held: bool = False               #: roller translation constrained (thesis Fig. 5)
-    stepout_window: float = 1.0          #: s without a pole slip before 'coupled' again
-    seed: int = 0
+    substeps: int = param(10, '-', 'integration sub-steps per sample', 1, 10000)
+    current_noise: float = param(3e-3, 'A', 'current-sense noise, rms per sample', 0.0, 10.0)
+    encoder_counts: int = param(2000, 'counts/rev', 'encoder counts per revolution (500-line '
+                                'quadrature: 2000)', 4, 1 << 30)
+    supply_voltage: float = param(24.0, 'V', 'PI output saturation +-V', 0.0, 1e4, lo_open=True)
+    velocity_kp: float = param(0.1, 'V*s/rad', 'velocity-loop proportional gain', 0.0, 1e3)
+    velocity_ki: float = param(6.0, 'V/rad', 'velocity-loop integral gain', 0.0, 1e6)
+    roller_model: str = param('overdamped', '', "roller rotation model: 'overdamped' or "
+                              "'inertial'", choices=('overdamped', 'inertial'))
+    umd_density: float = param(7500.0, 'kg/m^3', 'roller density, inertial model only', 0.0,
+                               1e5, lo_open=True)
+    cogging_torque: float = param(0.0, 'N*m', 'amplitude of an unmodelled cogging torque', 0.0,
+                                  1.0)
+    cogging_order: int = param(6, '-', 'cogging periods per revolution', 0, 1000)
+    tube_half_length: float = param(0.25, 'm', 'the roller stops at |p_y| = this', 0.0, 10.0,
+                                    lo_open=True)
+    umd_held: bool = param(False, '', 'roller translation constrained (thesis Fig. 5)')
+    stepout_window: float = param(1.0, 's', "seconds without a pole slip before 'coupled' "
+                                  'again', 0.0, 100.0)
+    seed: int = param(0, '-', 'random seed of the sensor noise', 0, 2**63 - 1)
 
     def __post_init__(self) -> None:
-        if self.substeps < 1:
-            msg = f'parameter substeps = {self.substeps} must be >= 1'
-            raise ParameterError(msg)
-        if self.encoder_counts < 4:
-            msg = f'parameter encoder_counts = {self.encoder_counts} must be >= 4'
-            raise ParameterError(msg)
-        check_range('current_noise', self.current_noise, 0.0, 10.0)
-        check_range('supply_voltage', self.supply_voltage, 0.0, 1e4, lo_open=True)
-        check_range('velocity_kp', self.velocity_kp, 0.0, 1e3)
-        check_range('velocity_ki', self.velocity_ki, 0.0, 1e6)
-        check_range('cogging_torque', self.cogging_torque, 0.0, 1.0)
-        check_range('tube_half_length', self.tube_half_length, 0.0, 10.0, lo_open=True)
-        check_range('stepout_window', self.stepout_window, 0.0, 100.0)
-        if self.roller_model not in ('overdamped', 'inertial'):
-            msg = f'parameter roller_model = {self.roller_model!r} must be overdamped|inertial'
-            raise ParameterError(msg)
+        check_fields(self)
 
 
 @dataclass
@@ -124,7 +115,8 @@ class Sample:
         """Magnetic force on the roller, (n, 3), N (eq. 2; computed on demand: nothing in the
         graph publishes it, and it would cost the batched simulator ~15 % per sample)."""
         big, small = self.moments
-        return physics.dipole_force(self.p, physics.rpm_dipole(self.theta_true, 1.0) * big[:, None],
+        return physics.dipole_force(self.p,
+                                    physics.rpm_dipole(self.theta_true, 1.0) * big[:, None],
                                     physics.umd_dipole(self.psi, 1.0) * small[:, None])
 
 
@@ -307,7 +299,7 @@ class Simulator:
             if inertial:
                 ir = self._ir
                 w_new = (s.omega_r + dt * t_umd / ir) / (1.0 + dt * cr / ir
-                                                        + dt * dt * stiff / ir)
+                                                         + dt * dt * stiff / ir)
                 dpsi = dt * w_new
                 s.omega_r = w_new
             else:

@@ -1,14 +1,10 @@
-"""The simulated motor driver as a ROS 2 node (thin shell around :class:`rpm_sim.model.Simulator`).
+"""``rpm_sim``: the simulated motor driver as a ROS 2 node (wiring around
+:class:`rpm_sim.model.Simulator`, paced by :class:`rpm_sim.pacing.Pacer`).
 
 Publishes ``rpm/joint_states`` and ``umd/pose_true`` at ``sample_rate`` (and ``/clock`` before
 every sample when ``publish_clock`` is true), obeys ``rpm/velocity_command`` (holding the last
-command) and reports on ``/diagnostics``.
-
-Timing: a timer at ``sample_rate`` steps, in each callback, as many samples as the wall clock
-says are due (at most :data:`MAX_CATCH_UP`), so the average rate holds even when a callback is
-late. Stamps are ``start + k / sample_rate`` (node clock at start), or ``k / sample_rate`` (sim
-time) with ``publish_clock``. If the node falls more than :data:`MAX_BACKLOG_S` behind the wall
-clock, the backlog is dropped and the stamps jump: a data gap the consumers can see.
+command) and reports on ``/diagnostics``. Stamps are the node clock at start plus
+``k / sample_rate``, or ``k / sample_rate`` (sim time) with ``publish_clock``.
 """
 from __future__ import annotations
 
@@ -17,7 +13,6 @@ import math
 import time
 from typing import Any
 
-
 from rclpy.node import Node
 from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
@@ -25,61 +20,24 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from msg_defs import convert
-from msg_defs.errors import ParameterError
-from msg_defs.params import PHYSICAL_SPECS, PhysicalParams
-from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declare_specs,
-                             declare_value, main_for)
+from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, specs_of
+from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for
 from msg_defs.topics import CLOCK, JOINT_NAME, JOINT_STATES, POSE_TRUE, VELOCITY_COMMAND
 from rpm_sim.model import Sample, SimOptions, Simulator
+from rpm_sim.pacing import Pacer
 
-__all__ = ['SimNode', 'main', 'MAX_CATCH_UP', 'MAX_BACKLOG_S']
+__all__ = ['SimNode', 'main', 'SIM_SPECS']
 
-#: Most samples stepped in one timer callback.
-MAX_CATCH_UP = 50
-#: Backlog (s) beyond which the simulator gives up catching up and lets the stamps jump.
-MAX_BACKLOG_S = 0.5
-
-_OPTION_DOC = {
-    'substeps': 'integration sub-steps per sample [-]',
-    'current_noise': 'current-sense noise, rms per sample [A]',
-    'encoder_counts': 'encoder counts per revolution [-]',
-    'supply_voltage': 'PI output saturation +-V [V]',
-    'velocity_kp': 'velocity-loop proportional gain [V*s/rad]',
-    'velocity_ki': 'velocity-loop integral gain [V/rad]',
-    'roller_model': "roller rotation model: 'overdamped' or 'inertial'",
-    'umd_density': 'roller density, inertial model only [kg/m^3]',
-    'cogging_torque': 'amplitude of an unmodelled cogging torque [N*m]',
-    'cogging_order': 'cogging periods per revolution [-]',
-    'tube_half_length': 'the roller stops at |p_y| = this [m]',
-    'umd_held': 'roller translation constrained (thesis Fig. 5)',
-    'stepout_window': "seconds without a pole slip before 'coupled' again [s]",
-    'seed': 'random seed of the sensor noise [-]',
-}
+_OPTIONS = tuple(s.name for s in specs_of(SimOptions))
+SIM_SPECS: tuple[ParamSpec, ...] = (
+    *PHYSICAL_SPECS, *specs_of(SimOptions),
+    ParamSpec('publish_clock', False, '', 'publish /clock; stamps start at 0 (sim time) instead '
+              'of the node clock'),
+    ParamSpec('start_subscribers', 0, '', 'hold the first sample until rpm/joint_states has '
+              'this many matched subscribers (0: start at once)', 0, 1000),
+)
 #: Changing these needs a restart (they fix the time base and the discretisation).
-_RESTART_ONLY = ('sample_rate', 'substeps', 'seed')
-
-
-def _option_value(name: str, value: Any, default: Any) -> Any:
-    """Coerce one SimOptions value to the field's type, or raise ParameterError naming it."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            msg = f'parameter {name!r} must be a bool, got {value!r}'
-            raise ParameterError(msg)
-        return value
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or value != int(value):
-            msg = f'parameter {name!r} must be an integer, got {value!r}'
-            raise ParameterError(msg)
-        return int(value)
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            msg = f'parameter {name!r} must be a number, got {value!r}'
-            raise ParameterError(msg)
-        return float(value)
-    if not isinstance(value, str):
-        msg = f'parameter {name!r} must be a string, got {value!r}'
-        raise ParameterError(msg)
-    return value
+_RESTART_ONLY = ('sample_rate', 'substeps', 'seed', 'publish_clock')
 
 
 class SimNode(Node):
@@ -88,88 +46,49 @@ class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rpm_sim', **kwargs)
         self.helper = NodeHelper(self, hardware_id='rpm_sim')
-        # ---- parameters: all declared here
-        self.params = PhysicalParams(**declare_specs(self, PHYSICAL_SPECS))
-        defaults = SimOptions()
-        opts: dict[str, Any] = {}
-        for f in dataclasses.fields(SimOptions):
-            d = getattr(defaults, f.name)
-            raw = declare_value(self, f.name, d, _OPTION_DOC.get(f.name, f.name))
-            opts[f.name] = _option_value(f.name, raw, d)
-        self.options = SimOptions(**opts)
-        self.publish_clock = bool(declare_value(
-            self, 'publish_clock', False,
-            'publish /clock; stamps start at 0 (sim time) instead of the node clock'))
-        self.start_subscribers = int(declare_value(
-            self, 'start_subscribers', 0, 'hold the first sample until rpm/joint_states has '
-            'this many matched subscribers (0: start at once)'))
-        if self.start_subscribers < 0:
-            msg = f'parameter start_subscribers = {self.start_subscribers} must be >= 0'
-            raise ParameterError(msg)
-        self.helper.add_validator(self._validate)
-        # ---- core and I/O
+        v = self.vals = declare_specs(self, SIM_SPECS)
+        self.params = PhysicalParams.from_mapping(v)
+        self.options = SimOptions(**{k: v[k] for k in _OPTIONS})
+        self.helper.add_validator(self._on_params)
         self.sim = Simulator(self.params, self.options, n=1)
         self._pub_js = self.create_publisher(JointState, JOINT_STATES, PUB_QOS)
         self._pub_true = self.create_publisher(PoseStamped, POSE_TRUE, PUB_QOS)
         self._pub_clock = (self.create_publisher(Clock, CLOCK, PUB_QOS)
-                           if self.publish_clock else None)
+                           if v['publish_clock'] else None)
         self.create_subscription(Float64MultiArray, VELOCITY_COMMAND, self._on_command, SUB_QOS)
-        self.omega_des = 0.0
-        self.k = 0                        # samples stepped
-        self.skipped = 0                  # samples dropped when too far behind
-        self.backlog_resets = 0
-        self.commands = 0
-        self._t0_ns = 0 if self.publish_clock else self.get_clock().now().nanoseconds
-        self._wall0 = time.monotonic()
+        self.omega_des, self.commands = 0.0, 0
+        self.pacer = Pacer(self.sim.h, now=time.monotonic(), drop_backlog=not v['publish_clock'])
+        self._t0_ns = 0 if v['publish_clock'] else self.get_clock().now().nanoseconds
         self._coupled: bool | None = None
         self._last: Sample | None = None
-        self._rate_k, self._rate_wall = 0, self._wall0
-        self._rate = 0.0
-        self._timer = self.create_timer(1.0 / self.params.sample_rate, self._on_timer)
+        self._rate_k, self._rate_wall, self._rate = 0, time.monotonic(), 0.0
+        self.create_timer(self.sim.h, self._on_timer)
         self.create_timer(1.0, self._report)
         self.get_logger().info(
             f'simulating at {self.params.sample_rate:g} Hz, gap {self.params.gap:g} m, start '
-            f'p_y {self.params.umd_initial_position:g} m, clock '
-            f"{'sim (/clock)' if self.publish_clock else 'node'}")
+            f"p_y {self.params.umd_initial_position:g} m, clock "
+            f"{'sim (/clock)' if v['publish_clock'] else 'node'}")
 
-    # ------------------------------------------------------------------ parameters
-    def _validate(self, changes: dict[str, Any]) -> str | None:
+    def _on_params(self, changes: dict[str, Any]) -> str | None:
         for name in _RESTART_ONLY:
-            if name in changes and changes[name] != self.get_parameter(name).value:
+            if name in changes and changes[name] != self.vals[name]:
                 return f'parameter {name!r} cannot change while running; restart the node'
-        if 'start_subscribers' in changes and (
-                not isinstance(changes['start_subscribers'], int)
-                or changes['start_subscribers'] < 0):
-            return "parameter 'start_subscribers' must be an integer >= 0"
-        if 'publish_clock' in changes:
-            return "parameter 'publish_clock' cannot change while running; restart the node"
-        phys = {k: v for k, v in changes.items() if k in PhysicalParams.__dataclass_fields__}
-        optf = {f.name: f for f in dataclasses.fields(SimOptions)}
-        defaults = SimOptions()
-        opts = {k: _option_value(k, v, getattr(defaults, k)) for k, v in changes.items()
-                if k in optf}
-        for k, v in phys.items():
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                return f'parameter {k!r} must be a number, got {v!r}'
-        new_params = self.params.replace(**{k: float(v) for k, v in phys.items()})
-        new_options = dataclasses.replace(self.options, **opts)
-        if phys or opts:
-            self._rebuild(new_params, new_options)
+        vals = {**self.vals, **{s.name: s.check(changes[s.name]) for s in SIM_SPECS
+                                if s.name in changes}}
+        params = PhysicalParams.from_mapping(vals)
+        options = SimOptions(**{k: vals[k] for k in _OPTIONS})
+        if params != self.params or options != self.options:
+            sim = Simulator(params, options, n=1)
+            st = dataclasses.replace(self.sim.state)          # the run continues
+            if params.gap != self.params.gap:
+                st.p_rob = st.p_rob.copy()
+                st.p_rob[:, 2] = -params.gap                  # the magnet was moved
+            sim.state = st
+            self.sim, self.params, self.options = sim, params, options
+            self.get_logger().info('simulator parameters changed; state carried over')
+        self.vals = vals
         return None
 
-    def _rebuild(self, params: PhysicalParams, options: SimOptions) -> None:
-        """Apply new truth/options, carrying the simulated state over (the run continues)."""
-        old = self.sim.state
-        sim = Simulator(params, options, n=1)
-        st = dataclasses.replace(old)
-        if params.gap != self.params.gap:
-            st.p_rob = old.p_rob.copy()
-            st.p_rob[:, 2] = -params.gap         # the magnet was moved
-        sim.state = st
-        self.sim, self.params, self.options = sim, params, options
-        self.get_logger().info('simulator parameters changed; state carried over')
-
-    # ------------------------------------------------------------------ I/O
     def _on_command(self, msg: Float64MultiArray) -> None:
         v = convert.velocity_command_of(msg)
         if isinstance(v, str):
@@ -179,68 +98,57 @@ class SimNode(Node):
         self.commands += 1
 
     def _on_timer(self) -> None:
-        if self.k == 0 and self.skipped == 0 and self.start_subscribers:
-            if self._pub_js.get_subscription_count() < self.start_subscribers:
-                self._wall0 = time.monotonic()
+        now = time.monotonic()
+        if self.pacer.k == 0 and self.vals['start_subscribers']:
+            if self._pub_js.get_subscription_count() < self.vals['start_subscribers']:
+                self.pacer.restart(now)
                 return
-            self.start_subscribers = 0
+            self.vals['start_subscribers'] = 0
             self.get_logger().info('subscribers matched: starting')
-        h = self.sim.h
-        due = int((time.monotonic() - self._wall0) / h) - (self.k + self.skipped)
-        if due * h > MAX_BACKLOG_S and not self.publish_clock:
-            drop = due - 1
-            self.skipped += drop
-            self.backlog_resets += 1
+        steps, dropped = self.pacer.due(now)
+        if dropped:
             self.sim.reset_count()
             self.get_logger().warning(
-                f'{drop * h:.3f} s behind the wall clock: dropped {drop} samples '
-                f'({self.backlog_resets} time(s)); stamps jump')
-            due = 1
-        for _ in range(min(max(due, 0), MAX_CATCH_UP)):
+                f'{dropped * self.sim.h:.3f} s behind the wall clock: dropped {dropped} samples '
+                f'({self.pacer.backlog_resets} time(s)); stamps jump')
+        for _ in range(steps):
             self._step_once()
 
     def _step_once(self) -> None:
-        s = self.sim.step(self.omega_des)
-        self.k += 1
-        stamp = self._t0_ns + round((self.k + self.skipped) * 1e9 * self.sim.h)
+        s = self._last = self.sim.step(self.omega_des)
+        stamp = self.pacer.next_stamp_ns(self._t0_ns)
         if self._pub_clock is not None:
             self._pub_clock.publish(convert.clock_msg(stamp))
         th, w, eff = float(s.theta[0]), float(s.omega[0]), float(s.effort[0])
         p = s.p[0].tolist()
-        if all(math.isfinite(v) for v in (th, w, eff, *p)):
+        if all(math.isfinite(x) for x in (th, w, eff, *p)):
             self._pub_js.publish(convert.joint_state(stamp, th, w, eff, JOINT_NAME))
             self._pub_true.publish(convert.pose_true_msg(stamp, p, float(s.psi[0])))
         else:  # pragma: no cover - the integrator is stable; never publish NaN anyway
             self.helper.reject('non-finite simulator state')
-        self._last = s
-        coupled = bool(s.coupled[0])
-        if coupled != self._coupled:
-            was = self._coupled
-            self._coupled = coupled
-            if was is not None:
-                self.get_logger().warning('roller ' + ('re-coupled' if coupled else
-                                                       'stepped out (pole slip)'))
-                self._report()
+        coupled, was = bool(s.coupled[0]), self._coupled
+        self._coupled = coupled
+        if was is not None and coupled != was:
+            self.get_logger().warning('roller ' + ('re-coupled' if coupled else
+                                                   'stepped out (pole slip)'))
+            self._report()
 
     def _report(self) -> None:
-        now = time.monotonic()
+        now, pc = time.monotonic(), self.pacer
         if now - self._rate_wall > 0.5:
-            self._rate = (self.k - self._rate_k) / (now - self._rate_wall)
-            self._rate_k, self._rate_wall = self.k, now
-        s = self._last
+            self._rate = (pc.k - self._rate_k) / (now - self._rate_wall)
+            self._rate_k, self._rate_wall = pc.k, now
         coupled = True if self._coupled is None else self._coupled
-        level = 0 if coupled and self.backlog_resets == 0 else 1
-        msg = 'coupled' if coupled else 'stepped out'
-        if self.backlog_resets:
-            msg += f', fell behind real time {self.backlog_resets} time(s)'
-        self.helper.publish_diagnostics(level, msg, {
+        msg = ('coupled' if coupled else 'stepped out') + (
+            f', fell behind real time {pc.backlog_resets} time(s)' if pc.backlog_resets else '')
+        self.helper.publish_diagnostics(0 if coupled and not pc.backlog_resets else 1, msg, {
             'rate_hz': f'{self._rate:.1f}', 'sample_rate_hz': self.params.sample_rate,
-            'samples': self.k, 'skipped_samples': self.skipped,
+            'samples': pc.k, 'skipped_samples': pc.skipped,
             'sim_time_s': f'{self.sim.state.t:.3f}', 'coupled': coupled,
-            'slips': int(s.slips[0]) if s is not None else 0,
+            'slips': int(self._last.slips[0]) if self._last is not None else 0,
             'omega_des': f'{self.omega_des:.4f}', 'commands': self.commands,
             'rejected_commands': self.helper.rejections.total,
         })
 
 
-main = main_for(SimNode, NODE_EXECUTOR)
+main = main_for(SimNode)

@@ -18,6 +18,16 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+#: Every test is in exactly one layer (pytest -m unit / physics / graph).
+LAYERS = ('unit', 'physics', 'graph')
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    wrong = [i.nodeid for i in items
+             if sum(i.get_closest_marker(m) is not None for m in LAYERS) != 1]
+    if wrong:
+        msg = f'tests must carry exactly one of the markers {LAYERS}: {wrong[:5]}'
+        raise pytest.UsageError(msg)
 
 
 def _domain_id() -> int:

@@ -23,6 +23,8 @@ from bags.messages import (UNKNOWN_ORIENTATION_VARIANCE, FastEncoders, joint_sta
 from bags.reader import jazzy_typestore, open_bag
 from bags.writer import BagWriter, make_qos
 
+pytestmark = pytest.mark.unit
+
 T0 = 1_700_000_000_000_000_000
 H = 2_000_000  # 500 Hz
 
@@ -227,7 +229,7 @@ def test_bulk_output_equals_the_message_loop(tmp_path: Path, monkeypatch: pytest
     message-by-message loop, on a multi-chunk bag like a recorded graph (5 topics, a refused
     sample), with dropped originals, and with --align (unpublished estimates)."""
     import bags.reestimate as re_mod
-    from bags.bench_record import _synthetic_bag
+    from fakes.synthetic_bag import synthetic_bag as _synthetic_bag
 
     src = tmp_path / 'in'
     _synthetic_bag(tmp_path / 'full', 12.0, graph=True)

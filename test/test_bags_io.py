@@ -23,6 +23,8 @@ from bags.reader import check_contract, contract_topics, open_bag, require_topic
 from bags.reestimate import reestimate, run_cores, settings_from_file
 from bags.writer import BagWriter, make_qos
 
+pytestmark = pytest.mark.unit
+
 BIN = Path(sys.executable).parent
 T0 = 1_700_000_000_000_000_000
 H = 2_000_000  # 500 Hz
@@ -320,7 +322,7 @@ def pipeline_bag(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, object
     from umd_run.pipeline import run_pipeline
 
     tr = run_pipeline(truth=[PhysicalParams()], estimator='thesis',
-                      estimator_options={'mode': '1d', 'delta': 1e-5, 'span': 1000},
+                      estimator_options={'mode': '1d', 'delta': 1e-5, 'span': 1000, 'grid': 21},
                       schedule=lambda t: (np.array([4 * np.pi]), np.array([np.nan])),
                       duration=2.0)
     path = tmp_path_factory.mktemp('pipe') / 'bag'
@@ -467,48 +469,7 @@ def test_namespaced_bag_and_player_refuses_wrong_type(tmp_path: Path) -> None:
     del h
 
 
-def test_vectorised_validation_equals_the_node_rules() -> None:
-    """run_cores' vectorised pass 1 gives exactly the schedule and the refusal counts of the
-    node's sample-by-sample rules, on bags with every kind of bad sample."""
-    from bags.reestimate import _validate, _validate_one_by_one
-
-    rng = np.random.default_rng(7)
-    h = H * 1e-9
-    kinds = 0
-    for trial in range(40):
-        n = 400
-        st = (T0 + np.cumsum(rng.choice([1, 1, 1, 1, 2, 5], size=n)) * H).tolist()
-        th = rng.normal(size=n).tolist()
-        w = rng.normal(size=n).tolist()
-        tau = (1e-3 * rng.normal(size=n)).tolist()
-        names: list[list[str]] | None = [['rpm_joint']] * n
-        bad = rng.integers(0, n, size=int(rng.integers(0, 25)))
-        for i in bad.tolist():
-            what = int(rng.integers(0, 7))
-            if what == 0:
-                th[i] = math.nan
-            elif what == 1:
-                w[i] = 2e4
-            elif what == 2:
-                tau[i] = -500.0
-            elif what == 3 and names is not None:
-                names[i] = ['other']
-            elif what == 4:
-                st[i] = st[max(i - 1, 0)]                  # repeated stamp
-            elif what == 5:
-                st[i] = st[max(i - 30, 0)] - H             # out of order, far back
-            else:
-                st[i] = T0 - 10 * H                        # before everything
-        if trial % 5 == 4:
-            names = None
-        start = [None, T0 + 100 * H, st[n // 2]][trial % 3]
-        got = _validate(st, th, w, tau, names, 'rpm_joint', start, h)
-        ref = _validate_one_by_one(st, th, w, tau, names, 'rpm_joint', start, h)
-        assert got == ref
-        kinds |= 1 if ref[2] else 0
-        kinds |= 2 if len(ref[1]) > 3 else 0
-        kinds |= 4 if 'stamp' in ref[2] and len(ref[2]) >= 3 else 0
-    assert kinds == 7          # refusals, DOB restarts and several reasons were exercised
+def test_run_cores_counts_refusals_by_reason() -> None:
     e = run_cores([T0, T0 + H, T0 + H, T0 + 2 * H], [0.0] * 4, [1.0, 2e4, 1.0, 1.0],
                   [0.0] * 4, None, settings_from_file(None, 'thesis'))
     assert e.rejected == {'velocity': 1} and e.stamps.tolist() == [T0, T0 + H, T0 + 2 * H]

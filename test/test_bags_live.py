@@ -35,6 +35,8 @@ from bags.messages import stamp_ns_of
 from bags.reader import open_bag
 from bags.reestimate import reestimate, settings_from_file
 
+pytestmark = pytest.mark.graph
+
 BIN = Path(sys.executable).parent
 TORQUE_TOL = 1e-12
 POSE_TOL = 1e-9
@@ -348,7 +350,7 @@ def test_sigkill_then_salvage_loses_at_most_one_second(tmp_path: Path) -> None:
                           name='rec')
         wait_until(lambda: tap.node.count_subscribers('/rpm/joint_states') >= 2, 60,
                    'the recorder subscription')
-        pub = procs.start(sys.executable, '-m', 'bags.node_testpub', '--rate', '500',
+        pub = procs.start(sys.executable, str(Path(__file__).parent / 'fakes' / 'testpub.py'), '--rate', '500',
                           '--count', '3000', '--subscribers', '2', '--wait', '60',
                           '--wait-for-node', 'umd_bag_recorder', name='pub')
         wait_until(lambda: tap.count('rpm/joint_states') >= 1500, 60, '3 s of samples')

@@ -16,6 +16,8 @@ import pytest
 from rpm_driver.conformance import (CheckConfig, CommandSample, EndpointQos, RawSample, analyse,
                                   check_qos, diagnose_ratio, qos_compatible)
 
+pytestmark = pytest.mark.unit
+
 RATE = 500.0
 T0 = 1_700_000_000 * 10**9
 GOOD_PUB = EndpointQos('rpm_sim', 'sensor_msgs/msg/JointState', 'reliable', 'volatile',

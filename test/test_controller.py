@@ -21,6 +21,8 @@ from umd_controller.safe import STATES, SafeConfig, SafeController
 from umd_physics.stepout import (EPS_C, StepoutModel, critical_ratio, eq4_stepout_frequency,
                                     phase_locked, stepout_frequency_numeric)
 
+pytestmark = pytest.mark.unit
+
 H = 1.0 / 500.0
 PRM = PhysicalParams()
 

@@ -1,6 +1,6 @@
 """Graph tests of the controller's safety paths (issue 6), with real node processes.
 
-* The localizer reports a step-out on /diagnostics: the controller's command ramps to zero
+* The localizer reports a step-out on umd/estimate_state: the controller's command ramps to zero
   within :data:`STOP_BOUND` and holds there while the roller is stepped out; it resumes when the
   localizer reports coupled again.
 * The estimates stop (the localizer process is stopped): the command ramps to zero within
@@ -10,6 +10,8 @@
 """
 from __future__ import annotations
 
+import pytest
+
 import math
 import signal
 import time
@@ -17,8 +19,11 @@ import time
 from conftest import spin_for
 
 from msg_defs import convert
-from msg_defs.ros_io import PUB_QOS, SUB_QOS
-from msg_defs.topics import DIAGNOSTICS, GOAL, POSE_ESTIMATE, VELOCITY_COMMAND
+from msg_defs.ros_io import LATCHED_QOS, PUB_QOS, SUB_QOS
+from msg_defs.topics import (DIAGNOSTICS, ESTIMATE_STATE, GOAL, POSE_ESTIMATE,
+                             VELOCITY_COMMAND, EstimateState)
+
+pytestmark = pytest.mark.graph
 
 #: From the step-out report to a zero command: watchdog period + ramp (|u| / max_accel) + DDS.
 STOP_BOUND = 0.5
@@ -50,15 +55,14 @@ class Probe:
         self.poses.append((float(p[1]), math.sqrt(max(float(cov[1, 1]), 0.0))))
 
 
-def _localizer_diag(coupled: bool) -> object:
-    return convert.diagnostic_array(0, '/umd_localizer', 'umd_localizer', 0 if coupled else 1,
-                                    'coupled' if coupled else 'stepped out',
-                                    {'coupled': coupled})
+def _localizer_state(coupled: bool) -> object:
+    from std_msgs.msg import UInt8
+    return UInt8(data=int(EstimateState.COUPLED if coupled else EstimateState.STEPPED_OUT))
 
 
 def test_stepout_report_stops_the_command(procs: object, rclpy_node: object) -> None:
-    from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
+    from std_msgs.msg import UInt8
     import numpy as np
 
     probe = Probe(rclpy_node)
@@ -66,7 +70,7 @@ def test_stepout_report_stops_the_command(procs: object, rclpy_node: object) -> 
     goal_pub = rclpy_node.create_publisher(PointStamped, GOAL, PUB_QOS)  # type: ignore
     est_pub = rclpy_node.create_publisher(PoseWithCovarianceStamped, POSE_ESTIMATE,  # type: ignore
                                           PUB_QOS)
-    diag_pub = rclpy_node.create_publisher(DiagnosticArray, DIAGNOSTICS, PUB_QOS)  # type: ignore
+    diag_pub = rclpy_node.create_publisher(UInt8, ESTIMATE_STATE, LATCHED_QOS)  # type: ignore
     assert spin_for(rclpy_node, 60.0, lambda: goal_pub.get_subscription_count() >= 1
                     and est_pub.get_subscription_count() >= 1
                     and diag_pub.get_subscription_count() >= 1)
@@ -85,7 +89,7 @@ def test_stepout_report_stops_the_command(procs: object, rclpy_node: object) -> 
     moving = [u for _, u in probe.cmds[-20:]]
     assert moving and min(moving) > 1.0, moving          # driving toward the goal
     t_report = time.monotonic()
-    diag_pub.publish(_localizer_diag(False))
+    diag_pub.publish(_localizer_state(False))
     estimates(2.0)                                         # estimates keep coming meanwhile
     after = [(t, u) for t, u in probe.cmds if t > t_report]
     zero_t = next((t for t, u in after if u == 0.0), None)
@@ -94,7 +98,7 @@ def test_stepout_report_stops_the_command(procs: object, rclpy_node: object) -> 
     assert all(u == 0.0 for t, u in after if t > zero_t), 'did not hold at zero'
     assert probe.diag.get('umd_controller', {}).get('localizer_coupled') == 'False'
     t_back = time.monotonic()
-    diag_pub.publish(_localizer_diag(True))
+    diag_pub.publish(_localizer_state(True))
     estimates(2.0)
     assert any(u > 1.0 for t, u in probe.cmds if t > t_back + 0.5), 'did not resume'
     assert all(math.isfinite(u) for _, u in probe.cmds)

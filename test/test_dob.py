@@ -13,6 +13,8 @@ from rpm_observer.dob import DisturbanceObserver, DobConfig
 from umd_physics.qfilter import q_coefficient, q_filter
 from rpm_sim.model import motor_discretisation
 
+pytestmark = pytest.mark.unit
+
 
 def test_update_equals_run() -> None:
     cfg = DobConfig.from_params(PhysicalParams())

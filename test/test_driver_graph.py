@@ -20,9 +20,11 @@ import pytest
 
 from conftest import REPO, Procs, spin_for
 
+pytestmark = pytest.mark.graph
+
 PY = sys.executable
-BROKEN = str(REPO / 'test' / 'broken_driver.py')
-VENDOR = str(REPO / 'test' / 'fake_vendor_driver.py')
+BROKEN = str(REPO / 'test' / 'fakes' / 'broken_driver.py')
+VENDOR = str(REPO / 'test' / 'fakes' / 'fake_vendor_driver.py')
 CHECK_TIMEOUT = 90.0
 
 

@@ -19,6 +19,8 @@ from umd_run.scenarios import triangle_command
 from umd_localizer.registry import make_estimator
 from umd_run.crlb import ekf_crlb as crlb
 
+pytestmark = pytest.mark.unit
+
 CELLS = [(0.10, 1.0), (0.16, 2.0), (0.20, 0.5), (0.12, 4.0), (0.20, 4.0)]   # last: steps out
 STEPOUT = len(CELLS) - 1
 

@@ -16,6 +16,8 @@ from rpm_sim.model import SimOptions, Simulator
 from umd_localizer import ekf_kernel
 from umd_localizer.registry import make_estimator
 
+pytestmark = pytest.mark.unit
+
 GAP = 0.12
 
 

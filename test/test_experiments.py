@@ -20,6 +20,8 @@ from umd_run.experiments.pid_steps import step_metrics
 from rpm_sim.model import SimOptions
 from umd_run.pipeline import run_pipeline
 
+pytestmark = pytest.mark.unit
+
 GRID_FIELDS = {'gap', 'omega_hz', 'coupled', 'v_over_omega', 'mae', 'std', 'max', 'estimator',
                'crlb', 'mae_over_crlb'}
 PID_FIELDS = {'step', 'reached', 'rise_time', 'overshoot', 'settling_time', 'final_error',

@@ -17,6 +17,8 @@ import pytest
 
 from conftest import Procs, spin_for
 
+pytestmark = pytest.mark.graph
+
 OMEGA = 4.0 * math.pi      # rad/s, 2 Hz: the thesis's drive speed, the roller moves ~2.2 mm/s
 
 

@@ -29,6 +29,8 @@ from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT
                              POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
 from umd_run.graph import _Cdr
 
+pytestmark = pytest.mark.graph
+
 #: Bounds stated in the README (default estimator, 'short' scenario, open-loop phase), m.
 ERROR_MEAN_BOUND = 1e-3
 ERROR_MAX_BOUND = 3e-3

@@ -25,6 +25,8 @@ from rpm_sim.model import SimOptions, Simulator, motor_discretisation
 from umd_physics.dipole import coupling_x, field_lag
 from umd_run.scenarios import triangle_command
 
+pytestmark = pytest.mark.physics
+
 H = 1.0 / 500.0
 
 

@@ -40,6 +40,8 @@ from rpm_sim.model import SimOptions, Simulator
 from umd_run.scenarios import get_scenario
 from umd_localizer.registry import make_estimator
 
+pytestmark = pytest.mark.graph
+
 TRUTH_TOL = 1e-9      #: m, live vs offline true p_y over the open-loop phase
 ESTIMATE_TOL = 1e-9   #: m, live vs offline estimated p_y over the open-loop phase
 H = 1.0 / 500.0

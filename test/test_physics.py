@@ -1,4 +1,4 @@
-"""Physics cross-checks: rpm_sim.physics against magpylib and closed forms.
+"""Physics cross-checks: umd_physics.dipole against magpylib and closed forms.
 
 Independent references:
 
@@ -22,6 +22,8 @@ from numpy.testing import assert_allclose
 from umd_physics import dipole as physics
 from umd_physics import drag
 from umd_localizer import model as umodel
+
+pytestmark = pytest.mark.physics
 
 RTOL = 1e-9
 

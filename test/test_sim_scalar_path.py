@@ -7,6 +7,8 @@ import pytest
 from msg_defs.params import PhysicalParams
 from rpm_sim.model import SimOptions, Simulator
 
+pytestmark = pytest.mark.unit
+
 FIELDS = ('theta', 'omega', 'current', 'effort', 'p', 'psi', 't_dis', 't_mag', 't_umd',
           'force', 'coupled', 'slips', 'theta_true', 'omega_true')
 

@@ -11,6 +11,8 @@ from msg_defs.errors import ParameterError
 from rpm_driver.units import (DriverUnits, angle_scale, effort_scale, parse_effort_kind,
                             parse_velocity_unit, velocity_scale)
 
+pytestmark = pytest.mark.unit
+
 
 def test_scales_against_definitions() -> None:
     assert angle_scale('rad') == 1.0

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from msg_defs.params import check_range
+from msg_defs.params import check_fields, param
 
 __all__ = ['PositionController', 'PidConfig', 'PidController']
 
@@ -37,20 +37,19 @@ class PositionController(Protocol):
 
 @dataclass(frozen=True)
 class PidConfig:
-    kp: float = 0.6            #: 1/s
-    ki: float = 0.02           #: 1/s^2
-    kd: float = 0.0            #: -, on the measurement
-    omega_max: float = 4.0 * math.pi   #: rad/s, |Omega_des| clamp (2 Hz)
-    slip_factor: float = 1.76e-4       #: m/rad
-    integral_limit: float = 0.01       #: m*s, |integral of the error| clamp (anti-windup)
+    """Parameters of :class:`PidController` (SI units), each declared once."""
+
+    kp: float = param(0.6, '1/s', 'proportional gain on p_y', 0.0, 1e3)
+    ki: float = param(0.02, '1/s^2', 'integral gain', 0.0, 1e3)
+    kd: float = param(0.0, '-', 'derivative gain, on the measurement', 0.0, 1e3)
+    omega_max: float = param(4.0 * math.pi, 'rad/s', '|Omega_des| clamp', 0.0, 1e4,
+                             lo_open=True)
+    slip_factor: float = param(1.76e-4, 'm/rad', 'plant gain a', 0.0, 0.1, lo_open=True)
+    integral_limit: float = param(0.01, 'm*s', '|integral of the error| clamp (anti-windup)',
+                                  0.0, 10.0)
 
     def __post_init__(self) -> None:
-        check_range('kp', self.kp, 0.0, 1e3)
-        check_range('ki', self.ki, 0.0, 1e3)
-        check_range('kd', self.kd, 0.0, 1e3)
-        check_range('omega_max', self.omega_max, 0.0, 1e4, lo_open=True)
-        check_range('slip_factor', self.slip_factor, 0.0, 0.1, lo_open=True)
-        check_range('integral_limit', self.integral_limit, 0.0, 10.0)
+        check_fields(self)
 
 
 class PidController:

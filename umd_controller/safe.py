@@ -2,7 +2,7 @@
 
 Per control step and cell (all batched, pure numpy):
 
-1. PID on the estimate (``shared/PHYSICS.md``: the plant is dp_y/dt = a Omega): velocity
+1. PID on the estimate (``docs/physics.md``: the plant is dp_y/dt = a Omega): velocity
    v = P(e) + ki I - kd dy_f, with e = goal_y - p_y_est, the derivative on the *measurement*
    (first-order filtered, ``derivative_tau``), and the raw command u = v / a (rad/s). P(e) has
    slope kp, or kp_fine within ``fine_zone`` of the goal (a slower final approach gives the
@@ -10,7 +10,7 @@ Per control step and cell (all batched, pure numpy):
 2. Step-out limit: the pessimistic distance d = |p_est| + k_sigma sigma_d, where
    sigma_d^2 = p_hat^T Sigma p_hat is the estimate's variance along the line of sight (so in 1-D
    mode it carries the p_y uncertainty and in 2-D mode also the estimated gap's), and
-   limit = min(omega_max, margin Omega_c(d)) with Omega_c from :mod:`umd_controller.stepout`.
+   limit = min(omega_max, margin Omega_c(d)) with Omega_c from :mod:`umd_physics.stepout`.
 3. Braking curve |u| <= sqrt(2 brake_fraction accel_limit |e| / a): the command can always be
    slewed to zero before the goal, so the slew limit does not cause overshoot.
 4. Slew (acceleration) limit accel_limit on the command; then the step-out limit again, which
@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
-from msg_defs.params import ParamSpec, PhysicalParams, check_range
+from msg_defs.params import ParamSpec, PhysicalParams, check_fields, param, specs_of
 from umd_physics.stepout import EPS_C, StepoutModel
 
 __all__ = ['SafeConfig', 'SafeController', 'STATES', 'SAFE_SPECS', 'SAFE_PHYSICAL', 'make_safe']
@@ -48,42 +48,36 @@ STATES = ('tracking', 'limited', 'braking', 'slewing', 'stepped_out', 'invalid')
 
 @dataclass(frozen=True)
 class SafeConfig:
-    """Parameters of :class:`SafeController` (SI units)."""
+    """Parameters of :class:`SafeController` (SI units), each declared once."""
 
-    kp: float = 0.5                    #: 1/s, (m/s) per m of error
-    kp_fine: float = 0.1               #: 1/s, proportional gain within fine_zone of the goal
-    fine_zone: float = 0.008           #: m, slow final approach zone (0: off)
-    ki: float = 0.05                   #: 1/s^2
-    kd: float = 0.0                    #: -, on the filtered measurement
-    derivative_tau: float = 0.05       #: s, first-order filter of the measured derivative
-    integral_limit: float = 0.002      #: m*s, |integral of the error| clamp
-    integral_zone: float = 0.005       #: m, integrate only when |error| < this
-    margin: float = 0.6                #: command <= margin * Omega_c(pessimistic distance)
-    k_sigma: float = 3.0               #: pessimistic distance = |p| + k_sigma * sigma_d
-    accel_limit: float = 5.0           #: rad/s^2, slew limit of the command
-    brake_fraction: float = 0.8        #: braking curve uses this fraction of accel_limit
-    stop_decel: float = 100.0          #: rad/s^2, ramp to zero on step-out / invalid estimate
-    omega_max: float = 40.0 * math.pi  #: rad/s, absolute clamp (hardware), 20 Hz
-    min_distance: float = 0.01         #: m, floor of the distance used in the limit
-    eps_c: float = EPS_C               #: c_r Omega_c / (m B0), from the step-out model
+    kp: float = param(0.5, '1/s', 'proportional gain on p_y (velocity per metre)', 0.0, 1e3)
+    kp_fine: float = param(0.1, '1/s', 'proportional gain within fine_zone of the goal', 0.0,
+                           1e3)
+    fine_zone: float = param(0.008, 'm', 'slow final approach zone (0: off)', 0.0, 10.0)
+    ki: float = param(0.05, '1/s^2', 'integral gain', 0.0, 1e3)
+    kd: float = param(0.0, '-', 'derivative gain, on the filtered measurement', 0.0, 1e3)
+    derivative_tau: float = param(0.05, 's', 'filter of the measured derivative', 0.0, 100.0)
+    integral_limit: float = param(0.002, 'm*s', 'integrator clamp', 0.0, 10.0)
+    integral_zone: float = param(0.005, 'm', 'integrate only within this of the goal', 0.0,
+                                 10.0)
+    margin: float = param(0.6, '-', 'command <= margin * predicted step-out frequency', 0.0,
+                          1.0, lo_open=True)
+    k_sigma: float = param(3.0, '-', 'limit at distance |p| + k_sigma * sigma', 0.0, 100.0)
+    accel_limit: float = param(5.0, 'rad/s^2', 'slew limit of the command', 0.0, 1e6,
+                               lo_open=True)
+    brake_fraction: float = param(0.8, '-', 'braking curve: this fraction of accel_limit', 0.0,
+                                  1.0, lo_open=True)
+    stop_decel: float = param(100.0, 'rad/s^2', 'ramp to zero on step-out or invalid estimate',
+                              0.0, 1e6, lo_open=True)
+    omega_max: float = param(40.0 * math.pi, 'rad/s', 'absolute |Omega_des| clamp (hardware)',
+                             0.0, 1e4, lo_open=True)
+    min_distance: float = param(0.01, 'm', 'floor of the distance used in the step-out limit',
+                                0.0, 10.0, lo_open=True)
+    eps_c: float = param(EPS_C, '-', 'c_r Omega_c / (m B0), from the step-out model', 0.0,
+                         10.0, lo_open=True)
 
     def __post_init__(self) -> None:
-        check_range('kp', self.kp, 0.0, 1e3)
-        check_range('kp_fine', self.kp_fine, 0.0, 1e3)
-        check_range('fine_zone', self.fine_zone, 0.0, 10.0)
-        check_range('ki', self.ki, 0.0, 1e3)
-        check_range('kd', self.kd, 0.0, 1e3)
-        check_range('derivative_tau', self.derivative_tau, 0.0, 100.0)
-        check_range('integral_limit', self.integral_limit, 0.0, 10.0)
-        check_range('integral_zone', self.integral_zone, 0.0, 10.0)
-        check_range('margin', self.margin, 0.0, 1.0, lo_open=True)
-        check_range('k_sigma', self.k_sigma, 0.0, 100.0)
-        check_range('accel_limit', self.accel_limit, 0.0, 1e6, lo_open=True)
-        check_range('brake_fraction', self.brake_fraction, 0.0, 1.0, lo_open=True)
-        check_range('stop_decel', self.stop_decel, 0.0, 1e6, lo_open=True)
-        check_range('omega_max', self.omega_max, 0.0, 1e4, lo_open=True)
-        check_range('min_distance', self.min_distance, 0.0, 10.0, lo_open=True)
-        check_range('eps_c', self.eps_c, 0.0, 10.0, lo_open=True)
+        check_fields(self)
 
     @classmethod
     def from_mapping(cls, values: dict[str, Any]) -> SafeConfig:
@@ -92,31 +86,8 @@ class SafeConfig:
         return cls(**{k: v for k, v in values.items() if k in names})
 
 
-_D = SafeConfig()
 #: the node's parameter declarations for 'safe' (defaults, units, descriptions, ranges)
-SAFE_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec('kp', _D.kp, '1/s', 'proportional gain on p_y (velocity per metre)', 0.0, 1e3),
-    ParamSpec('kp_fine', _D.kp_fine, '1/s', 'proportional gain within fine_zone of the goal',
-              0.0, 1e3),
-    ParamSpec('fine_zone', _D.fine_zone, 'm', 'slow final approach zone (0: off)', 0.0, 10.0),
-    ParamSpec('ki', _D.ki, '1/s^2', 'integral gain', 0.0, 1e3),
-    ParamSpec('kd', _D.kd, '-', 'derivative gain, on the filtered measurement', 0.0, 1e3),
-    ParamSpec('derivative_tau', _D.derivative_tau, 's', 'filter of the measured derivative',
-              0.0, 100.0),
-    ParamSpec('integral_limit', _D.integral_limit, 'm*s', 'integrator clamp', 0.0, 10.0),
-    ParamSpec('integral_zone', _D.integral_zone, 'm', 'integrate only within this of the goal',
-              0.0, 10.0),
-    ParamSpec('margin', _D.margin, '-', 'command <= margin * predicted step-out frequency', 0.0,
-              1.0, True),
-    ParamSpec('k_sigma', _D.k_sigma, '-', 'limit at distance |p| + k_sigma * sigma', 0.0, 100.0),
-    ParamSpec('accel_limit', _D.accel_limit, 'rad/s^2', 'slew limit of the command', 0.0, 1e6,
-              True),
-    ParamSpec('brake_fraction', _D.brake_fraction, '-', 'braking curve: this fraction of '
-              'accel_limit', 0.0, 1.0, True),
-    ParamSpec('stop_decel', _D.stop_decel, 'rad/s^2', 'ramp to zero on step-out or invalid '
-              'estimate', 0.0, 1e6, True),
-    ParamSpec('omega_max', _D.omega_max, 'rad/s', 'absolute |Omega_des| clamp', 0.0, 1e4, True),
-)
+SAFE_SPECS: tuple[ParamSpec, ...] = specs_of(SafeConfig)
 #: shared physical parameters the safe controller reads (belief: plant gain and step-out)
 SAFE_PHYSICAL = ('rpm_moment', 'umd_moment', 'umd_radius', 'fluid_viscosity', 'slip_factor',
                  'film_thickness', 'gap')

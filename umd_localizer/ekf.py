@@ -35,19 +35,20 @@ returns.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
-from msg_defs.params import PhysicalParams, check_range
+from msg_defs.params import PhysicalParams, check_fields, param
 from umd_physics.dipole import MU0_4PI
 from umd_physics.drag import rotational_drag
 from umd_physics.qfilter import q_coefficient
 from umd_localizer.base import LocalizerOutput
 
-__all__ = ['EkfLocalizer', 'IDX']
+__all__ = ['EkfLocalizer', 'EkfOptions', 'IDX']
 
 Array = NDArray[np.float64]
 IDX = {'py': 0, 'pz': 1, 'psi': 2, 'y': 3, 'A': 4, 'ls': 5, 'lc': 6, 'a': 7, 'b': 8, 'j': 9}
@@ -57,6 +58,60 @@ _PERT = np.array([0, 1, 2, 3, 5, 6, 7, 8])     # states perturbed for the block 
 _EPS = np.array([1e-6, 1e-6, 1e-5, 1e-7, 1e-5, 1e-5, 1e-8, 1e-7])
 _EPS_MAT = np.zeros((len(_PERT), _D))
 _EPS_MAT[np.arange(len(_PERT)), _PERT] = _EPS
+
+
+@dataclass(frozen=True)
+class EkfOptions:
+    """The EKF's options, each declared once; the node declares them as ``ekf.<name>``."""
+
+    block: int = param(15, 'samples', 'samples averaged per measurement update', 1, 10000)
+    current_noise: float = param(3e-3, 'A', 'current-sense noise (rms per sample) assumed in R',
+                                 0.0, 10.0)
+    encoder_counts: int = param(2000, 'counts/rev', 'encoder resolution, for the quantisation '
+                                'part of R', 4, 1 << 30)
+    model_error: float = param(0.02, '-', 'relative model error of the torque (fraction of its '
+                               '2 Omega amplitude), added to R', 0.0, 1.0)
+    substeps: int = param(2, '-', 'roller-rotation sub-steps per sample in the process model',
+                          1, 1000)
+    sigma_p0: float = param(1e-3, 'm', 'initial standard deviation of p_y', 0.0, 10.0)
+    sigma_gap0: float = param(5e-3, 'm', 'initial standard deviation of the gap (2-D)', 0.0,
+                              10.0)
+    q_py: float = param(2e-9, 'm^2/s', 'process noise of p_y (and p_z in 2-D)', 0.0, 1.0)
+    q_psi: float = param(1e-4, 'rad^2/s', 'process noise of the roller angle', 0.0, 1e3)
+    q_ls: float = param(1e-6, '1/s', 'process noise of the log coupling scale', 0.0, 1e3)
+    q_lc: float = param(1e-5, '1/s', 'process noise of the log lag constant', 0.0, 1e3)
+    q_a: float = param(1e-12, 'm^2/rad^2/s', 'process noise of the slip factor', 0.0, 1.0)
+    q_b: float = param(1e-12, 'N^2*m^2/s', 'process noise of the torque bias', 0.0, 1.0)
+    sigma_b0: float = param(2e-5, 'N*m', 'initial standard deviation of the torque bias', 0.0,
+                            1.0)
+    sigma_j0: float = param(1e-5, 'kg*m^2', 'initial standard deviation of the DOB residual '
+                            'inertia j', 0.0, 1.0)
+    q_j: float = param(0.0, 'kg^2*m^4/s', 'process noise of j', 0.0, 1.0)
+    accel_tau: float = param(0.2, 's', "low-pass time constant of j's acceleration regressor",
+                             0.0, 100.0, lo_open=True)
+    coherence_window: float = param(1.0, 's', 'window of the coupling monitor', 0.0, 100.0,
+                                    lo_open=True)
+    coherence_low: float = param(0.25, '-', 'coupling monitor: stepped out below this '
+                                 'coherence', 0.0, 1.0)
+    coherence_high: float = param(0.5, '-', 'coupling monitor: coupled again above this '
+                                  'coherence', 0.0, 1.0)
+    accel_gate: float = param(2.0, 'rad/s', 'a block-mean velocity change above this is a '
+                              'transient (updates held off)', 0.0, 1e4)
+    holdoff: float = param(0.06, 's', 'updates held off after a transient', 0.0, 100.0)
+    stepout_detect: bool = param(True, '', 'run the coupling (step-out) monitor')
+    tube_half_length: float = param(0.25, 'm', 'the roller stays within |p_y| <= this', 0.0,
+                                    10.0, lo_open=True)
+    omega_min: float = param(3.0, 'rad/s', 'below this speed the torque carries no position '
+                             'update', 0.0, 1e4)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any]) -> EkfOptions:
+        """From estimator options; keys that are not EKF options are ignored."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in options.items() if k in names})
 
 
 def _unit_fields(th: Array, ry: Array, rz: Array) -> tuple[Array, ...]:
@@ -100,32 +155,16 @@ class EkfLocalizer:
 
     name = 'ekf'
 
-    def __init__(self, params: list[PhysicalParams], *, mode: str = '1d', block: int = 15,
-                 current_noise: float = 3e-3, encoder_counts: int = 2000,
-                 model_error: float = 0.02, substeps: int = 2,
-                 sigma_p0: float = 1e-3, sigma_gap0: float = 5e-3,
-                 q_py: float = 2e-9, q_psi: float = 1e-4, q_ls: float = 1e-6,
-                 q_lc: float = 1e-5, q_a: float = 1e-12, q_b: float = 1e-12,
-                 sigma_b0: float = 2e-5, sigma_j0: float = 1e-5, q_j: float = 0.0,
-                 accel_tau: float = 0.2,
-                 coherence_window: float = 1.0,
-                 coherence_low: float = 0.25, coherence_high: float = 0.5,
-                 accel_gate: float = 2.0, holdoff: float = 0.06,
-                 stepout_detect: bool = True, tube_half_length: float = 0.25,
-                 omega_min: float = 3.0,
-                 **_: Any) -> None:
+    def __init__(self, params: list[PhysicalParams], *, mode: str = '1d', **options: Any
+                 ) -> None:
         if mode not in ('1d', '2d'):
             msg = f'parameter mode = {mode!r} must be 1d or 2d'
             raise ParameterError(msg)
-        if int(block) < 1 or int(substeps) < 1:
-            msg = f'parameters block = {block} and substeps = {substeps} must be >= 1'
-            raise ParameterError(msg)
-        check_range('current_noise', current_noise, 0.0, 10.0)
-        check_range('model_error', model_error, 0.0, 1.0)
+        o = self.options = EkfOptions.from_options(options)
         self.n = n = len(params)
         self.mode = mode
-        self.block = int(block)
-        self.substeps = int(substeps)
+        self.block = int(o.block)
+        self.substeps = int(o.substeps)
         p0 = params[0]
         self.h = 1.0 / p0.sample_rate
         self._alpha = q_coefficient(p0.observer_cutoff, self.h)
@@ -140,31 +179,31 @@ class EkfLocalizer:
         # R: white current noise through Q, averaged over a block (low-frequency equivalent)
         # plus encoder quantisation entering through J g Omega_meas: over a block the velocity
         # differences telescope to the two boundary quantisation errors (sigma_q each)
-        sig_q = 2.0 * math.pi / float(encoder_counts) / math.sqrt(12.0)
+        sig_q = 2.0 * math.pi / float(o.encoder_counts) / math.sqrt(12.0)
         jg = p0.rotor_inertia * p0.observer_cutoff
-        self._r_noise = ((kt * current_noise) ** 2 / self.block
+        self._r_noise = ((kt * o.current_noise) ** 2 / self.block
                          + 2.0 * (jg * sig_q / (self.block * self.h)) ** 2)
-        self._model_error = float(model_error)
+        self._model_error = float(o.model_error)
         qd = np.zeros(_D)
-        qd[IDX['py']] = q_py
-        qd[IDX['pz']] = q_py if mode == '2d' else 0.0
-        qd[IDX['psi']] = q_psi
+        qd[IDX['py']] = o.q_py
+        qd[IDX['pz']] = o.q_py if mode == '2d' else 0.0
+        qd[IDX['psi']] = o.q_psi
         qd[IDX['y']] = 1e-16
-        qd[IDX['ls']], qd[IDX['lc']], qd[IDX['a']], qd[IDX['b']] = q_ls, q_lc, q_a, q_b
-        qd[IDX['j']] = q_j
+        qd[IDX['ls']], qd[IDX['lc']], qd[IDX['a']], qd[IDX['b']] = o.q_ls, o.q_lc, o.q_a, o.q_b
+        qd[IDX['j']] = o.q_j
         self._Qc = qd                                    # per second
-        self._sigma_p0, self._sigma_gap0 = float(sigma_p0), float(sigma_gap0)
-        self._sigma_b0 = float(sigma_b0)
-        self._sigma_j0 = float(sigma_j0)
+        self._sigma_p0, self._sigma_gap0 = float(o.sigma_p0), float(o.sigma_gap0)
+        self._sigma_b0 = float(o.sigma_b0)
+        self._sigma_j0 = float(o.sigma_j0)
         # j's regressor: d/dt of the block velocity low-passed with accel_tau; its quantisation
         # noise is about (1 - beta) sqrt(2) sigma_q / T_b^2
         t_b = self.block * self.h
-        self._acc_beta = math.exp(-t_b / float(accel_tau))
+        self._acc_beta = math.exp(-t_b / float(o.accel_tau))
         self._sigma_acc = (1.0 - self._acc_beta) * math.sqrt(2.0) * sig_q / t_b ** 2
         self._w_lp = np.full(n, np.nan)
         # coupling monitor: coherence of the 2 Omega torque component with the encoder angle
-        self._coh_blk_beta = math.exp(-self.h * self.block / float(coherence_window))
-        self._coh_lo, self._coh_hi = float(coherence_low), float(coherence_high)
+        self._coh_blk_beta = math.exp(-self.h * self.block / float(o.coherence_window))
+        self._coh_lo, self._coh_hi = float(o.coherence_low), float(o.coherence_high)
         self._mean_blk_beta = math.exp(-self.h * self.block / 0.2)
         self._coh_holdoff = 0.3          #: s after a transient before the statistics restart
         self._since_gate = np.zeros(n)
@@ -175,15 +214,15 @@ class EkfLocalizer:
         self._tvar = np.zeros(n)
         self._coh_n = np.zeros(n)
         self.coherence = np.ones(n)
-        self._accel_gate = float(accel_gate)
-        self._omega_min = float(omega_min)
-        self._tube = float(tube_half_length)
+        self._accel_gate = float(o.accel_gate)
+        self._omega_min = float(o.omega_min)
+        self._tube = float(o.tube_half_length)
         #: a larger angle step between two updates means samples were lost (rad)
         self._max_step = 0.5
         self._wabs = np.zeros(n)
         self._t_out = np.zeros(n)
-        self._holdoff = max(1, int(math.ceil(holdoff / (self.h * self.block))))
-        self._stepout_detect = bool(stepout_detect)
+        self._holdoff = max(1, int(math.ceil(o.holdoff / (self.h * self.block))))
+        self._stepout_detect = bool(o.stepout_detect)
         self._wsum = np.zeros(n)
         self._wprev = np.full(n, np.nan)
         self._gate = np.full(n, self._holdoff)

@@ -11,10 +11,11 @@ from typing import Any, Callable
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
 from umd_localizer.base import Localizer
-from umd_localizer.ekf import EkfLocalizer
-from umd_localizer.thesis import ThesisEstimator
+from umd_localizer.ekf import EkfLocalizer, EkfOptions
+from umd_localizer.thesis import ThesisEstimator, ThesisOptions
 
-__all__ = ['ESTIMATORS', 'DEFAULT_ESTIMATOR', 'register', 'make_estimator', 'default_estimator']
+__all__ = ['ESTIMATORS', 'OPTIONS', 'DEFAULT_ESTIMATOR', 'register', 'make_estimator',
+           'default_estimator']
 
 Factory = Callable[..., Localizer]
 
@@ -23,10 +24,14 @@ DEFAULT_ESTIMATOR = 'ekf'
 ESTIMATORS: dict[str, Factory] = {'ekf': EkfLocalizer, 'thesis': ThesisEstimator}
 
 
-def register(name: str) -> Callable[[Factory], Factory]:
-    """Class decorator: make an estimator from another package available under ``name``."""
+def register(name: str, options: type | None = None) -> Callable[[Factory], Factory]:
+    """Class decorator: make an estimator from another package available under ``name``
+    (with its options dataclass, whose :func:`msg_defs.params.param` fields the node declares
+    as ``<name>.<field>``)."""
     def deco(cls: Factory) -> Factory:
         ESTIMATORS[name] = cls
+        if options is not None:
+            OPTIONS[name] = options
         return cls
     return deco
 
@@ -44,3 +49,8 @@ def make_estimator(name: str, params: PhysicalParams | list[PhysicalParams], n: 
 def default_estimator() -> str:
     """:data:`DEFAULT_ESTIMATOR` (one place for the node, re-estimation and experiments)."""
     return DEFAULT_ESTIMATOR
+
+
+#: estimator name -> the frozen dataclass of its options (declared as ROS parameters
+#: ``<name>.<option>`` by the node; an estimator without one takes no options).
+OPTIONS: dict[str, type] = {'ekf': EkfOptions, 'thesis': ThesisOptions}

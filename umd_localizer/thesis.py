@@ -14,17 +14,37 @@ computed from the jitter of the per-sample solutions (not a calibrated uncertain
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, fields
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from msg_defs.errors import ParameterError
-from msg_defs.params import PhysicalParams, check_range
+from msg_defs.params import PhysicalParams, check_fields, param
 from umd_localizer.base import LocalizerOutput
 from umd_localizer.model import load_torque, roller_angle
 
-__all__ = ['ThesisEstimator']
+__all__ = ['ThesisEstimator', 'ThesisOptions']
+
+
+@dataclass(frozen=True)
+class ThesisOptions:
+    """The thesis estimator's options, each declared once; the node declares ``thesis.<name>``."""
+
+    delta: float = param(1e-5, 'm', 'bound p0 +- delta on the per-sample step', 0.0, 0.1,
+                         lo_open=True)
+    span: int = param(1000, 'samples', 'moving-average length n', 1, 1_000_000)
+    grid: int = param(21, '-', 'candidates per bound interval of the grid search (made odd)', 1,
+                      100_001)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    @classmethod
+    def from_options(cls, options: dict[str, Any]) -> ThesisOptions:
+        """From estimator options; keys that are not options of this estimator are ignored."""
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in options.items() if k in names})
 
 
 class ThesisEstimator:
@@ -44,16 +64,12 @@ class ThesisEstimator:
 
     name = 'thesis'
 
-    def __init__(self, params: list[PhysicalParams], *, delta: float = 1e-5, span: int = 1000,
-                 grid: int = 21, **_: Any) -> None:
-        check_range('delta', delta, 0.0, 0.1, lo_open=True)
-        if int(span) < 1:
-            msg = f'parameter span = {span} must be >= 1'
-            raise ParameterError(msg)
+    def __init__(self, params: list[PhysicalParams], **options: Any) -> None:
+        o = self.options = ThesisOptions.from_options(options)
         self.n = len(params)
-        self.delta = float(delta)
-        self.span = int(span)
-        g = int(grid) | 1
+        self.delta = float(o.delta)
+        self.span = int(o.span)
+        g = int(o.grid) | 1
         self._offs = np.linspace(-1.0, 1.0, g) * self.delta
         self._M = np.array([p.rpm_moment for p in params])[:, None]
         self._m = np.array([p.umd_moment for p in params])[:, None]

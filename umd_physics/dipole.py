@@ -5,7 +5,6 @@ All functions broadcast over leading dimensions: vectors have shape ``(..., 3)``
 """
 from __future__ import annotations
 
-import math
 from typing import Any, Callable
 
 import numpy as np
@@ -116,7 +115,7 @@ def coupling_x(ry: Any, rz: Any, rx2: Any, theta: Any, psi: Any, kmm: Any,
     * T_rpm,x = (M x B_m(-p))_x =  K (sin(a - b) - 3 q cos b sin a)
     * m . B_M(p)                =  K (3 q cos a cos b - cos(a - b))
 
-    the same quantities as :func:`rpm_sim.physics.coupling` (checked in test_model), in about a
+    the same quantities as :func:`coupling` (checked in test_model), in about a
     third of the numpy calls. The vector and the plain-float simulator paths both call this with
     their own ``cos``/``sin``/... so they run the same operations in the same order.
 

@@ -108,8 +108,7 @@ EPS_C = 1.44622
 
 def _drag(prm: PhysicalParams) -> float:
     return rotational_drag(viscosity=prm.fluid_viscosity, radius=prm.umd_radius,
-                                   film_thickness=prm.film_thickness,
-                                   slip_factor=prm.slip_factor)
+                           film_thickness=prm.film_thickness, slip_factor=prm.slip_factor)
 
 
 @dataclass(frozen=True)

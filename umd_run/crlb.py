@@ -22,8 +22,8 @@ Array = NDArray[np.float64]
 
 
 def ekf_crlb(params: PhysicalParams, *, omega: float, duration: float = 32.0,
-         sim_options: Any = None, mode: str = '1d', flips: tuple[float, float] = (8.0, 24.0),
-         **options: Any) -> Array:
+             sim_options: Any = None, mode: str = '1d', flips: tuple[float, float] = (8.0, 24.0),
+             **options: Any) -> Array:
     """Cramer-Rao bound of the position for one thesis-grid cell, at the configured noise.
 
     The roller is driven by the Fig. 7 triangle at ``omega`` (rad/s). The parameters are the

@@ -41,9 +41,13 @@ from std_msgs.msg import Float64MultiArray
 from msg_defs import convert
 from msg_defs.errors import ParameterError
 from msg_defs.params import load_params_file
-from msg_defs.ros_io import EXECUTORS, NODE_EXECUTOR, PUB_QOS, SUB_QOS, make_executor
+from msg_defs.ros_io import DEFAULT_EXECUTOR, EXECUTORS, PUB_QOS, SUB_QOS, make_executor
 from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
                              POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
+from rpm_observer.node import ObserverNode
+from rpm_sim.node import SimNode
+from umd_controller.node import ControllerNode
+from umd_localizer.node import LocalizerNode
 from umd_run.scenarios import SCENARIOS, Scenario, get_scenario
 
 __all__ = ['ScenarioNode', 'MonitorNode', 'summarise', 'format_summary', 'main', 'NODE_NAMES']
@@ -461,7 +465,7 @@ def _parse(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     ap.add_argument('--estimator', help='umd_localizer estimator (thesis, ekf, ...)')
     ap.add_argument('--mode', choices=('1d', '2d'), help='umd_localizer mode')
     ap.add_argument('--json', action='store_true', help='print the summary as JSON')
-    ap.add_argument('--executor', choices=EXECUTORS, default=NODE_EXECUTOR,
+    ap.add_argument('--executor', choices=EXECUTORS, default=DEFAULT_EXECUTOR,
                     help="rclpy executor of every node: 'events' (rclpy.experimental."
                     "EventsExecutor, default) or 'single' (SingleThreadedExecutor); both run all "
                     "callbacks in one thread")
@@ -539,8 +543,9 @@ def _log_tail(name: str, lines: int = 3) -> str:
 def _spawn(name: str, ros: list[str], log_dir: Path, executor: str) -> subprocess.Popen[bytes]:
     _LOGS[name] = log_dir / f'{name}.log'
     log = open(_LOGS[name], 'wb')  # noqa: SIM115
-    env = dict(os.environ, PYTHONUNBUFFERED='1', UMD_EXECUTOR=executor)
-    return subprocess.Popen([*_exe(_EXECUTABLES[name]), *ros], stdout=log,
+    env = dict(os.environ, PYTHONUNBUFFERED='1')
+    return subprocess.Popen([*_exe(_EXECUTABLES[name]), *ros, '-p', f'executor:={executor}'],
+                            stdout=log,
                             stderr=subprocess.STDOUT, env=env)
 
 
@@ -582,10 +587,6 @@ def run(argv: Sequence[str]) -> int:
             kids = [(name, _spawn(name, ros, tmpdir, args.executor))
                     for name in NODE_NAMES[:-1]]
         else:
-            from rpm_observer.node import ObserverNode
-            from rpm_sim.node import SimNode
-            from umd_controller.node import ControllerNode
-            from umd_localizer.node import LocalizerNode
             nodes += [ObserverNode(), LocalizerNode(), ControllerNode()]
         mon = MonitorNode(scen)
         player = ScenarioNode(scen, goal_z=goal_z)

@@ -8,7 +8,7 @@ speaks a vendor's conventions to the outside:
   velocity in turns/s, effort as a current in mA (by default);
 * ``vendor/velocity_command`` (Float64MultiArray, turns/s) -> ``sim/velocity_command`` (rad/s).
 
-Run: ``python test/fake_vendor_driver.py [--angle-unit turns] [--velocity-unit turns/s]
+Run: ``python test/fakes/fake_vendor_driver.py [--angle-unit turns] [--velocity-unit turns/s]
 [--effort-kind current_mA] [--joint motor0] [--torque-constant 0.0302] [--ros-args ...]``.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``python -m bags.node_testpub``: a paced contract JointState publisher for tests and benches.
+"""``python test/fakes/testpub.py``: a paced contract JointState publisher for tests and benches.
 
 Publishes ``--count`` samples at ``--rate`` Hz on ``rpm/joint_states`` (reliable, keep-last
 100, the contract QoS), with stamps ``--t0 + k/rate`` and a deterministic signal, after waiting

@@ -12,7 +12,7 @@ same steps. The metrics use the TRUE position:
 * ``final_error``: p_y - goal at the end (m); ``reached``: |final_error| within the band and
   the roller coupled at the end;
 * ``max_command`` against ``stepout_limit``, the step-out frequency at the start position
-  (``umd_controller.stepout``), so the thesis's failure mode (nothing limits the command below
+  (``umd_physics.stepout``), so the thesis's failure mode (nothing limits the command below
   step-out) is visible in the row;
 * ``stepout_ratio_max``: the largest |command| / Omega_c(truth, true position) over the run
   (< 1: never above the TRUE step-out frequency), with ``slips`` the simulator's pole slips.
@@ -45,6 +45,8 @@ THESIS_OPTIONS = {'kp': 0.3}
 def default_duration(gap: float) -> float:
     """Long enough for the slowest step: the safe controller moves slower at larger gaps."""
     return 70.0 if gap <= 0.14 else 120.0
+
+
 KEEP = 1000
 
 COLUMNS = [('step', 'step cm', 1e2), ('controller', 'controller', 1),

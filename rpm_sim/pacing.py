@@ -1,0 +1,60 @@
+"""Real-time pacing of the simulated driver (pure, clock passed in).
+
+A timer at ``sample_rate`` asks, in each callback, how many samples the wall clock says are due,
+and steps that many (at most :data:`MAX_CATCH_UP`), so the average rate holds even when a
+callback is late. If the driver falls more than :data:`MAX_BACKLOG_S` behind, the backlog is
+dropped and the stamps jump: a data gap the consumers can see. Stamps are
+``t0 + (k + skipped) / sample_rate``.
+"""
+from __future__ import annotations
+
+__all__ = ['MAX_CATCH_UP', 'MAX_BACKLOG_S', 'Pacer']
+
+#: Most samples stepped in one timer callback.
+MAX_CATCH_UP = 50
+#: Backlog (s) beyond which the driver gives up catching up and lets the stamps jump.
+MAX_BACKLOG_S = 0.5
+
+
+class Pacer:
+    """Counts samples against the wall clock.
+
+    Parameters
+    ----------
+    period : float, s
+        The sample period.
+    now : float, s
+        The wall clock (monotonic) at the start.
+    drop_backlog : bool
+        Drop a backlog larger than :data:`MAX_BACKLOG_S` (False in sim-time mode, where the
+        simulation may run behind the wall clock without a gap).
+    """
+
+    def __init__(self, period: float, *, now: float, drop_backlog: bool = True) -> None:
+        self.period = period
+        self.drop_backlog = drop_backlog
+        self.k = 0                  #: samples stepped
+        self.skipped = 0            #: samples dropped when too far behind
+        self.backlog_resets = 0
+        self._wall0 = now
+
+    def restart(self, now: float) -> None:
+        """Start the clock again (e.g. when the first subscriber arrived)."""
+        self._wall0 = now
+
+    def due(self, now: float) -> tuple[int, int]:
+        """(samples to step now, samples dropped as a backlog in this call)."""
+        h = self.period
+        due = int((now - self._wall0) / h) - (self.k + self.skipped)
+        dropped = 0
+        if due * h > MAX_BACKLOG_S and self.drop_backlog:
+            dropped = due - 1
+            self.skipped += dropped
+            self.backlog_resets += 1
+            due = 1
+        return min(max(due, 0), MAX_CATCH_UP), dropped
+
+    def next_stamp_ns(self, t0_ns: int) -> int:
+        """Count one stepped sample and return its stamp (ns)."""
+        self.k += 1
+        return t0_ns + round((self.k + self.skipped) * 1e9 * self.period)

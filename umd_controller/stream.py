@@ -1,0 +1,163 @@
+"""The controller node's rules, once (pure, clock passed in): goals, estimates, the
+localizer's state, staleness and the safety stop around one :class:`PositionController`.
+
+* A goal outside the workspace (|p_y| > ``workspace_half_length``) or not finite is refused.
+* An estimate must be finite and newer than the last one; each one gives one command, unless
+  there is no goal or the localizer's state (``umd/estimate_state``) is not ``COUPLED``.
+* The watchdog (:meth:`ControlStream.tick`) ramps the command to zero at ``max_accel`` when the
+  newest estimate is older than ``stale_timeout``, or the localizer reports a step-out or a
+  stall, and holds it there until a fresh estimate of a coupled roller arrives.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from msg_defs.params import check_fields, param
+from msg_defs.topics import EstimateState
+from umd_controller.pid import PositionController
+
+__all__ = ['StreamConfig', 'ControlStream']
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class StreamConfig:
+    """The node-level safety settings of the controller."""
+
+    stale_timeout: float = param(0.2, 's', 'estimate older than this: ramp the command to zero',
+                                 0.0, 60.0, lo_open=True)
+    workspace_half_length: float = param(0.15, 'm', 'goals with |p_y| above this are refused',
+                                         0.0, 10.0, lo_open=True)
+    max_accel: float = param(50.0, 'rad/s^2', 'ramp rate of the safety stop (stale estimate or '
+                             'step-out)', 0.0, 1e6, lo_open=True)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+
+class ControlStream:
+    """One controller cell driven by messages; every method returns what to publish or log.
+
+    Parameters
+    ----------
+    controller : PositionController
+        Built for one cell.
+    cfg : StreamConfig
+    sample_rate : float, Hz
+        The nominal estimate rate (the first estimate's time step).
+    now : float, s
+        The caller's clock (monotonic, for a node).
+    """
+
+    def __init__(self, controller: PositionController, cfg: StreamConfig, *,
+                 sample_rate: float, now: float) -> None:
+        self.ctl = controller
+        self.cfg = cfg
+        self.sample_rate = sample_rate
+        self.goal: Array | None = None
+        self.command = 0.0
+        self.commands = 0
+        self.goals = 0
+        self.refused_goals = 0
+        self.state: EstimateState | None = None     #: the localizer's last reported state
+        self.stale = False
+        self.stepped_out = False
+        self.last_stamp: int | None = None
+        self._last_rx = now
+        self._last_tick = now
+        self._stall_pending = False
+
+    @property
+    def usable(self) -> bool:
+        """The localizer's state allows driving (no state received counts as usable)."""
+        return self.state in (None, EstimateState.COUPLED)
+
+    def set_goal(self, goal: Array) -> tuple[bool, str | None]:
+        """A new goal (m, rpm_base): (changed, refusal reason or None)."""
+        half = self.cfg.workspace_half_length
+        if not np.isfinite(goal).all():
+            return False, f'goal {goal.tolist()} is not finite'
+        if abs(goal[1]) > half:
+            return False, (f'goal p_y = {goal[1]:.4f} m is outside the workspace '
+                           f'|p_y| <= {half:g} m')
+        if self.goal is not None and np.array_equal(goal, self.goal):
+            return False, None
+        self.goal = np.asarray(goal, dtype=float).copy()
+        self.goals += 1
+        return True, None
+
+    def set_state(self, code: int, now: float) -> bool:
+        """The localizer's :class:`EstimateState` code; returns True when it changed."""
+        try:
+            state = EstimateState(code)
+        except ValueError:
+            state = EstimateState.NO_ESTIMATE
+        if state == self.state:
+            return False
+        if state == EstimateState.STALLED:
+            # no fresh estimate will come: stop now rather than after stale_timeout
+            self._last_rx = min(self._last_rx, now - self.cfg.stale_timeout - 1e-3)
+            self._stall_pending = True
+        self.state = state
+        return True
+
+    def on_estimate(self, stamp_ns: int, p: Array, cov: Array, now: float
+                    ) -> tuple[float | None, str | None, bool]:
+        """One estimate: (command to publish or None, refusal reason or None, resumed)."""
+        if not (np.isfinite(p).all() and np.isfinite(cov).all()):
+            return None, 'estimate is not finite', False
+        if self.last_stamp is not None and stamp_ns <= self.last_stamp:
+            return None, f'estimate stamp {stamp_ns} ns is not newer than {self.last_stamp}', False
+        h = 1.0 / self.sample_rate
+        dt = h if self.last_stamp is None else (stamp_ns - self.last_stamp) * 1e-9
+        self.last_stamp = stamp_ns
+        self._last_rx = now
+        resumed = self.stale
+        if resumed:
+            self.stale = False
+            self.ctl.reset()           # no derivative kick or stale integral after the pause
+        if self.goal is None or not self.usable:
+            return None, None, resumed  # stepped out: the watchdog ramps to zero and holds
+        if self.stepped_out:
+            self.stepped_out = False
+            self.ctl.reset()
+        try:
+            u = float(self.ctl.update(dt=min(max(dt, 0.1 * h), 0.1), p_est=p[None, :],
+                                      cov=cov[None, :, :], coupled=np.array([self.usable]),
+                                      goal=self.goal[None, :])[0])
+        except (ValueError, ArithmeticError) as exc:
+            return None, f'controller failed: {exc}', resumed
+        if not math.isfinite(u):
+            self.ctl.reset()
+            return None, 'non-finite command (not published)', resumed
+        self._set(u)
+        return u, None, resumed
+
+    def tick(self, now: float) -> tuple[float | None, str | None]:
+        """The watchdog: (command to publish or None, a warning when it starts stopping)."""
+        dt, self._last_tick = now - self._last_tick, now
+        if self.goal is None:
+            return None, None
+        why = None
+        if not self.usable:
+            self.stepped_out = True
+        elif now - self._last_rx <= self.cfg.stale_timeout:
+            return None, None
+        elif not self.stale:
+            self.stale = True
+            why = ('localizer reports a stall' if self._stall_pending else
+                   f'stale estimate (> {self.cfg.stale_timeout:g} s)')
+            self._stall_pending = False
+        step = self.cfg.max_accel * dt
+        u = math.copysign(max(abs(self.command) - step, 0.0), self.command)
+        self._set(u)
+        return u, why
+
+    def _set(self, u: float) -> None:
+        self.command = u
+        self.commands += 1
