@@ -1,11 +1,11 @@
 """The shared physical parameters of the contract, as one frozen dataclass.
 
-Field names are exactly the shared parameter names of ``shared/INTERFACE.md`` (plus the
-documented extensions ``film_thickness`` and ``umd_initial_gap``), all in SI units. One YAML file
+Field names are exactly the shared parameter names of ``docs/contract.md`` (plus the
+documented extension ``film_thickness``), all in SI units. One YAML file
 with a ``/**: ros__parameters:`` block configures every node, and the offline tools read the same
 file with :func:`load_params_file`.
 
-The defaults are plausible hardware for the thesis's set-up (``shared/PHYSICS.md`` §7): a maxon
+The defaults are plausible hardware for the thesis's set-up (``docs/physics.md`` §7): a maxon
 RE40-class motor, a Ø30 mm NdFeB magnet, a 12 mm NdFeB sphere in 1000 cSt silicone oil.
 """
 from __future__ import annotations

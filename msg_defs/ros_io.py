@@ -25,13 +25,17 @@ from msg_defs.validate import RejectionCounter
 
 __all__ = ['PUB_QOS', 'SUB_QOS', 'SENSOR_QOS', 'LATCHED_QOS', 'declare_specs', 'declare_value',
            'NodeHelper',
-           'run_nodes', 'main_for', 'make_executor', 'EXECUTORS', 'DEFAULT_EXECUTOR']
+           'run_nodes', 'main_for', 'make_executor', 'EXECUTORS', 'DEFAULT_EXECUTOR',
+           'EXECUTOR_SPEC']
 
 #: Executor kinds: 'single' = rclpy SingleThreadedExecutor; 'events' =
 #: rclpy.experimental.EventsExecutor (also one thread, ~3x less overhead per message).
 EXECUTORS = ('events', 'single')
 #: Executor of the graph's own nodes unless their ``executor`` parameter says otherwise.
 DEFAULT_EXECUTOR = 'events'
+#: The parameter every node declares (through :class:`NodeHelper`), read at start-up.
+EXECUTOR_SPEC = ParamSpec('executor', DEFAULT_EXECUTOR, '', 'executor the node spins on, at '
+                          'start-up: events | single', choices=EXECUTORS)
 
 #: Publisher QoS of the contract: reliable, volatile, keep-last 100.
 PUB_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
@@ -102,12 +106,7 @@ class NodeHelper:
         self._diag_pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS, PUB_QOS)
         self._validators: list[Callable[[dict[str, Any]], str | None]] = []
         if not node.has_parameter('executor'):
-            kind = declare_value(node, 'executor', DEFAULT_EXECUTOR,
-                                 f'executor the node spins on (at start-up): '
-                                 f'{" | ".join(EXECUTORS)}')
-            if kind not in EXECUTORS:
-                msg = f'parameter executor = {kind!r} is not one of {list(EXECUTORS)}'
-                raise ParameterError(msg)
+            declare_specs(node, [EXECUTOR_SPEC])
         node.add_on_set_parameters_callback(self._on_set)
 
     def now_s(self) -> float:

@@ -1,7 +1,7 @@
 """Conformance analysis of a motor driver's joint states against the contract (pure, no ROS).
 
 ``umd_driver_check`` records what a live driver publishes for a while and hands the records to
-:func:`analyse`. The analysis checks what ``shared/INTERFACE.md`` requires of
+:func:`analyse`. The analysis checks what ``docs/contract.md`` requires of
 ``rpm/joint_states``:
 
 * the joint name and the array lengths, and that every value is finite;

@@ -1,6 +1,6 @@
 """Unit conventions of motor drivers and their conversion to the contract (pure, no ROS).
 
-The contract (``shared/INTERFACE.md``) is SI: angle in rad, velocity in rad/s, effort as a torque
+The contract (``docs/contract.md``) is SI: angle in rad, velocity in rad/s, effort as a torque
 K_t*I in N*m. Drivers use other conventions: ODrive reports turns, turns/s and a current in A;
 Dynamixel reports a current in mA; some drives report rpm. :class:`DriverUnits` holds one
 driver's conventions and converts both ways: samples to the contract, and velocity commands

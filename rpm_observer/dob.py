@@ -1,7 +1,7 @@
 """Disturbance observer (thesis eq. 8), discretised exactly, batched over cells.
 
 Continuous form, with the nominal plant J s + B (the viscous friction is part of the model, so
-T_est estimates the load torque alone, ``shared/PHYSICS.md`` §4):
+T_est estimates the load torque alone, ``docs/physics.md`` §4):
 
     T_est = g/(s+g) (K_t I - B Omega + J g Omega) - J g Omega
 

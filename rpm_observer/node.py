@@ -17,8 +17,7 @@ from sensor_msgs.msg import JointState
 from msg_defs import convert
 from msg_defs.liveness import Liveness
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec
-from msg_defs.ros_io import (PUB_QOS, SUB_QOS, NodeHelper, declare_specs, declare_value,
-                             main_for)
+from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES
 from rpm_observer.dob import DobConfig
 from rpm_observer.stream import ObserverStream
@@ -33,6 +32,7 @@ OBSERVER_SPECS: tuple[ParamSpec, ...] = (
     *(s for s in PHYSICAL_SPECS if s.name in _SHARED),
     ParamSpec('stall_timeout', 0.15, 's', 'no valid sample for this long is a stall', 0.0, 60.0,
               True),
+    ParamSpec('joint_name', JOINT_NAME, '', 'joint name expected in rpm/joint_states'),
 )
 
 
@@ -43,10 +43,8 @@ class ObserverNode(Node):
         super().__init__('rpm_observer', **kwargs)
         self.helper = NodeHelper(self, hardware_id='rpm_observer')
         vals = declare_specs(self, OBSERVER_SPECS)
-        joint = str(declare_value(self, 'joint_name', JOINT_NAME,
-                                  'joint name expected in rpm/joint_states'))
         self.stream = ObserverStream(DobConfig(**{k: vals[k] for k in _SHARED}),
-                                     joint_name=joint)
+                                     joint_name=vals['joint_name'])
         self.live = Liveness(vals['stall_timeout'], time.monotonic())
         self.helper.add_validator(self._on_params)
         self._pub = self.create_publisher(WrenchStamped, DISTURBANCE_TORQUE, PUB_QOS)

@@ -4,7 +4,7 @@ The simulator is batched: every state variable is an array of shape ``(n,)``, on
 independent *cell* (a scenario run), so a whole experiment grid advances in one vectorised step.
 A live node uses ``n = 1``.
 
-Physics (``shared/PHYSICS.md`` §1-§5):
+Physics (``docs/physics.md`` §1-§5):
 
 * electrical L dI/dt + R I = V - K_t Omega and mechanical J dOmega/dt + B Omega = K_t I - T_dis
   (eqs. 5-6), integrated exactly (zero-order hold on V and T_dis over a sub-step);
@@ -22,6 +22,7 @@ Physics (``shared/PHYSICS.md`` §1-§5):
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Callable
@@ -65,7 +66,7 @@ class SimOptions:
     umd_held: bool = param(False, '', 'roller translation constrained (thesis Fig. 5)')
     stepout_window: float = param(1.0, 's', "seconds without a pole slip before 'coupled' "
                                   'again', 0.0, 100.0)
-    seed: int = param(0, '-', 'random seed of the sensor noise', 0, 2**63 - 1)
+    seed: int = param(0, '-', 'random seed of the sensor noise', 0, 2**32 - 1)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -432,6 +433,17 @@ class Simulator:
             t_mag=arr(-t_rpm), t_umd=arr(t_umd), moments=(self._M, self._m),
             coupled=np.array([(s.t - float(s.last_slip_t[0])) > o.stepout_window]),
             slips=s.slips.copy())
+
+    def reconfigured(self, params: PhysicalParams, options: SimOptions) -> Simulator:
+        """A one-cell simulator with new truth and options that continues this one's run (its
+        state carried over; a new gap moves the magnet, so the roller's p_z follows)."""
+        sim = Simulator(params, options, n=1, magnet_path=self._magnet_path)
+        st = dataclasses.replace(self.state)
+        if params.gap != self.params[0].gap:
+            st.p_rob = st.p_rob.copy()
+            st.p_rob[:, 2] = -params.gap
+        sim.state = st
+        return sim
 
     def reset_count(self) -> None:
         """Re-reference the velocity difference to the current count (after a pause)."""

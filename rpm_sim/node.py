@@ -1,14 +1,10 @@
-"""``rpm_sim``: the simulated motor driver as a ROS 2 node (wiring around
-:class:`rpm_sim.model.Simulator`, paced by :class:`rpm_sim.pacing.Pacer`).
-
-Publishes ``rpm/joint_states`` and ``umd/pose_true`` at ``sample_rate`` (and ``/clock`` before
-every sample when ``publish_clock`` is true), obeys ``rpm/velocity_command`` (holding the last
-command) and reports on ``/diagnostics``. Stamps are the node clock at start plus
-``k / sample_rate``, or ``k / sample_rate`` (sim time) with ``publish_clock``.
+"""``rpm_sim``: the simulated driver, wiring around :class:`rpm_sim.model.Simulator` paced by
+:class:`rpm_sim.pacing.Pacer`. Publishes ``rpm/joint_states`` and ``umd/pose_true`` at
+``sample_rate`` (``/clock`` first with ``publish_clock``: stamps then start at 0), and obeys
+``rpm/velocity_command``, holding the last command.
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from typing import Any
@@ -20,11 +16,12 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from msg_defs import convert
+from msg_defs.liveness import Liveness
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, specs_of
 from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for
 from msg_defs.topics import CLOCK, JOINT_NAME, JOINT_STATES, POSE_TRUE, VELOCITY_COMMAND
-from rpm_sim.model import Sample, SimOptions, Simulator
-from rpm_sim.pacing import Pacer
+from rpm_sim.driver import SimDriver
+from rpm_sim.model import SimOptions
 
 __all__ = ['SimNode', 'main', 'SIM_SPECS']
 
@@ -47,26 +44,22 @@ class SimNode(Node):
         super().__init__('rpm_sim', **kwargs)
         self.helper = NodeHelper(self, hardware_id='rpm_sim')
         v = self.vals = declare_specs(self, SIM_SPECS)
-        self.params = PhysicalParams.from_mapping(v)
-        self.options = SimOptions(**{k: v[k] for k in _OPTIONS})
+        self.drv = SimDriver(PhysicalParams.from_mapping(v),
+                             SimOptions(**{k: v[k] for k in _OPTIONS}),
+                             t0_ns=0 if v['publish_clock'] else self.get_clock().now().nanoseconds,
+                             drop_backlog=not v['publish_clock'], now=time.monotonic())
         self.helper.add_validator(self._on_params)
-        self.sim = Simulator(self.params, self.options, n=1)
         self._pub_js = self.create_publisher(JointState, JOINT_STATES, PUB_QOS)
         self._pub_true = self.create_publisher(PoseStamped, POSE_TRUE, PUB_QOS)
         self._pub_clock = (self.create_publisher(Clock, CLOCK, PUB_QOS)
                            if v['publish_clock'] else None)
         self.create_subscription(Float64MultiArray, VELOCITY_COMMAND, self._on_command, SUB_QOS)
-        self.omega_des, self.commands = 0.0, 0
-        self.pacer = Pacer(self.sim.h, now=time.monotonic(), drop_backlog=not v['publish_clock'])
-        self._t0_ns = 0 if v['publish_clock'] else self.get_clock().now().nanoseconds
-        self._coupled: bool | None = None
-        self._last: Sample | None = None
-        self._rate_k, self._rate_wall, self._rate = 0, time.monotonic(), 0.0
-        self.create_timer(self.sim.h, self._on_timer)
+        self.live = Liveness(math.inf, time.monotonic())            # the output rate
+        self.create_timer(self.drv.sim.h, self._on_timer)
         self.create_timer(1.0, self._report)
         self.get_logger().info(
-            f'simulating at {self.params.sample_rate:g} Hz, gap {self.params.gap:g} m, start '
-            f"p_y {self.params.umd_initial_position:g} m, clock "
+            f"simulating at {v['sample_rate']:g} Hz, gap {v['gap']:g} m, start p_y "
+            f"{v['umd_initial_position']:g} m, clock "
             f"{'sim (/clock)' if v['publish_clock'] else 'node'}")
 
     def _on_params(self, changes: dict[str, Any]) -> str | None:
@@ -75,16 +68,8 @@ class SimNode(Node):
                 return f'parameter {name!r} cannot change while running; restart the node'
         vals = {**self.vals, **{s.name: s.check(changes[s.name]) for s in SIM_SPECS
                                 if s.name in changes}}
-        params = PhysicalParams.from_mapping(vals)
-        options = SimOptions(**{k: vals[k] for k in _OPTIONS})
-        if params != self.params or options != self.options:
-            sim = Simulator(params, options, n=1)
-            st = dataclasses.replace(self.sim.state)          # the run continues
-            if params.gap != self.params.gap:
-                st.p_rob = st.p_rob.copy()
-                st.p_rob[:, 2] = -params.gap                  # the magnet was moved
-            sim.state = st
-            self.sim, self.params, self.options = sim, params, options
+        if self.drv.reconfigure(PhysicalParams.from_mapping(vals),
+                                SimOptions(**{k: vals[k] for k in _OPTIONS})):
             self.get_logger().info('simulator parameters changed; state carried over')
         self.vals = vals
         return None
@@ -93,62 +78,42 @@ class SimNode(Node):
         v = convert.velocity_command_of(msg)
         if isinstance(v, str):
             self.helper.reject(v)
-            return
-        self.omega_des = v
-        self.commands += 1
+        else:
+            self.drv.command(v)
 
     def _on_timer(self) -> None:
         now = time.monotonic()
-        if self.pacer.k == 0 and self.vals['start_subscribers']:
+        if self.drv.pacer.k == 0 and self.vals['start_subscribers']:
             if self._pub_js.get_subscription_count() < self.vals['start_subscribers']:
-                self.pacer.restart(now)
+                self.drv.pacer.restart(now)
                 return
             self.vals['start_subscribers'] = 0
             self.get_logger().info('subscribers matched: starting')
-        steps, dropped = self.pacer.due(now)
+        steps, dropped = self.drv.due(now)
         if dropped:
-            self.sim.reset_count()
             self.get_logger().warning(
-                f'{dropped * self.sim.h:.3f} s behind the wall clock: dropped {dropped} samples '
-                f'({self.pacer.backlog_resets} time(s)); stamps jump')
+                f'{dropped * self.drv.sim.h:.3f} s behind the wall clock: dropped {dropped} '
+                f'samples ({self.drv.pacer.backlog_resets} time(s)); stamps jump')
         for _ in range(steps):
-            self._step_once()
-
-    def _step_once(self) -> None:
-        s = self._last = self.sim.step(self.omega_des)
-        stamp = self.pacer.next_stamp_ns(self._t0_ns)
-        if self._pub_clock is not None:
-            self._pub_clock.publish(convert.clock_msg(stamp))
-        th, w, eff = float(s.theta[0]), float(s.omega[0]), float(s.effort[0])
-        p = s.p[0].tolist()
-        if all(math.isfinite(x) for x in (th, w, eff, *p)):
-            self._pub_js.publish(convert.joint_state(stamp, th, w, eff, JOINT_NAME))
-            self._pub_true.publish(convert.pose_true_msg(stamp, p, float(s.psi[0])))
-        else:  # pragma: no cover - the integrator is stable; never publish NaN anyway
-            self.helper.reject('non-finite simulator state')
-        coupled, was = bool(s.coupled[0]), self._coupled
-        self._coupled = coupled
-        if was is not None and coupled != was:
-            self.get_logger().warning('roller ' + ('re-coupled' if coupled else
-                                                   'stepped out (pole slip)'))
-            self._report()
+            s = self.drv.step()
+            if self._pub_clock is not None:
+                self._pub_clock.publish(convert.clock_msg(s.stamp_ns))
+            if s.finite:
+                self._pub_js.publish(convert.joint_state(s.stamp_ns, s.theta, s.omega, s.effort,
+                                                         JOINT_NAME))
+                self._pub_true.publish(convert.pose_true_msg(s.stamp_ns, s.p, s.psi))
+            else:  # pragma: no cover - the integrator is stable; never publish NaN anyway
+                self.helper.reject('non-finite simulator state')
+            if s.coupled_changed:
+                self.get_logger().warning('roller ' + ('re-coupled' if self.drv.coupled else
+                                                       'stepped out (pole slip)'))
+                self._report()
 
     def _report(self) -> None:
-        now, pc = time.monotonic(), self.pacer
-        if now - self._rate_wall > 0.5:
-            self._rate = (pc.k - self._rate_k) / (now - self._rate_wall)
-            self._rate_k, self._rate_wall = pc.k, now
-        coupled = True if self._coupled is None else self._coupled
-        msg = ('coupled' if coupled else 'stepped out') + (
-            f', fell behind real time {pc.backlog_resets} time(s)' if pc.backlog_resets else '')
-        self.helper.publish_diagnostics(0 if coupled and not pc.backlog_resets else 1, msg, {
-            'rate_hz': f'{self._rate:.1f}', 'sample_rate_hz': self.params.sample_rate,
-            'samples': pc.k, 'skipped_samples': pc.skipped,
-            'sim_time_s': f'{self.sim.state.t:.3f}', 'coupled': coupled,
-            'slips': int(self._last.slips[0]) if self._last is not None else 0,
-            'omega_des': f'{self.omega_des:.4f}', 'commands': self.commands,
-            'rejected_commands': self.helper.rejections.total,
-        })
+        level, msg, vals = self.drv.status(self.live.update_rate(time.monotonic(),
+                                                                 self.drv.pacer.k))
+        self.helper.publish_diagnostics(level, msg, {
+            **vals, 'rejected_commands': self.helper.rejections.total})
 
 
 main = main_for(SimNode)

@@ -150,7 +150,7 @@ def test_mismatch_cell() -> None:
         assert abs(d) == pytest.approx(0.05)
     amp = common.coupling_amplitude(truth)
     assert cell.cogging == pytest.approx(0.02 * amp)
-    # coupling amplitude ~ 1/r^3, order mN*m at 100-200 mm (PHYSICS.md §2)
+    # coupling amplitude ~ 1/r^3, order mN*m at 100-200 mm (docs/physics.md §2)
     assert common.coupling_amplitude(truth.replace(gap=0.1)) == pytest.approx(
         amp * 1.4**3, rel=1e-9)
     assert 1e-4 < amp < 1e-2

@@ -144,7 +144,7 @@ class TestTorque:
         assert np.all(np.linalg.norm(total, axis=1) <= RTOL * scale)
 
     def test_load_is_not_minus_roller_torque(self) -> None:
-        # PHYSICS.md §1: off axis, T_rpm != -T_umd by exactly the moment of the force.
+        # docs/physics.md §1: off axis, T_rpm != -T_umd by exactly the moment of the force.
         p = np.array([0.0, 0.05, -0.1])
         big = physics.rpm_dipole(0.3, 22.0)
         m = physics.umd_dipole(0.1, 0.9)

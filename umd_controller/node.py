@@ -1,11 +1,7 @@
-"""``umd_controller``: the position controller as a ROS 2 node (wiring around
-:class:`umd_controller.stream.ControlStream`, where the node's rules live).
-
-Silent until a goal arrives on ``umd/goal``; then every ``umd/pose_estimate`` gives one
-``rpm/velocity_command``. It drives only while ``umd/estimate_state`` says ``COUPLED`` (or says
-nothing); a watchdog ramps the command to zero on a stale estimate, a step-out or a stall.
-The default controller is ``safe``: its command stays below the step-out frequency predicted
-at the pessimistic end of the estimate's uncertainty.
+"""``umd_controller``: umd/pose_estimate + umd/goal -> ``rpm/velocity_command``; wiring around
+:class:`umd_controller.stream.ControlStream`, where the node's rules live (it drives only while
+``umd/estimate_state`` says COUPLED), and the controller named by ``controller`` (default
+``safe``: below the step-out frequency at the pessimistic end of the estimate's uncertainty).
 """
 from __future__ import annotations
 
@@ -77,10 +73,11 @@ class ControllerNode(Node):
 
     def _on_state(self, msg: UInt8) -> None:
         if self.stream.set_state(int(msg.data), time.monotonic()):
-            st = self.stream.state
-            self.get_logger().warning(f'localizer state: {st.name if st is not None else "?"}'
-                                      + ('' if self.stream.usable else
-                                         ': ramping the command to zero'))
+            name = self.stream.state.name if self.stream.state is not None else '?'
+            log = self.get_logger()
+            (log.info if self.stream.usable else log.warning)(
+                f'localizer state: {name}' + ('' if self.stream.usable else
+                                              ': ramping the command to zero'))
             self._report()
 
     def _on_goal(self, msg: PointStamped) -> None:
@@ -119,21 +116,9 @@ class ControllerNode(Node):
             self._pub.publish(convert.velocity_command_msg(u))
 
     def _report(self) -> None:
-        s = self.stream
-        level, msg = ((0, 'idle: no goal') if s.goal is None else
-                      (1, f'localizer state {s.state.name if s.state is not None else ""}: '
-                       'stopping') if not s.usable else
-                      (1, 'stale estimate: stopping') if s.stale else (0, 'tracking'))
-        diag = getattr(s.ctl, 'diagnostics', None)
-        self.helper.publish_diagnostics(level, msg, {
-            **(dict(diag(0)) if callable(diag) else {}),
-            'controller': self.vals['controller'], 'stale': s.stale,
-            'localizer_state': 'none' if s.state is None else s.state.name,
-            'localizer_coupled': s.usable,
-            'goal_y': 'none' if s.goal is None else f'{s.goal[1]:.5f}',
-            'command': f'{s.command:.4f}', 'commands': s.commands, 'goals': s.goals,
-            'refused_goals': s.refused_goals,
-        })
+        level, msg, vals = self.stream.status()
+        self.helper.publish_diagnostics(level, msg, {'controller': self.vals['controller'],
+                                                     **vals})
 
 
 main = main_for(ControllerNode)

@@ -1,34 +1,57 @@
-"""The position controllers by name, as the estimators have theirs."""
+"""The position controllers by name, as the estimators have theirs.
+
+A new controller is a module with a factory ``f(n, **cfg) -> PositionController`` (flat keyword
+parameters; unknown keys ignored); add one line to :data:`FACTORIES`, or call :func:`register`
+from your own package.
+"""
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 from msg_defs.errors import ParameterError
 from umd_controller.pid import PidConfig, PidController, PositionController
 from umd_controller.safe import make_safe
 
-__all__ = ['CONTROLLERS', 'make_controller']
+__all__ = ['FACTORIES', 'CONTROLLERS', 'register', 'make_controller']
 
-CONTROLLERS = ('safe', 'pid', 'thesis')
+Factory = Callable[..., PositionController]
+
+
+def _pid_config(cfg: dict[str, Any]) -> PidConfig:
+    return PidConfig(**{k: v for k, v in cfg.items() if k in PidConfig.__dataclass_fields__})
+
+
+def make_pid(n: int = 1, **cfg: Any) -> PidController:
+    """PID with a fixed clamp and anti-windup."""
+    return PidController(_pid_config(cfg), n)
+
+
+def make_thesis(n: int = 1, **cfg: Any) -> PidController:
+    """The unclamped PID of the thesis's Fig. 13."""
+    ctl = PidController(_pid_config(cfg), n, unlimited=True)
+    ctl.name = 'thesis'
+    return ctl
+
+
+#: name -> factory. 'safe' (the default): PID with a step-out limit at the pessimistic end of
+#: the estimate's uncertainty, slew limit and anti-windup (:mod:`umd_controller.safe`; takes
+#: ``params=`` PhysicalParams or the shared physical names, plus SafeConfig fields).
+FACTORIES: dict[str, Factory] = {'safe': make_safe, 'pid': make_pid, 'thesis': make_thesis}
+#: The names, in order (the node's ``controller`` parameter takes one of them).
+CONTROLLERS: tuple[str, ...] = tuple(FACTORIES)
+
+
+def register(name: str, factory: Factory) -> None:
+    """Make a controller from another package available under ``name``."""
+    global CONTROLLERS
+    FACTORIES[name] = factory
+    CONTROLLERS = tuple(FACTORIES)
 
 
 def make_controller(name: str, n: int = 1, **cfg: Any) -> PositionController:
-    """Build controller ``name`` for ``n`` cells from flat keyword parameters.
-
-    'safe' (recommended default): PID with a step-out limit at the pessimistic end of the
-    estimate's uncertainty, slew limit and anti-windup (:mod:`umd_controller.safe`; takes
-    ``params=`` PhysicalParams or the shared physical names, plus SafeConfig fields).
-    'pid': PID with a fixed clamp. 'thesis': the unclamped PID of the thesis's Fig. 13.
-    Unknown keys are ignored.
-    """
-    if name == 'safe':
-        return make_safe(n, **cfg)
-    known = {k: v for k, v in cfg.items() if k in PidConfig.__dataclass_fields__}
-    if name == 'pid':
-        return PidController(PidConfig(**known), n)
-    if name == 'thesis':
-        ctl = PidController(PidConfig(**known), n, unlimited=True)
-        ctl.name = 'thesis'
-        return ctl
-    msg = f'parameter controller = {name!r} is not one of {list(CONTROLLERS)}'
-    raise ParameterError(msg)
+    """Build controller ``name`` for ``n`` cells from flat keyword parameters."""
+    factory = FACTORIES.get(name)
+    if factory is None:
+        msg = f'parameter controller = {name!r} is not one of {list(FACTORIES)}'
+        raise ParameterError(msg)
+    return factory(n, **cfg)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -157,6 +158,21 @@ class ControlStream:
         u = math.copysign(max(abs(self.command) - step, 0.0), self.command)
         self._set(u)
         return u, why
+
+    def status(self) -> tuple[int, str, dict[str, Any]]:
+        """(level, message, values) for ``/diagnostics``."""
+        name = self.state.name if self.state is not None else ''
+        level, msg = ((0, 'idle: no goal') if self.goal is None else
+                      (1, f'localizer state {name}: stopping') if not self.usable else
+                      (1, 'stale estimate: stopping') if self.stale else (0, 'tracking'))
+        diag = getattr(self.ctl, 'diagnostics', None)
+        return level, msg, {
+            **(dict(diag(0)) if callable(diag) else {}),
+            'stale': self.stale, 'localizer_state': name or 'none',
+            'localizer_coupled': self.usable,
+            'goal_y': 'none' if self.goal is None else f'{self.goal[1]:.5f}',
+            'command': f'{self.command:.4f}', 'commands': self.commands, 'goals': self.goals,
+            'refused_goals': self.refused_goals}
 
     def _set(self, u: float) -> None:
         self.command = u

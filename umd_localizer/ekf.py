@@ -1,6 +1,6 @@
 """Recursive localizer: an extended Kalman filter over the roller's state (the default).
 
-Why this works where the per-sample fit of eq. 9 does not (``shared/PHYSICS.md`` §2-§4): the
+Why this works where the per-sample fit of eq. 9 does not (``docs/physics.md`` §2-§4): the
 filter uses the *shape* of the torque over time. Its process model contains
 
 * the roller's own rotation, overdamped, c_r dpsi/dt = (m x B_M(p))_x, integrated exactly as

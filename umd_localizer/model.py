@@ -48,7 +48,7 @@ def roller_angle(theta: ArrayLike, omega: ArrayLike, p: ArrayLike, *, rpm_moment
     """Quasi-static roller angle psi: the field angle minus the viscous lag.
 
     ``lag='quasistatic'``: sin(phi) = c_r dbeta/dt / (m |B|), with the field's true, non-uniform
-    angular rate dbeta/dt = dbeta/dtheta * Omega (``PHYSICS.md`` §3).
+    angular rate dbeta/dt = dbeta/dtheta * Omega (``docs/physics.md`` §3).
     ``lag='thesis'``: eq. 4, sin(phi) = c_r |Omega| / (m |B|) (uniform rotation assumed).
     ``lag='none'``: psi = beta.
     """

@@ -1,9 +1,6 @@
-"""``umd_localizer``: the localizer as a ROS 2 node (wiring around
-:class:`umd_localizer.stream.LocalizerStream`, where every per-sample rule lives).
-
-Pairs ``rpm/joint_states`` with ``rpm/disturbance_torque`` by exact stamp, feeds each pair to the
-estimator chosen by the ``estimator`` parameter, and publishes ``umd/pose_estimate`` with the
-sample's stamp whenever the estimate is valid and finite; a watchdog reports a stall.
+"""``umd_localizer``: (rpm/joint_states, rpm/disturbance_torque) -> ``umd/pose_estimate`` and
+``umd/estimate_state``; wiring around :class:`umd_localizer.stream.LocalizerStream`, where every
+per-sample rule lives, and the estimator named by the ``estimator`` parameter.
 """
 from __future__ import annotations
 
@@ -53,17 +50,14 @@ class LocalizerNode(Node):
 
     def _on_params(self, changes: dict[str, Any]) -> str | None:
         new = self.settings.changed(changes)
-        if new.rebuilds(self.settings):
-            # restart from the latest estimate, not from the configured start position
+        if new.rebuilds(self.settings):     # restart from the latest estimate, not the start
             last = self.stream.last_p
             start = float(last[1]) if last is not None else new.params.umd_initial_position
             self.stream.estimator = new.build(umd_initial_position=start)
-            self.stream.sample_rate = new.params.sample_rate
             self.get_logger().info(f'estimator rebuilt: {new.estimator!r}, mode {new.mode}, '
                                    f'from p_y {start:.4f} m')
-        self.settings = new
-        self.stream.joint_name = new.joint_name
-        self.live.stall_timeout = new.stall_timeout
+        self.settings, self.stream.sample_rate = new, new.params.sample_rate
+        self.stream.joint_name, self.live.stall_timeout = new.joint_name, new.stall_timeout
         return None
 
     def _on_joint_state(self, msg: JointState) -> None:
@@ -72,8 +66,9 @@ class LocalizerNode(Node):
             out = self.stream.push_joint(**convert.joint_fields(msg))
         except (TypeError, ValueError, AttributeError) as exc:
             out = f'malformed joint state: {exc}'
-        if self.stream.last_joint != before:          # an accepted sample: the input is alive
-            self._mark_alive()
+        if self.stream.last_joint != before and self.live.mark(time.monotonic()):
+            self.get_logger().info('inputs resumed')      # an accepted sample ended a stall
+            self._report()
         self._handle(out)
 
     def _on_torque(self, msg: WrenchStamped) -> None:
@@ -102,11 +97,6 @@ class LocalizerNode(Node):
                                                        else 'stepped out'))
             self._report()
 
-    def _mark_alive(self) -> None:
-        if self.live.mark(time.monotonic()):
-            self.get_logger().info('inputs resumed')
-            self._report()
-
     def _watchdog(self) -> None:
         if self.live.check(time.monotonic()):
             self.get_logger().warning(
@@ -122,21 +112,13 @@ class LocalizerNode(Node):
 
     def _report(self) -> None:
         self._publish_state(again=True)
-        st, s = self.stream, self.settings
-        rate = self.live.update_rate(time.monotonic(), st.estimates)
-        coupled = True if st.coupled is None else st.coupled
-        level, msg = ((1, 'stall: no inputs') if self.live.stalled else
-                      (1, 'stepped out') if not coupled else (0, 'coupled'))
-        if st.gaps:
-            msg += f', {st.gaps} data gap(s)'
-        p = st.last_p if st.last_p is not None else np.array(
-            [0.0, s.params.umd_initial_position, -s.params.gap])
-        self.helper.publish_diagnostics(level, msg, {
-            'estimator': s.estimator, 'mode': s.mode, 'estimate_rate_hz': f'{rate:.1f}',
-            'estimates': st.estimates, 'coupled': coupled, 'gaps': st.gaps,
-            'unmatched': st.unmatched, 'invalid_estimates': st.invalid,
-            'stalled': self.live.stalled, 'p_y': f'{p[1]:.5f}', 'p_z': f'{p[2]:.5f}',
-        })
+        s = self.settings
+        rate = self.live.update_rate(time.monotonic(), self.stream.estimates)
+        level, msg, vals = self.stream.status(
+            stalled=self.live.stalled, rate_hz=rate,
+            p0=np.array([0.0, s.params.umd_initial_position, -s.params.gap]))
+        self.helper.publish_diagnostics(level, msg, {'estimator': s.estimator, 'mode': s.mode,
+                                                     **vals})
 
 
 main = main_for(LocalizerNode)

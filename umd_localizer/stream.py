@@ -89,6 +89,22 @@ class LocalizerStream:
             return EstimateState.NO_ESTIMATE
         return EstimateState.COUPLED if self.coupled else EstimateState.STEPPED_OUT
 
+    def status(self, *, stalled: bool, rate_hz: float, p0: Array
+               ) -> tuple[int, str, dict[str, Any]]:
+        """(level, message, values) for ``/diagnostics``; ``p0``: the position before the
+        first estimate."""
+        coupled = True if self.coupled is None else self.coupled
+        level, msg = ((1, 'stall: no inputs') if stalled else
+                      (1, 'stepped out') if not coupled else (0, 'coupled'))
+        if self.gaps:
+            msg += f', {self.gaps} data gap(s)'
+        p = self.last_p if self.last_p is not None else p0
+        return level, msg, {
+            'estimate_rate_hz': f'{rate_hz:.1f}', 'estimates': self.estimates,
+            'coupled': coupled, 'gaps': self.gaps, 'unmatched': self.unmatched,
+            'invalid_estimates': self.invalid, 'stalled': stalled, 'p_y': f'{p[1]:.5f}',
+            'p_z': f'{p[2]:.5f}'}
+
     # ------------------------------------------------------------------ one message at a time
     def push_joint(self, *, stamp_ns: int, names: Sequence[str], position: Sequence[float],
                    velocity: Sequence[float], effort: Sequence[float]) -> Estimate | str | None:

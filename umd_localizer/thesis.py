@@ -1,8 +1,8 @@
 """The thesis's estimator (eq. 9): per-sample bounded fit, then a moving average.
 
 At every sample the scalar residual (T_est - T_model(p_y))^2 is minimised over p_y within
-[p0 - delta, p0 + delta], p0 being the previous per-sample solution (the thesis's fmincon set-up,
-``PHYSICS.md`` §2 explains why this is badly conditioned). The model is eq. 9 with the roller's
+[p0 - delta, p0 + delta], p0 being the previous per-sample solution (the thesis's fmincon
+set-up, ``docs/physics.md`` §2 explains why this is badly conditioned). The model is eq. 9 with the roller's
 moment along the local field, lagging by the eq. 4 phase phi = asin(kappa eta V Omega / (m B)).
 The published estimate is the moving average of the last ``span`` solutions (MATLAB ``smooth``'s
 trailing window). The minimisation is a vectorised bounded grid search plus a parabolic

@@ -75,7 +75,7 @@ def coupling(p: ArrayLike, big: ArrayLike, m: ArrayLike) -> tuple[Array, Array, 
     T_umd : ndarray, shape (..., 3), N*m
         Torque on the roller, m x B_M(p).
     T_rpm : ndarray, shape (..., 3), N*m
-        Torque on the magnet, M x B_m(-p) (``shared/PHYSICS.md`` §1; not -T_umd).
+        Torque on the magnet, M x B_m(-p) (``docs/physics.md`` §1; not -T_umd).
     F_umd : ndarray, shape (..., 3), N
         Force on the roller. T_rpm + T_umd + p x F_umd = 0.
     """

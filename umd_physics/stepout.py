@@ -1,6 +1,6 @@
 """Step-out frequency of a roller below a rotating dipole (pure numpy).
 
-The roller turns about x, overdamped (``shared/PHYSICS.md`` §3, §5):
+The roller turns about x, overdamped (``docs/physics.md`` §3, §5):
 
     c_r dpsi/dt = m |B(theta)| sin(beta(theta) - psi),
 

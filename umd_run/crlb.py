@@ -29,7 +29,7 @@ def ekf_crlb(params: PhysicalParams, *, omega: float, duration: float = 32.0,
     The roller is driven by the Fig. 7 triangle at ``omega`` (rad/s). The parameters are the
     filter's static unknowns: p_y(0), (p_z in 2-D), ls, lc, a and b, with the filter's own
     priors as prior information (a Bayesian bound: in 2-D the coupling scale and the gap are
-    not separable without a prior, ``PHYSICS.md`` §2). The measurements are the same block
+    not separable without a prior, ``docs/physics.md`` §2). The measurements are the same block
     means of the Q-filtered model torque that the filter uses, with the white-noise part of R
     (current noise and encoder quantisation; no model error), blocks around velocity reversals
     excluded as in the filter. Process noise is ignored, so this bounds any unbiased estimator
