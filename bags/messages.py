@@ -252,10 +252,19 @@ class FastEncoders:
         return buf
 
 
-def decode_joint_state(buf: bytes) -> tuple[int, list[str], float, float, float] | None:
-    """(stamp ns, names, position[0], velocity[0], effort[0]) of a little-endian CDR
-    JointState (NaN for an empty array), or None when the caller should use the typestore."""
-    layout = _joint_state_layout(buf)
+def decode_joint_state(buf: bytes, joint_name: str | None = None
+                       ) -> tuple[int, list[str], float, float, float] | None:
+    """(stamp ns, names, position, velocity, effort) of a little-endian CDR JointState, or
+    None when the caller should use the typestore.
+
+    Without ``joint_name`` the values are each array's first element (NaN for an empty array)
+    and ``names`` are the message's. With it, the joint is selected as
+    :func:`msg_defs.validate.select_joint` does: ``names`` is ``[joint_name]`` and the values
+    are that joint's; where no value can be selected (joint missing or named twice, an array
+    length differing from the number of names) ``names`` are the message's and the values NaN,
+    so :func:`msg_defs.validate.check_joint_state` rejects the row.
+    """
+    layout = _joint_state_layout(buf, joint_name)
     if layout is None:
         return None
     names, offs = layout
@@ -264,9 +273,9 @@ def decode_joint_state(buf: bytes) -> tuple[int, list[str], float, float, float]
     return sec * 1_000_000_000 + nsec, names, th, w, tau
 
 
-def _joint_state_layout(buf: bytes) -> tuple[list[str], list[int | None]] | None:
-    """Names and the byte offsets of position[0], velocity[0], effort[0] (None for an empty
-    array) of a little-endian CDR JointState, parsed as :func:`decode_joint_state` does."""
+def _joint_state_arrays(buf: bytes) -> tuple[list[str], list[int], list[int]] | None:
+    """Names, and the byte offsets and lengths of position, velocity and effort, of a
+    little-endian CDR JointState (None if it is not one this parser reads)."""
     try:
         if buf[0:2] != b'\x00\x01':
             return None
@@ -285,30 +294,46 @@ def _joint_state_layout(buf: bytes) -> tuple[list[str], list[int | None]] | None
             (n,) = struct.unpack_from('<I', buf, pos)
             names.append(buf[pos + 4:pos + 3 + n].decode())
             pos += 4 + n
-        offs: list[int | None] = []
+        starts: list[int] = []
+        counts: list[int] = []
         for _ in range(3):
             pos = al(pos, 4)
             (count,) = struct.unpack_from('<I', buf, pos)
             pos += 4
             if count:
                 pos = al(pos, 8)
-                offs.append(pos)
-                pos += 8 * count
-            else:
-                offs.append(None)
+            starts.append(pos)
+            counts.append(count)
+            pos += 8 * count
         if pos > len(buf):
             return None
-        return names, offs
     except (struct.error, UnicodeDecodeError, IndexError):
         return None
+    return names, starts, counts
+
+
+def _joint_state_layout(buf: bytes, joint_name: str | None = None
+                        ) -> tuple[list[str], list[int | None]] | None:
+    """Names and the byte offsets of the three values (None for none) that
+    :func:`decode_joint_state` returns for a little-endian CDR JointState."""
+    arrays = _joint_state_arrays(buf)
+    if arrays is None:
+        return None
+    names, starts, counts = arrays
+    if joint_name is None:
+        return names, [s if c else None for s, c in zip(starts, counts)]
+    if names.count(joint_name) != 1 or any(c != len(names) for c in counts):
+        return names, [None, None, None]          # select_joint refuses: NaN values
+    j = names.index(joint_name)
+    return [joint_name], [s + 8 * j for s in starts]
 
 
 _Decoded = tuple[NDArray[np.int64], list[list[str] | None], NDArray[np.float64],
                  NDArray[np.float64], NDArray[np.float64]]
 
 
-def decode_joint_states(bufs: list[bytes]) -> _Decoded:
-    """:func:`decode_joint_state` over many messages at once.
+def decode_joint_states(bufs: list[bytes], joint_name: str | None = None) -> _Decoded:
+    """:func:`decode_joint_state` over many messages at once (``joint_name`` as there).
 
     A driver publishes the same joint names, frame and array lengths in every message, so
     most buffers are one template with only the stamp and the three values changed: those are
@@ -316,8 +341,9 @@ def decode_joint_states(bufs: list[bytes]) -> _Decoded:
     that differs from the template in any other byte goes through :func:`decode_joint_state`.
 
     Returns stamps (ns), names per message (None where the caller must use the typestore; the
-    template's list is shared by the rows that match it), position[0], velocity[0], effort[0]
-    (NaN for an empty array or an undecodable message).
+    template's list is shared by the rows that match it), position, velocity, effort (each
+    array's first element, or the selected joint's with ``joint_name``; NaN where there is no
+    value or the message is undecodable).
     """
     k = len(bufs)
     stamps = np.zeros(k, dtype=np.int64)
@@ -328,7 +354,8 @@ def decode_joint_states(bufs: list[bytes]) -> _Decoded:
         lengths = np.fromiter((len(b) for b in bufs), dtype=np.int64, count=k)
         size = int(np.bincount(lengths).argmax())
         rows = np.flatnonzero(lengths == size)
-        layout = _joint_state_layout(bufs[int(rows[0])])
+        template = bufs[int(rows[0])]
+        layout = _joint_state_layout(template, joint_name)
         if layout is not None and size >= 12:
             tnames, offs = layout
             arr = np.frombuffer(b''.join([bufs[i] for i in rows.tolist()]),
@@ -338,6 +365,11 @@ def decode_joint_states(bufs: list[bytes]) -> _Decoded:
             for o in offs:
                 if o is not None:
                     fixed[o:o + 8] = False
+            if joint_name is not None:
+                # the other joints' values may change from message to message too
+                _, starts, counts = _joint_state_arrays(template)  # type: ignore[misc]
+                for a, c in zip(starts, counts):
+                    fixed[a:a + 8 * c] = False
             same = (arr[:, fixed] == arr[0, fixed]).all(axis=1)
             sel = rows[same]
             a = arr[same]
@@ -351,7 +383,7 @@ def decode_joint_states(bufs: list[bytes]) -> _Decoded:
                 names[i] = tnames
             done[sel] = True
     for i in np.flatnonzero(~done).tolist():
-        fast = decode_joint_state(bufs[i])
+        fast = decode_joint_state(bufs[i], joint_name)
         if fast is not None:
             stamps[i], names[i], th[i], w[i], tau[i] = fast
     return stamps, names, th, w, tau

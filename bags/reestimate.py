@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from msg_defs.errors import ParameterError, UmdError
 from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
-from msg_defs.validate import MAX_ABS_EFFORT, MAX_ABS_VELOCITY, check_joint_state
+from msg_defs.validate import MAX_ABS_EFFORT, MAX_ABS_VELOCITY, check_joint_state, select_joint
 from rpm_observer.dob import DobConfig, q_recursion
 from umd_physics.qfilter import q_coefficient
 from umd_localizer.registry import default_estimator
@@ -360,13 +360,22 @@ _KIND_TYPES = {'torque': 'geometry_msgs/msg/WrenchStamped',
 _BATCH = 65536      # messages decoded at a time, so a long bag's raw messages are not all held
 
 
-def _decode_js(bag: Bag, batch: list[Any], out: JsColumns) -> None:
-    b_st, b_names, b_th, b_w, b_tau = decode_joint_states([m.data for m in batch])
+def _decode_js(bag: Bag, batch: list[Any], out: JsColumns, joint_name: str | None = None
+               ) -> None:
+    b_st, b_names, b_th, b_w, b_tau = decode_joint_states([m.data for m in batch], joint_name)
     for i in [i for i, nm in enumerate(b_names) if nm is None]:
         msg = bag.decode(batch[i])    # not little-endian CDR, or unusual: the typestore
         b_st[i], b_names[i] = stamp_ns_of(msg), list(msg.name)
         b_th[i], b_w[i] = _first(msg.position), _first(msg.velocity)
         b_tau[i] = _first(msg.effort)
+        if joint_name is not None:     # the same selection as decode_joint_states
+            sel = select_joint(names=msg.name, position=msg.position, velocity=msg.velocity,
+                               effort=msg.effort, joint_name=joint_name)
+            if isinstance(sel, str):
+                b_th[i] = b_w[i] = b_tau[i] = math.nan
+            else:
+                b_names[i] = [joint_name]
+                b_th[i], b_w[i], b_tau[i] = sel
     log, st, th, w, tau, names = out
     log.extend([m.log_ns for m in batch])
     st.extend(b_st.tolist())
@@ -392,11 +401,15 @@ def _decode_stamped(bag: Bag, batch: list[Any], what: str) -> Stamped:
     return st, vals
 
 
-def read_inputs(bag: Bag, js_topic: str, found: dict[str, Any] | None = None
-                ) -> tuple[JsColumns, dict[str, Stamped]]:
+def read_inputs(bag: Bag, js_topic: str, found: dict[str, Any] | None = None,
+                joint_name: str | None = None) -> tuple[JsColumns, dict[str, Stamped]]:
     """One pass over the bag: the joint-state columns (log_ns, stamps, theta, omega, effort,
     names) of ``js_topic``, and stamps and values of the recorded torques, pose estimates and
-    true poses among ``found`` (the contract topics), keyed by stored topic name."""
+    true poses among ``found`` (the contract topics), keyed by stored topic name.
+
+    With ``joint_name``, the values are that joint's, selected from messages with any number
+    of joints (:func:`msg_defs.validate.select_joint`); the names of a row that selects are
+    ``[joint_name]``, so a multi-joint bag validates as a single-joint one does."""
     kinds = {found[c].name: k for c, k in _KINDS.items()
              if found and c in found and found[c].count}
     js: JsColumns = ([], [], [], [], [], [])
@@ -406,7 +419,7 @@ def read_inputs(bag: Bag, js_topic: str, found: dict[str, Any] | None = None
     def flush(topic: str) -> None:
         batch = batches[topic]
         if topic == js_topic:
-            _decode_js(bag, batch, js)
+            _decode_js(bag, batch, js, joint_name)
         elif batch:
             parts[topic].append(_decode_stamped(bag, batch, kinds[topic]))
         batch.clear()
@@ -458,7 +471,8 @@ def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settin
     with open_bag(bag_path, salvage=salvage) as bag:
         found = check_contract(bag, namespace)
         js = require_topic(bag, JOINT_STATES, namespace)
-        (log, st, th, w, tau, names), pre = read_inputs(bag, js.name, found)
+        (log, st, th, w, tau, names), pre = read_inputs(bag, js.name, found,
+                                                        settings.observer_joint_name)
         starts: dict[str, int | None] = {'observer': None, 'localizer': None}
         notes: list[str] = []
         inputs: dict[int, float] | None = None

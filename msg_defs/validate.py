@@ -7,8 +7,8 @@ from typing import Sequence
 
 from msg_defs.topics import JOINT_NAME
 
-__all__ = ['JointSample', 'check_joint_state', 'RejectionCounter', 'MAX_ABS_VELOCITY',
-           'MAX_ABS_EFFORT']
+__all__ = ['JointSample', 'check_joint_state', 'select_joint', 'RejectionCounter',
+           'MAX_ABS_VELOCITY', 'MAX_ABS_EFFORT']
 
 #: rad/s; a larger |velocity| is rejected as implausible
 MAX_ABS_VELOCITY = 1e4
@@ -26,6 +26,46 @@ class JointSample:
     effort: float    #: N*m, K_t * measured current
 
 
+def select_joint(*, names: Sequence[str], position: Sequence[float],
+                 velocity: Sequence[float], effort: Sequence[float], joint_name: str
+                 ) -> tuple[float, float, float] | str:
+    """Pick one joint's values out of a JointState with any number of joints, in any order.
+
+    This is how ``joint_state_broadcaster`` publishes: every joint of the robot in one message.
+    Only the selected joint's values are returned; the other joints' values are not looked at
+    (their NaN is not ours to reject).
+
+    Parameters
+    ----------
+    names : sequence of str, shape (n,)
+        The message's joint names.
+    position, velocity, effort : sequence of float, shape (n,) each
+        rad, rad/s, N*m; one value per name.
+    joint_name : str
+        The joint to select.
+
+    Returns
+    -------
+    (theta, omega, effort) : tuple of float
+        The selected joint's values (rad, rad/s, N*m), not yet checked for finiteness.
+    reason : str
+        Why no value can be selected: the joint is missing or named twice (key ``joint``), or
+        an array's length is not the number of names (key ``array``).
+    """
+    nm = list(names)
+    n = len(nm)
+    count = nm.count(joint_name)
+    if count == 0:
+        return f'joint {joint_name!r} missing from the joint names {nm!r}'
+    if count > 1:
+        return f'joint {joint_name!r} named {count} times in {nm!r}'
+    if not (len(position) == len(velocity) == len(effort) == n):
+        return (f'array lengths position={len(position)} velocity={len(velocity)} '
+                f'effort={len(effort)}, expected {n} each (one per joint name)')
+    j = nm.index(joint_name)
+    return float(position[j]), float(velocity[j]), float(effort[j])
+
+
 def check_joint_state(*, stamp_ns: int, names: Sequence[str], position: Sequence[float],
                       velocity: Sequence[float], effort: Sequence[float],
                       last_stamp_ns: int | None, joint_name: str = JOINT_NAME,
@@ -34,16 +74,17 @@ def check_joint_state(*, stamp_ns: int, names: Sequence[str], position: Sequence
                       ) -> JointSample | str:
     """Validate one JointState's fields against the contract.
 
-    Returns the :class:`JointSample`, or a short reason (str) why it is rejected: wrong joint
-    names, mismatched or empty arrays, NaN/Inf, implausible magnitudes, or a stamp not newer
-    than the previous accepted one.
+    The message may carry any number of joints in any order (:func:`select_joint`); only
+    ``joint_name``'s values are checked. Returns the :class:`JointSample`, or a short reason
+    (str) why it is rejected: the joint missing or named twice, array lengths that differ from
+    the number of names, NaN/Inf in our joint, implausible magnitudes, or a stamp not newer
+    than the previous accepted one. The reason's first word is its counting key.
     """
-    if list(names) != [joint_name]:
-        return f'joint names {list(names)!r} != [{joint_name!r}]'
-    if not (len(position) == len(velocity) == len(effort) == 1):
-        return (f'array lengths position={len(position)} velocity={len(velocity)} '
-                f'effort={len(effort)}, expected 1 each')
-    th, w, tau = float(position[0]), float(velocity[0]), float(effort[0])
+    sel = select_joint(names=names, position=position, velocity=velocity, effort=effort,
+                       joint_name=joint_name)
+    if isinstance(sel, str):
+        return sel
+    th, w, tau = sel
     if not (math.isfinite(th) and math.isfinite(w) and math.isfinite(tau)):
         return f'non-finite value (position={th}, velocity={w}, effort={tau})'
     if abs(w) > max_abs_velocity:
