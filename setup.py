@@ -1,9 +1,9 @@
 from glob import glob
 
-from setuptools import setup
+from setuptools import find_packages, setup
 
 package_name = 'umd_rpm'
-packages = ['rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller', 'msg_defs', 'bags']
+packages = find_packages(exclude=('test', 'test.*', 'bench', 'bench.*'))
 
 setup(
     name=package_name,
@@ -15,8 +15,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'rosbags', 'matplotlib', 'numba'],
-    zip_safe=True,
+    install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'rosbags', 'matplotlib', 'numba',
+                      'foxglove-sdk'],
     maintainer='umd_rpm maintainers',
     maintainer_email='maintainers@umd-rpm.invalid',
     description='Sensorless localization and control of a magnetic milli-roller driven by a '

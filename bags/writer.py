@@ -6,7 +6,9 @@ A thin layer over ``rosbags.rosbag2.Writer`` that adds what a crash-tolerant rec
   default), so a SIGKILL loses at most that much data plus what was still queued, and
   :func:`bags.mcapscan.scan_mcap` recovers every chunk written before it;
 * every connection carries its message definition and type hash (from the Jazzy typestore for
-  standard types) and its offered QoS profiles, in the MCAP channel and in ``metadata.yaml``;
+  standard types) and its offered QoS profiles, in the MCAP channel (``offered_qos_profiles``
+  and ``topic_type_hash``, as rosbag2 Jazzy writes them) and in ``metadata.yaml``, whose
+  ``ros_distro`` is ``jazzy``;
 * an existing output is refused unless ``overwrite=True``, and even then only a directory that
   looks like a bag is removed;
 * message records are appended to the pending chunk, and chunks closed, here rather than by
@@ -58,6 +60,14 @@ _NO_START = 2**63 - 1                    # rosbags' "no message yet" start time
 #: Data types the fast path takes as they are (len() is their size in bytes); anything else
 #: (a memoryview of wider items, say) goes through rosbags.
 _RAW_TYPES = (bytes, bytearray)
+
+
+def _jazzy(metadata_yaml: str) -> str:
+    """The bag metadata with ``ros_distro: jazzy``, as rosbag2 Jazzy writes it (rosbags
+    writes ``rosbags``)."""
+    from msg_defs.typedesc import ROS_DISTRO
+
+    return metadata_yaml.replace('ros_distro: rosbags', f'ros_distro: {ROS_DISTRO}')
 
 
 def prepare_output(path: str | Path, *, overwrite: bool) -> Path:
@@ -166,6 +176,9 @@ class BagWriter:
         # closes too, because McapWriter.write calls self.close_chunk().
         self._orig_close_chunk = storage.close_chunk
         storage.close_chunk = self._close_chunk_with_crc  # type: ignore[method-assign]
+        # rosbag2 (Jazzy) puts the type hash in each MCAP channel's metadata, next to the
+        # offered QoS profiles; rosbags writes only the latter.
+        storage.add_connection = self._add_channel  # type: ignore[method-assign]
         #: The rosbags storage the fast path appends to, or None to always use rosbags.
         self._fast: Any = storage if fast_path and self._fast_path_supported() else None
         self._chunk_open_since: float | None = None
@@ -204,6 +217,22 @@ class BagWriter:
                 and isinstance(getattr(w, 'counts', None), dict)
                 # per-message compression rewrites the data; leave that to rosbags
                 and getattr(w, 'compression_mode', None) != CompressionMode.MESSAGE)
+
+    def _add_channel(self, connection: Any, offered_qos_profiles: str) -> None:
+        """The MCAP channel record as rosbag2 Jazzy writes it: ``offered_qos_profiles`` and
+        ``topic_type_hash`` (RIHS01) in its metadata."""
+        from rosbags.rosbag2.storage_mcap import Channel, write_channel, write_string
+
+        st = self._w.storage
+        meta = BytesIO()
+        for key, value in (('offered_qos_profiles', offered_qos_profiles),
+                           ('topic_type_hash', str(connection.digest or ''))):
+            write_string(meta, key)
+            write_string(meta, value)
+        st.channels.append(Channel(connection.id, connection.msgtype, connection.topic,
+                                   connection.ext.serialization_format, meta.getvalue()))
+        st.channel_stats[connection.id] = 0
+        write_channel(st.chunk.bio, st.channels[-1], st.schemas)
 
     def _close_chunk_with_crc(self) -> None:
         if self._fast is not None and self._w.storage is self._fast:
@@ -526,7 +555,17 @@ class BagWriter:
         if self.closed:
             return
         self.closed = True
+        storage = self._w.storage
+        orig = storage.close
+
+        def close(version: int, metadata: str) -> None:
+            orig(version, _jazzy(metadata))
+
+        storage.close = close      # the copy of metadata.yaml inside the MCAP file
         self._w.close()
+        meta = self.path / 'metadata.yaml'
+        if meta.exists():
+            meta.write_text(_jazzy(meta.read_text('utf8')), 'utf8')
 
     def abort(self) -> None:
         """Stop without finalising (the chunks already flushed stay salvageable)."""
