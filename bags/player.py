@@ -5,9 +5,10 @@ wall time ``start + (log_time - first_log_time) / rate``. With ``--clock`` a
 ``rosgraph_msgs/Clock`` carrying the message's log time is published on ``/clock`` immediately
 before EVERY message (not at a fixed rate), so nodes with ``use_sim_time`` always see a time
 consistent with the data they are handed; a recorded ``/clock`` is then not replayed.
-Before the first message the player waits until every played topic has at least
-``--min-subscribers`` matched subscriptions (up to ``--wait-timeout`` s, then it warns and
-starts), and at the end it waits for reliable subscribers to acknowledge everything.
+Before the first message the player waits until every played contract data topic (every
+topic named by ``--topics``, when given) has at least ``--min-subscribers`` matched
+subscriptions (up to ``--wait-timeout`` s, then it warns and starts), and at the end it waits
+for reliable subscribers to acknowledge everything.
 
 Publishers use the recorded offered QoS (reliability, durability) with keep-last depth
 ``max(recorded, 1000)``. Topic names are the stored ones (usually absolute); ``--remap a:=b``
@@ -29,11 +30,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 
 from msg_defs.errors import BagError
-from msg_defs.topics import CLOCK
+from msg_defs.topics import CLOCK, DIAGNOSTICS
 
 from bags.reader import Bag, TopicInfo, check_contract, norm_topic, open_bag, parse_remaps
 
-__all__ = ['Player', 'main', 'select_topics']
+__all__ = ['Player', 'main', 'select_topics', 'wait_set']
 
 PLAY_DEPTH = 1000
 
@@ -71,6 +72,15 @@ def _qos(t: TopicInfo) -> QoSProfile:
                                   else DurabilityPolicy.VOLATILE))
 
 
+def wait_set(found: dict[str, TopicInfo], topics: list[str] | None) -> set[str] | None:
+    """The stored topic names ``--min-subscribers`` counts: every topic named by ``--topics``,
+    else only the contract's data topics in the bag (not ``/rosout``, ``/diagnostics`` or
+    other topics that nobody in the graph subscribes to)."""
+    if topics:
+        return None
+    return {t.name for c, t in found.items() if c != DIAGNOSTICS}
+
+
 def _msg_class(msgtype: str) -> Any:
     pkg, _, name = msgtype.rpartition('/')
     try:
@@ -99,10 +109,15 @@ class Player(Node):
             if clock else None)
         self.published = 0
 
-    def wait_for_subscribers(self, minimum: int, timeout: float) -> list[str]:
-        """Wait until each publisher has ``minimum`` matches; return the names still short."""
+    def wait_for_subscribers(self, minimum: int, timeout: float,
+                             only: set[str] | None = None) -> list[str]:
+        """Wait until each publisher has ``minimum`` matches; return the names still short.
+
+        ``only`` (stored topic names) limits the wait to those topics' publishers.
+        """
         end = time.monotonic() + timeout
-        pubs = [(self.out_names[k], p) for k, p in self.pubs.items()]
+        pubs = [(self.out_names[k], p) for k, p in self.pubs.items()
+                if only is None or k in only]
         if self.clock_pub is not None:
             pubs.append((CLOCK, self.clock_pub))
         while True:
@@ -178,7 +193,8 @@ def _parse(argv: list[str]) -> argparse.Namespace:
     ap.add_argument('--remap', nargs='+', default=[], metavar='FROM:=TO',
                     help='publish topic FROM as TO')
     ap.add_argument('--min-subscribers', type=int, default=1,
-                    help='matched subscriptions each topic needs before playback starts')
+                    help='matched subscriptions each contract topic played (each of --topics, '
+                         'when given) needs before playback starts')
     ap.add_argument('--wait-timeout', type=float, default=5.0,
                     help='longest wait for subscribers (s); then start anyway with a warning')
     ap.add_argument('--salvage', action='store_true',
@@ -198,8 +214,9 @@ def main(argv: list[str] | None = None) -> None:
     argv = [argv[0], *argv[cut:]]
     try:
         bag = open_bag(args.bag, salvage=args.salvage)
-        check_contract(bag)
+        found = check_contract(bag)
         topics = select_topics(bag, args.topics, clock=args.clock)
+        waited = wait_set(found, args.topics)
         remaps = parse_remaps(args.remap)
     except BagError as exc:
         print(f'umd_bag_play: error: {exc}', file=sys.stderr)
@@ -212,7 +229,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         node = Player(bag, topics, remaps=remaps, clock=args.clock)
         t_wait = time.monotonic()
-        short = node.wait_for_subscribers(args.min_subscribers, args.wait_timeout)
+        short = node.wait_for_subscribers(args.min_subscribers, args.wait_timeout, waited)
         t_wait = time.monotonic() - t_wait
         if short:
             print(f'umd_bag_play: warning: starting although {short} have fewer than '
