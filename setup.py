@@ -37,6 +37,7 @@ setup(
             'umd_bag_info = bags.info:main',
             'umd_driver_check = rpm_driver.check:main',
             'rpm_driver_adapter = rpm_driver.adapter:main',
+            'umd_foxglove = umd_viz.foxglove_node:main',
         ],
     },
 )
