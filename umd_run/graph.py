@@ -52,7 +52,8 @@ COMMAND_RATE = 50.0
 GOAL_PERIOD = 1.0
 NODE_NAMES = ('rpm_observer', 'umd_localizer', 'umd_controller', 'rpm_sim')
 _EXECUTABLES = {'rpm_sim': 'rpm_sim', 'rpm_observer': 'rpm_observer',
-                'umd_localizer': 'umd_localizer', 'umd_controller': 'umd_controller'}
+                'umd_localizer': 'umd_localizer', 'umd_controller': 'umd_controller',
+                'umd_foxglove': 'umd_foxglove'}
 
 
 class ScenarioNode(Node):
@@ -461,6 +462,9 @@ def _parse(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
     ap.add_argument('--estimator', help='umd_localizer estimator (thesis, ekf, ...)')
     ap.add_argument('--mode', choices=('1d', '2d'), help='umd_localizer mode')
     ap.add_argument('--json', action='store_true', help='print the summary as JSON')
+    ap.add_argument('--foxglove', action='store_true',
+                    help='also run umd_foxglove (a process): the graph on a Foxglove WebSocket, '
+                    'ws://127.0.0.1:8765 unless -p port:=..., and its scene on umd/markers')
     ap.add_argument('--executor', choices=EXECUTORS, default=NODE_EXECUTOR,
                     help="rclpy executor of every node: 'events' (rclpy.experimental."
                     "EventsExecutor, default) or 'single' (SingleThreadedExecutor); both run all "
@@ -587,6 +591,8 @@ def run(argv: Sequence[str]) -> int:
             from umd_controller.node import ControllerNode
             from umd_localizer.node import LocalizerNode
             nodes += [ObserverNode(), LocalizerNode(), ControllerNode()]
+        if args.foxglove:
+            kids.append(('umd_foxglove', _spawn('umd_foxglove', ros, tmpdir, args.executor)))
         mon = MonitorNode(scen)
         player = ScenarioNode(scen, goal_z=goal_z)
         mon.time_listeners.append(player.on_time)

@@ -33,7 +33,8 @@ from visualization_msgs.msg import MarkerArray
 from msg_defs import convert
 from msg_defs.errors import ParameterError
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec
-from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, declare_value, main_for
+from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declare_specs,
+                             declare_value, main_for)
 from msg_defs.topics import (GOAL, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE,
                              QOS_DEPTH, TOPIC_TYPES, VELOCITY_COMMAND)
 from msg_defs.typedesc import msg_definition, type_hash
@@ -158,7 +159,6 @@ class FoxgloveNode(Node):
                                f'(client publish {"on" if allow else "off"})')
         # ---- forwarding: raw bytes, no deserialisation
         self._latest: dict[str, bytes] = {}
-        self.forwarded = 0
         for topic, msgtype in TOPIC_TYPES.items():
             cls = _msg_class(msgtype)
             self.create_subscription(cls, topic, self._forwarder(topic), SUB_QOS, raw=True)
@@ -180,15 +180,18 @@ class FoxgloveNode(Node):
 
     # ------------------------------------------------------------------ I/O
     def _forwarder(self, topic: str) -> Any:
-        ch = self.channels[topic]
-        keep = topic in (JOINT_STATES, POSE_ESTIMATE, POSE_TRUE, GOAL)
-        clock = self.get_clock()
+        """The raw callback of ``topic``: log the bytes (the server stamps them on receipt);
+        keep the newest of the topics the scene is drawn from."""
+        log = self.channels[topic].base.log       # Channel.log without its type dispatch
+        latest = self._latest
 
-        def forward(raw: bytes) -> None:
-            if keep:
-                self._latest[topic] = raw
-            ch.log(raw, log_time=clock.now().nanoseconds)
-            self.forwarded += 1
+        if topic in (JOINT_STATES, POSE_ESTIMATE, POSE_TRUE, GOAL):
+            def forward(raw: bytes) -> None:
+                latest[topic] = raw
+                log(raw)
+        else:
+            def forward(raw: bytes) -> None:
+                log(raw)
         return forward
 
     def client_publisher(self, topic: str, encoding: str) -> Any:
@@ -254,7 +257,7 @@ class FoxgloveNode(Node):
 
     def _report(self) -> None:
         self.helper.publish_diagnostics(0, 'ok', {
-            'port': self.port, 'forwarded': self.forwarded, 'scenes': self.scenes,
+            'port': self.port, 'scenes': self.scenes,
             'client_publish': self.allow_client_publish})
 
     def close(self) -> None:
@@ -269,4 +272,4 @@ def _msg_class(msgtype: str) -> type:
     return getattr(importlib.import_module(f'{pkg}.msg'), name)  # type: ignore[no-any-return]
 
 
-main = main_for(FoxgloveNode)
+main = main_for(FoxgloveNode, NODE_EXECUTOR)
