@@ -272,8 +272,12 @@ def test_client_publish_only_when_enabled_and_only_on_allowed_topics(
     node.create_subscription(JointState, 'rpm/joint_states', js.append, SUB_QOS)
     ws = _connect(port)
     try:
-        info, _ = _handshake(ws, {'/umd/goal'})
+        info, _ = _handshake(ws, {'/umd/goal', '/rpm/disturbance_torque'})
         assert 'clientPublish' in info['capabilities']
+        # advertised but not looked at: not subscribed to, so it costs the graph nothing
+        spin_for(node, 1.0)
+        assert node.count_subscribers('rpm/disturbance_torque') == 0
+        assert node.count_subscribers('umd/pose_estimate') == 0
         assert 'services' not in info['capabilities']
         ws.send(json.dumps({'op': 'advertise', 'channels': [
             {'id': 1, 'topic': '/umd/goal', 'encoding': 'cdr',

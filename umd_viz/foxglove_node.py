@@ -2,10 +2,13 @@
 
 * A Foxglove WebSocket server (foxglove-sdk, subprotocol ``foxglove.sdk.v1``), bound to
   ``host``:``port`` (default 127.0.0.1:8765, loopback only).
-* Every contract topic and ``/diagnostics`` is forwarded unchanged: the subscription takes the
-  raw CDR bytes (no deserialisation) and logs them on a channel with the type's ``ros2msg``
-  schema and, in the channel metadata, the offered QoS profiles and the RIHS01 type hash (as
-  rosbag2 Jazzy writes them into a bag).
+* Every contract topic and ``/diagnostics`` is advertised and forwarded unchanged: the
+  subscription takes the raw CDR bytes (no deserialisation) and logs them on a channel with
+  the type's ``ros2msg`` schema and, in the channel metadata, the offered QoS profiles and the
+  RIHS01 type hash (as rosbag2 Jazzy writes them into a bag). A topic is subscribed to once a
+  viewer subscribes to its channel (or, for the scene's inputs, once the scene has a viewer or
+  a ROS subscriber), within :data:`SUBSCRIBE_PERIOD`, and then stays subscribed; until then
+  the node costs the graph nothing.
 * At ``marker_rate`` Hz (default 25; 1-60) the node decodes the latest joint state, pose
   estimate, true pose and goal, builds the scene (:func:`umd_viz.scene.build_scene`) and
   publishes it on ``umd/markers`` (visualization_msgs/MarkerArray, ``rpm_base``), which it
@@ -43,13 +46,18 @@ from umd_viz.markers import MARKERS, marker_array
 from umd_viz.scene import SceneConfig, build_scene
 
 __all__ = ['FoxgloveNode', 'main', 'FORWARDED', 'CLIENT_PUBLISH_TOPICS', 'VIZ_SPECS',
-           'offered_qos_yaml']
+           'SCENE_INPUTS', 'SUBSCRIBE_PERIOD', 'offered_qos_yaml']
 
 #: Topic -> type forwarded to the viewer: the contract (with /clock and /diagnostics) and
 #: the scene.
 FORWARDED: dict[str, str] = {**TOPIC_TYPES, MARKERS: 'visualization_msgs/msg/MarkerArray'}
 #: The only topics a client may publish on, when ``allow_client_publish`` is true.
 CLIENT_PUBLISH_TOPICS = (GOAL, VELOCITY_COMMAND)
+
+#: The topics the scene is drawn from.
+SCENE_INPUTS = (JOINT_STATES, POSE_ESTIMATE, POSE_TRUE, GOAL)
+#: How often (s) the node checks which topics are being looked at.
+SUBSCRIBE_PERIOD = 0.2
 
 _SHARED = ('gap', 'umd_radius')
 VIZ_SPECS: tuple[ParamSpec, ...] = (
@@ -157,13 +165,14 @@ class FoxgloveNode(Node):
         self.port = int(self.server.port)
         self.get_logger().info(f'Foxglove WebSocket on ws://{host}:{self.port} '
                                f'(client publish {"on" if allow else "off"})')
-        # ---- forwarding: raw bytes, no deserialisation
+        # ---- forwarding: raw bytes, no deserialisation; a topic is subscribed to once a
+        # viewer subscribed to its channel, or (for the scene's inputs) once anyone listens
+        # to the scene, and stays subscribed: until then the node costs the graph nothing
         self._latest: dict[str, bytes] = {}
-        for topic, msgtype in TOPIC_TYPES.items():
-            cls = _msg_class(msgtype)
-            self.create_subscription(cls, topic, self._forwarder(topic), SUB_QOS, raw=True)
+        self.subscribed: set[str] = set()
         self._markers_pub = self.create_publisher(MarkerArray, MARKERS, PUB_QOS)
         self.scenes = 0
+        self.create_timer(SUBSCRIBE_PERIOD, self._subscribe_wanted)
         self.create_timer(1.0 / self.marker_rate, self._publish_scene)
         self.create_timer(1.0, self._report)
 
@@ -179,13 +188,28 @@ class FoxgloveNode(Node):
         return None
 
     # ------------------------------------------------------------------ I/O
+    def wanted(self) -> set[str]:
+        """The contract topics someone is looking at now (a viewer's subscription to their
+        channel; the scene's inputs while the scene has a viewer or a ROS subscriber)."""
+        want = {t for t in TOPIC_TYPES if self.channels[t].has_sinks()}
+        if self.channels[MARKERS].has_sinks() or self._markers_pub.get_subscription_count():
+            want |= set(SCENE_INPUTS)
+        return want
+
+    def _subscribe_wanted(self) -> None:
+        for topic in sorted(self.wanted() - self.subscribed):
+            self.create_subscription(_msg_class(TOPIC_TYPES[topic]), topic,
+                                     self._forwarder(topic), SUB_QOS, raw=True)
+            self.subscribed.add(topic)
+            self.get_logger().info(f'forwarding {self.resolve_topic_name(topic)}')
+
     def _forwarder(self, topic: str) -> Any:
         """The raw callback of ``topic``: log the bytes (the server stamps them on receipt);
         keep the newest of the topics the scene is drawn from."""
         log = self.channels[topic].base.log       # Channel.log without its type dispatch
         latest = self._latest
 
-        if topic in (JOINT_STATES, POSE_ESTIMATE, POSE_TRUE, GOAL):
+        if topic in SCENE_INPUTS:
             def forward(raw: bytes) -> None:
                 latest[topic] = raw
                 log(raw)
@@ -257,7 +281,7 @@ class FoxgloveNode(Node):
 
     def _report(self) -> None:
         self.helper.publish_diagnostics(0, 'ok', {
-            'port': self.port, 'scenes': self.scenes,
+            'port': self.port, 'scenes': self.scenes, 'forwarding': len(self.subscribed),
             'client_publish': self.allow_client_publish})
 
     def close(self) -> None:
