@@ -302,3 +302,63 @@ def test_client_publish_only_when_enabled_and_only_on_allowed_topics(
         assert js == []                  # the driver's topic stays the driver's
     finally:
         ws.close()
+
+
+@pytest.mark.graph
+def test_graph_holds_its_rate_with_foxglove_and_a_viewer() -> None:
+    """``umd_graph --foxglove`` with a viewer subscribed to every channel: the graph still
+    delivers >= 95 % of its joint-state rate (from the stamps), and the viewer gets every
+    contract data topic and the scene."""
+    import os
+    import subprocess
+    import sys
+    import threading
+    from pathlib import Path
+
+    from websockets.exceptions import ConnectionClosed
+
+    from conftest import ros_env
+
+    port = _free_port()
+    stop = threading.Event()
+    counts: dict[str, int] = {}
+
+    def viewer() -> None:
+        ws = _connect(port, timeout=60.0)
+        topic_of: dict[int, str] = {}
+        try:
+            while not stop.is_set():
+                try:
+                    m = ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                except ConnectionClosed:
+                    return
+                if isinstance(m, str):
+                    d = json.loads(m)
+                    if d['op'] == 'advertise':
+                        subs = [{'id': c['id'], 'channelId': c['id']} for c in d['channels']]
+                        topic_of.update({c['id']: c['topic'] for c in d['channels']})
+                        ws.send(json.dumps({'op': 'subscribe', 'subscriptions': subs}))
+                elif m[0] == 0x01:
+                    t = topic_of[struct.unpack_from('<I', m, 1)[0]]
+                    counts[t] = counts.get(t, 0) + 1
+        finally:
+            ws.close()
+
+    th = threading.Thread(target=viewer, daemon=True)
+    th.start()
+    exe = Path(sys.executable).parent / 'umd_graph'
+    r = subprocess.run([str(exe), '--scenario', 'short', '--foxglove', '--json', '--ros-args',
+                        '-p', f'port:={port}'], capture_output=True, text=True,
+                       env=ros_env(), timeout=300, cwd=os.getcwd())
+    stop.set()
+    th.join(5)
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads(r.stdout[r.stdout.index('{'):])
+    assert s['exit_codes'] == {'umd_foxglove': 0}
+    assert s['rate_ratio'] >= 0.95, s['rate_ratio']
+    assert s['nan_published'] == 0
+    for t in ('/rpm/joint_states', '/rpm/disturbance_torque', '/umd/pose_estimate',
+              '/umd/pose_true', '/rpm/velocity_command', '/umd/markers', '/diagnostics'):
+        assert counts.get(t, 0) > 0, (t, counts)
