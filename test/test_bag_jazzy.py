@@ -39,8 +39,8 @@ def test_channels_carry_topic_type_hash_and_the_bag_says_jazzy(tmp_path: Path) -
         summary = reader.get_summary()
         assert summary is not None
         channels = list(summary.channels.values())
-        assert {c.topic for c in channels} == {'/rpm/joint_states', '/rpm/disturbance_torque',
-                                              '/umd/goal'}
+        assert {c.topic for c in channels} == {
+            '/rpm/joint_states', '/rpm/disturbance_torque', '/umd/goal'}
         for c in channels:
             schema = summary.schemas[c.schema_id]
             assert set(c.metadata) == {'offered_qos_profiles', 'topic_type_hash'}
