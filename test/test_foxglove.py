@@ -180,6 +180,7 @@ def test_viewer_receives_every_contract_topic_as_rclpy_does_and_cannot_publish(
     ws = _connect(port)
     try:
         want = {'/' + t.lstrip('/') for t in TOPIC_TYPES} | {'/umd/markers'}
+        assert ws.subprotocol == SUBPROTOCOL
         info, chans = _handshake(ws, want)
         assert info, 'no serverInfo'
         assert want <= set(chans), f'advertised {sorted(chans)}'
