@@ -17,7 +17,8 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
-    install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'rosbags', 'matplotlib', 'numba'],
+    install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'rosbags', 'matplotlib', 'numba',
+                      'foxglove-sdk'],
     maintainer='umd_rpm maintainers',
     maintainer_email='maintainers@umd-rpm.invalid',
     description='Sensorless localization and control of a magnetic milli-roller driven by a '
@@ -38,6 +39,7 @@ setup(
             'umd_bag_info = bags.info:main',
             'umd_driver_check = rpm_driver.check:main',
             'rpm_driver_adapter = rpm_driver.adapter:main',
+            'umd_foxglove = umd_viz.foxglove_node:main',
         ],
     },
 )

@@ -16,7 +16,7 @@ from conftest import REPO, ros_env
 pytestmark = pytest.mark.unit
 
 BIN = Path(sys.executable).parent
-PACKAGES = ('umd_run', 'bags', 'rpm_driver', 'rpm_sim', 'rpm_observer', 'umd_localizer',
+PACKAGES = ('umd_run', 'bags', 'rpm_driver', 'umd_viz', 'rpm_sim', 'rpm_observer', 'umd_localizer',
             'umd_controller', 'umd_physics', 'msg_defs')
 #: "about 80 lines" of wiring is the aim; this is the hard limit a test holds.
 NODE_MAX_LINES = 125
