@@ -176,7 +176,7 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
     tq = np.zeros(k)
     bounds = [*restart, k]
     for a, b in zip(bounds[:-1], bounds[1:]):
-        tq[a:b] = _dob_segment(dcfg, ef[a:b], om[a:b])
+        tq[a:b] = _dob_segment(dcfg, ef[a:b], om[a:b], th[a:b])
     # -- pass 2: the localizer node's schedule (which samples, with which torque, after which
     # gap), then the estimator over it: in one call where it can run whole sequences
     # (run_sequence, the compiled EKF), else one pair at a time as the node does
@@ -333,7 +333,7 @@ def _localize(est: Any, th: Array, om: Array, tau: Array, gap_s: Array,
     return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid)
 
 
-def _dob_segment(c: DobConfig, tau: Array, w: Array) -> Array:
+def _dob_segment(c: DobConfig, tau: Array, w: Array, theta: Array | None = None) -> Array:
     """DisturbanceObserver.update over one restart-free segment, vectorised.
 
     The first sample initialises the filter (y_0 = u_0), as ``update`` does; the recursion
@@ -341,6 +341,8 @@ def _dob_segment(c: DobConfig, tau: Array, w: Array) -> Array:
     """
     jg = c.rotor_inertia * c.observer_cutoff
     u = tau - c.viscous_friction * w + jg * w
+    if c.compensates:                   # the identified friction and cogging (DobConfig)
+        u = u - c.friction(w, theta)
     if u.size == 0:
         return u
     a = q_coefficient(c.observer_cutoff, 1.0 / c.sample_rate)

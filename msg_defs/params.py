@@ -18,7 +18,8 @@ from typing import Any, Mapping
 
 from msg_defs.errors import ParameterError
 
-__all__ = ['ParamSpec', 'PhysicalParams', 'PHYSICAL_SPECS', 'load_params_file', 'check_range']
+__all__ = ['ParamSpec', 'ArraySpec', 'PhysicalParams', 'PHYSICAL_SPECS', 'ARRAY_SPECS',
+           'load_params_file', 'check_range']
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,37 @@ def check_range(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = 
     return v
 
 
+@dataclass(frozen=True)
+class ArraySpec:
+    """Declaration of one flat double-array parameter: element unit, bound and length rule.
+
+    The default is always the empty array (a ROS 2 parameter file cannot hold an empty list, so
+    "absent" and "empty" mean the same). Elements are finite and within ``[-bound, bound]``;
+    the length is at most ``max_len`` and a multiple of ``multiple_of``.
+    """
+
+    name: str
+    unit: str
+    description: str
+    bound: float = math.inf
+    max_len: int = 256
+    multiple_of: int = 1
+
+    def check(self, value: Any) -> tuple[float, ...]:
+        """Return ``value`` as a tuple of floats, or raise :class:`ParameterError`."""
+        if value is None:
+            return ()
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
+            msg = f'parameter {self.name!r} must be an array of numbers, got {value!r}'
+            raise ParameterError(msg)
+        vals = tuple(check_range(self.name, v, -self.bound, self.bound) for v in value)
+        if len(vals) > self.max_len or len(vals) % self.multiple_of:
+            msg = (f'parameter {self.name!r} has {len(vals)} elements; it needs a multiple of '
+                   f'{self.multiple_of}, at most {self.max_len}')
+            raise ParameterError(msg)
+        return vals
+
+
 PHYSICAL_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec('sample_rate', 500.0, 'Hz', 'driver sample rate', 1.0, 20000.0),
     ParamSpec('torque_constant', 30.2e-3, 'N*m/A', 'motor torque constant K_t', 0.0, 10.0, True),
@@ -76,8 +108,19 @@ PHYSICAL_SPECS: tuple[ParamSpec, ...] = (
               1.0, True),
     ParamSpec('umd_initial_position', 0.0, 'm', 'p_y at start, where it is known', -1.0, 1.0),
     ParamSpec('observer_cutoff', 50.0, 'rad/s', 'DOB cut-off frequency g', 0.0, 1e5, True),
+    ParamSpec('coulomb_friction', 0.0, 'N*m',
+              'Coulomb friction T_c, the mean of both directions (extension)', 0.0, 1.0),
+    ParamSpec('coulomb_friction_asymmetry', 0.0, 'N*m',
+              'half the difference T_c+ - T_c- of the two directions (extension)', -1.0, 1.0),
+)
+#: Array-valued shared parameters (declared with :func:`msg_defs.ros_io.declare_array_specs`).
+ARRAY_SPECS: tuple[ArraySpec, ...] = (
+    ArraySpec('cogging_harmonics', 'N*m',
+              'cogging and ripple torque against the encoder angle, [a1, b1, a2, b2, ...] of '
+              'sum a_k cos(k theta) + b_k sin(k theta) (extension)', 1.0, 2 * 64, 2),
 )
 _SPEC_BY_NAME = {s.name: s for s in PHYSICAL_SPECS}
+_ARRAY_BY_NAME = {s.name: s for s in ARRAY_SPECS}
 
 
 @dataclass(frozen=True)
@@ -99,13 +142,22 @@ class PhysicalParams:
     gap: float = 0.12
     umd_initial_position: float = 0.0
     observer_cutoff: float = 50.0
+    coulomb_friction: float = 0.0
+    coulomb_friction_asymmetry: float = 0.0
+    cogging_harmonics: tuple[float, ...] = ()
     extra: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             if f.name == 'extra':
                 continue
-            object.__setattr__(self, f.name, _SPEC_BY_NAME[f.name].check(getattr(self, f.name)))
+            spec = _ARRAY_BY_NAME.get(f.name) or _SPEC_BY_NAME[f.name]
+            object.__setattr__(self, f.name, spec.check(getattr(self, f.name)))
+        if abs(self.coulomb_friction_asymmetry) > self.coulomb_friction:
+            msg = (f'parameter coulomb_friction_asymmetry = {self.coulomb_friction_asymmetry} '
+                   f'must not exceed coulomb_friction = {self.coulomb_friction} in magnitude '
+                   '(both directions\' friction T_c +- asymmetry must be >= 0)')
+            raise ParameterError(msg)
         if self.film_thickness >= self.umd_radius:
             msg = (f'parameter film_thickness = {self.film_thickness} must be smaller than '
                    f'umd_radius = {self.umd_radius}')

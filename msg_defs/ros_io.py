@@ -20,11 +20,12 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParam
 
 from msg_defs.convert import diagnostic_array
 from msg_defs.errors import ParameterError
-from msg_defs.params import ParamSpec
+from msg_defs.params import ArraySpec, ParamSpec
 from msg_defs.topics import DIAGNOSTICS, QOS_DEPTH
 from msg_defs.validate import RejectionCounter
 
-__all__ = ['PUB_QOS', 'SUB_QOS', 'SENSOR_QOS', 'declare_specs', 'declare_value', 'NodeHelper',
+__all__ = ['PUB_QOS', 'SUB_QOS', 'SENSOR_QOS', 'declare_specs', 'declare_array_specs',
+           'declare_value', 'NodeHelper',
            'run_nodes', 'main_for', 'make_executor', 'EXECUTORS', 'NODE_EXECUTOR']
 
 #: Executor kinds: 'single' = rclpy SingleThreadedExecutor; 'events' =
@@ -66,6 +67,23 @@ def declare_specs(node: Node, specs: Iterable[ParamSpec]) -> dict[str, float]:
         if isinstance(val, int) and not isinstance(val, bool):
             val = float(val)
         out[spec.name] = spec.check(val)
+    return out
+
+
+def declare_array_specs(node: Node, specs: Iterable[ArraySpec]) -> dict[str, tuple[float, ...]]:
+    """Declare flat double-array parameters; return validated tuples (empty when not set).
+
+    Declared with dynamic typing and no default value, because a ROS parameter file cannot
+    hold an empty list: a node started without the parameter sees ``()``. Integer arrays from
+    YAML (``[0, 1]``) are accepted as doubles. Raises :class:`ParameterError` naming the
+    parameter when a start value is invalid.
+    """
+    out: dict[str, tuple[float, ...]] = {}
+    for spec in specs:
+        desc = ParameterDescriptor(description=f'{spec.description} [{spec.unit}]',
+                                   dynamic_typing=True)
+        val = node.declare_parameter(spec.name, None, desc).value
+        out[spec.name] = spec.check(None if val is None else list(val))
     return out
 
 

@@ -12,6 +12,13 @@ exactly for an input held at its newest value over each sample interval,
 
 which is also the response a localizer must apply to its model torque to compare like with like
 (:func:`q_filter`). The first sample initialises the filter at steady state (no start transient).
+
+Friction and cogging compensation: with the identified Coulomb friction and cogging map
+(:mod:`umd_physics.friction`, shared parameters ``coulomb_friction``,
+``coulomb_friction_asymmetry``, ``cogging_harmonics``) the observer input becomes
+K_t I - B Omega - T_f(Omega, theta) + J g Omega, so T_est estimates Q(s) of the load torque
+alone, the roller's coupling. With those parameters at zero / empty nothing is subtracted and
+the output is bit for bit what it was without them.
 """
 from __future__ import annotations
 
@@ -21,7 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from msg_defs.params import check_range
+from msg_defs.errors import ParameterError
+from msg_defs.params import ARRAY_SPECS, check_range
+from umd_physics.friction import friction_torque
 from umd_physics.qfilter import q_coefficient, q_filter
 
 __all__ = ['DobConfig', 'DisturbanceObserver', 'q_recursion']
@@ -51,13 +60,21 @@ def q_recursion(u: ArrayLike, a: float) -> Array:
 
 @dataclass(frozen=True)
 class DobConfig:
-    """Observer parameters (shared names, SI)."""
+    """Observer parameters (shared names, SI).
+
+    ``coulomb_friction`` (N*m), ``coulomb_friction_asymmetry`` (N*m) and ``cogging_harmonics``
+    (flat ``[a1, b1, ...]``, N*m) are the identified friction the observer subtracts; defaults:
+    none.
+    """
 
     torque_constant: float
     rotor_inertia: float
     viscous_friction: float
     observer_cutoff: float
     sample_rate: float
+    coulomb_friction: float = 0.0
+    coulomb_friction_asymmetry: float = 0.0
+    cogging_harmonics: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         check_range('torque_constant', self.torque_constant, 0.0, 10.0, lo_open=True)
@@ -65,13 +82,42 @@ class DobConfig:
         check_range('viscous_friction', self.viscous_friction, 0.0, 1.0)
         check_range('observer_cutoff', self.observer_cutoff, 0.0, 1e5, lo_open=True)
         check_range('sample_rate', self.sample_rate, 0.0, 1e6, lo_open=True)
+        check_range('coulomb_friction', self.coulomb_friction, 0.0, 1.0)
+        check_range('coulomb_friction_asymmetry', self.coulomb_friction_asymmetry,
+                    -self.coulomb_friction, self.coulomb_friction)
+        object.__setattr__(self, 'cogging_harmonics',
+                           ARRAY_SPECS[0].check(self.cogging_harmonics))
+
+    @property
+    def compensates(self) -> bool:
+        """True when the observer subtracts any friction or cogging."""
+        return bool(self.coulomb_friction or self.coulomb_friction_asymmetry
+                    or self.cogging_harmonics)
+
+    def friction(self, omega: ArrayLike, theta: ArrayLike | None) -> Array:
+        """T_f(Omega, theta), N*m, the identified friction and cogging the observer subtracts.
+
+        ``theta`` (rad, the encoder angle) is needed when ``cogging_harmonics`` is set.
+        """
+        if self.cogging_harmonics and theta is None:
+            msg = 'the observer compensates cogging (cogging_harmonics) but got no angle theta'
+            raise ParameterError(msg)
+        return friction_torque(omega, 0.0 if theta is None else theta,
+                               coulomb=self.coulomb_friction,
+                               asymmetry=self.coulomb_friction_asymmetry,
+                               harmonics=self.cogging_harmonics)
 
     @classmethod
     def from_params(cls, prm: object) -> DobConfig:
-        """Take the shared fields from any object that has them (e.g. PhysicalParams)."""
-        return cls(**{k: float(getattr(prm, k)) for k in (
+        """Take the shared fields from any object that has them (e.g. PhysicalParams); the
+        friction fields default to none when ``prm`` does not have them."""
+        kw = {k: float(getattr(prm, k)) for k in (
             'torque_constant', 'rotor_inertia', 'viscous_friction', 'observer_cutoff',
-            'sample_rate')})
+            'sample_rate')}
+        return cls(**kw, coulomb_friction=float(getattr(prm, 'coulomb_friction', 0.0)),
+                   coulomb_friction_asymmetry=float(getattr(prm, 'coulomb_friction_asymmetry',
+                                                            0.0)),
+                   cogging_harmonics=tuple(getattr(prm, 'cogging_harmonics', ())))
 
 
 class DisturbanceObserver:
@@ -80,6 +126,8 @@ class DisturbanceObserver:
     ``update(effort, omega)`` takes the shaft torque K_t I (N*m, the JointState effort) and the
     velocity (rad/s), shapes (n,), and returns T_est (N*m), shape (n,). The sample period is
     fixed at 1/sample_rate; pass ``h`` to :meth:`update` to use a measured period instead.
+    ``theta`` (rad, shape (n,), the JointState position) is needed when the configuration
+    compensates cogging.
     """
 
     def __init__(self, cfg: DobConfig, n: int = 1) -> None:
@@ -92,12 +140,15 @@ class DisturbanceObserver:
         self._y = np.zeros(self.n)
         self._init = False
 
-    def update(self, effort: ArrayLike, omega: ArrayLike, h: float | None = None) -> Array:
+    def update(self, effort: ArrayLike, omega: ArrayLike, h: float | None = None,
+               theta: ArrayLike | None = None) -> Array:
         c = self.cfg
         tau = np.asarray(effort, dtype=float)
         w = np.asarray(omega, dtype=float)
         jg = c.rotor_inertia * c.observer_cutoff
         u = tau - c.viscous_friction * w + jg * w
+        if c.compensates:
+            u = u - c.friction(w, theta)
         if not self._init:
             self._y = np.broadcast_to(u, (self.n,)).astype(float)
             self._init = True
@@ -106,11 +157,13 @@ class DisturbanceObserver:
             self._y = a * self._y + (1.0 - a) * u
         return self._y - jg * w
 
-    def run(self, effort: ArrayLike, omega: ArrayLike) -> Array:
+    def run(self, effort: ArrayLike, omega: ArrayLike, theta: ArrayLike | None = None) -> Array:
         """Offline: T_est for whole sequences, shape (..., k), at the nominal sample period."""
         c = self.cfg
         tau = np.asarray(effort, dtype=float)
         w = np.asarray(omega, dtype=float)
         jg = c.rotor_inertia * c.observer_cutoff
         u = tau - c.viscous_friction * w + jg * w
+        if c.compensates:
+            u = u - c.friction(w, theta)
         return q_filter(u, g=c.observer_cutoff, h=1.0 / c.sample_rate) - jg * w

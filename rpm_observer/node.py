@@ -17,9 +17,9 @@ from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
 from msg_defs import convert
-from msg_defs.params import PHYSICAL_SPECS, ParamSpec
-from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declare_specs,
-                             declare_value, main_for)
+from msg_defs.params import ARRAY_SPECS, PHYSICAL_SPECS, ParamSpec
+from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declare_array_specs,
+                             declare_specs, declare_value, main_for)
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES
 from msg_defs.validate import JointSample
 from rpm_observer.dob import DisturbanceObserver, DobConfig
@@ -32,7 +32,9 @@ GAP_PERIODS = 3.0
 WATCHDOG_PERIOD = 0.02
 
 _SHARED = ('torque_constant', 'rotor_inertia', 'viscous_friction', 'observer_cutoff',
-           'sample_rate')
+           'sample_rate', 'coulomb_friction', 'coulomb_friction_asymmetry')
+#: the identified cogging map the observer subtracts (an array parameter)
+_COGGING = 'cogging_harmonics'
 OBSERVER_SPECS: tuple[ParamSpec, ...] = (
     *(s for s in PHYSICAL_SPECS if s.name in _SHARED),
     ParamSpec('stall_timeout', 0.15, 's', 'no valid sample for this long is a stall', 0.0, 60.0,
@@ -51,7 +53,8 @@ class ObserverNode(Node):
         vals = declare_specs(self, OBSERVER_SPECS)
         self.joint_name = str(declare_value(self, 'joint_name', JOINT_NAME,
                                             'joint name expected in rpm/joint_states'))
-        self.cfg = DobConfig(**{k: vals[k] for k in _SHARED})
+        cog = declare_array_specs(self, [s for s in ARRAY_SPECS if s.name == _COGGING])[_COGGING]
+        self.cfg = DobConfig(**{k: vals[k] for k in _SHARED}, cogging_harmonics=cog)
         self.stall_timeout = vals['stall_timeout']
         self.helper.add_validator(self._validate)
         # ---- core and I/O
@@ -76,8 +79,11 @@ class ObserverNode(Node):
             elif k == 'joint_name' and (not isinstance(v, str) or not v):
                 return f'parameter joint_name must be a non-empty string, got {v!r}'
         shared = {k: v for k, v in vals.items() if k in _SHARED}
+        if _COGGING in changes:
+            shared[_COGGING] = ARRAY_SPECS[0].check(changes[_COGGING])
         if shared:
-            cfg = DobConfig(**{**{k: getattr(self.cfg, k) for k in _SHARED}, **shared})
+            cfg = DobConfig(**{**{k: getattr(self.cfg, k) for k in (*_SHARED, _COGGING)},
+                               **shared})
             self.cfg = cfg
             self.dob = DisturbanceObserver(cfg, 1)     # restarts at the next sample
         if 'stall_timeout' in vals:
@@ -115,7 +121,7 @@ class ObserverNode(Node):
             self.stalled = False
             self.get_logger().info('joint states resumed')
             self._report()
-        t_est = float(self.dob.update([s.effort], [s.omega])[0])
+        t_est = float(self.dob.update([s.effort], [s.omega], theta=[s.theta])[0])
         if not math.isfinite(t_est):  # pragma: no cover - finite inputs give finite output
             self.helper.reject('non-finite torque estimate')
             self.dob.reset()

@@ -11,7 +11,9 @@ Physics (``shared/PHYSICS.md`` §1-§5):
 * a PI velocity loop with voltage saturation and conditional-integration anti-windup, running at
   ``substeps * sample_rate`` on the driver's internal high-resolution velocity;
 * the load on the motor is the torque on the *magnet*, T_dis = -(M x B_m(-p))_x, plus an optional
-  unmodelled cogging torque;
+  unmodelled cogging torque, and optionally what a real drive adds (:meth:`Simulator.friction`):
+  Coulomb friction per direction with a Stribeck rise near rest, cogging harmonics against the
+  true angle, and torque ripple (a relative modulation of K_t I with the angle);
 * the roller turns about x, overdamped by default, c_r dpsi/dt = (m x B_M(p))_x, integrated
   linearly-implicitly so small, stiff rollers are stable at the default step; an inertial
   variant is available;
@@ -60,6 +62,15 @@ class SimOptions:
     umd_held: bool = False               #: roller translation constrained (thesis Fig. 5)
     stepout_window: float = 1.0          #: s without a pole slip before 'coupled' again
     seed: int = 0
+    # what a real drive adds (all off by default; the names differ from the shared belief
+    # parameters coulomb_friction/cogging_harmonics so one YAML can hold both)
+    sim_coulomb_friction: float = 0.0    #: N*m, T_c, mean of both directions
+    sim_coulomb_asymmetry: float = 0.0   #: N*m, dT: T_c + dT forward, T_c - dT backward
+    stribeck_torque: float = 0.0         #: N*m, extra friction at rest, T_s/(1+(w/w_s)^2)
+    stribeck_velocity: float = 1.0       #: rad/s, w_s
+    friction_smoothing: float = 0.05     #: rad/s, sign(w) ~ clip(w/this, -1, 1) near rest
+    sim_cogging_harmonics: tuple[float, ...] = ()   #: N*m, [a1, b1, a2, b2, ...] vs true theta
+    ripple_harmonics: tuple[float, ...] = ()        #: relative, [c1, d1, ...]: K_t I (1 + r)
 
     def __post_init__(self) -> None:
         if self.substeps < 1:
@@ -75,6 +86,18 @@ class SimOptions:
         check_range('cogging_torque', self.cogging_torque, 0.0, 1.0)
         check_range('tube_half_length', self.tube_half_length, 0.0, 10.0, lo_open=True)
         check_range('stepout_window', self.stepout_window, 0.0, 100.0)
+        check_range('sim_coulomb_friction', self.sim_coulomb_friction, 0.0, 1.0)
+        check_range('sim_coulomb_asymmetry', self.sim_coulomb_asymmetry,
+                    -self.sim_coulomb_friction, self.sim_coulomb_friction)
+        check_range('stribeck_torque', self.stribeck_torque, 0.0, 1.0)
+        check_range('stribeck_velocity', self.stribeck_velocity, 0.0, 1e4, lo_open=True)
+        check_range('friction_smoothing', self.friction_smoothing, 0.0, 1e3, lo_open=True)
+        for name in ('sim_cogging_harmonics', 'ripple_harmonics'):
+            vals = tuple(check_range(name, v, -1.0, 1.0) for v in getattr(self, name))
+            if len(vals) % 2:
+                msg = f'parameter {name} needs pairs [a1, b1, a2, b2, ...], got {len(vals)}'
+                raise ParameterError(msg)
+            object.__setattr__(self, name, vals)
         if self.roller_model not in ('overdamped', 'inertial'):
             msg = f'parameter roller_model = {self.roller_model!r} must be overdamped|inertial'
             raise ParameterError(msg)
@@ -147,6 +170,38 @@ def motor_discretisation(prm: PhysicalParams, dt: float) -> tuple[Array, Array]:
     return e[:3, :3], e[:3, 3:]
 
 
+def _pairs(flat: tuple[float, ...]) -> tuple[tuple[float, float, float], ...]:
+    """(k, a_k, b_k) of a flat [a1, b1, a2, b2, ...], zero pairs left out."""
+    return tuple((float(i + 1), flat[2 * i], flat[2 * i + 1]) for i in range(len(flat) // 2)
+                 if flat[2 * i] != 0.0 or flat[2 * i + 1] != 0.0)
+
+
+def _extra_torque(sim: Simulator, w: Any, th: Any, cur: Any, lo: Any, hi: Any, ab: Any,
+                  cos: Any, sin: Any) -> Any:
+    """Friction, Stribeck, cogging harmonics and ripple of a real drive as load torque, N*m.
+
+    Written once for both hot loops: called with numpy's functions on arrays and with
+    math's on floats, it performs the same IEEE operations in the same order.
+    """
+    o = sim.options
+    t = 0.0 * w
+    if sim._fric:
+        z = lo(hi(w / o.friction_smoothing, -1.0), 1.0)
+        q = w / o.stribeck_velocity
+        t = t + (z * (o.sim_coulomb_friction + o.stribeck_torque / (1.0 + q * q))
+                 + o.sim_coulomb_asymmetry * ab(z))
+    for k, ak, bk in sim._harm:
+        kth = k * th
+        t = t + (ak * cos(kth) + bk * sin(kth))
+    if sim._ripple:
+        r = 0.0 * th
+        for k, ck, dk in sim._ripple:
+            kth = k * th
+            r = r + (ck * cos(kth) + dk * sin(kth))
+        t = t - sim._kt * cur * r
+    return t
+
+
 class Simulator:
     """Batched simulator of ``n`` cells.
 
@@ -198,6 +253,11 @@ class Simulator:
         mass = options.umd_density * 4.0 / 3.0 * math.pi * rad**3
         self._ir = 0.4 * mass * rad**2
         self._kt = p0.torque_constant
+        self._fric = (options.sim_coulomb_friction != 0.0 or options.stribeck_torque != 0.0
+                      or options.sim_coulomb_asymmetry != 0.0)
+        self._harm = _pairs(options.sim_cogging_harmonics)
+        self._ripple = _pairs(options.ripple_harmonics)
+        self._extra = self._fric or bool(self._harm) or bool(self._ripple)
         self._magnet_path = magnet_path
         self._origin = np.zeros((n, 3))
         self._rng = np.random.default_rng(options.seed)
@@ -237,6 +297,15 @@ class Simulator:
             return np.zeros_like(theta)
         return o.cogging_torque * np.sin(o.cogging_order * theta)
 
+    def friction(self, omega: Array, theta: Array, current: Array) -> Array:
+        """What a real drive adds to the load, N*m (:class:`SimOptions` ``sim_*``, Stribeck,
+        ripple), at true velocity (rad/s), true angle (rad) and current (A), shapes (n,).
+
+        The same operations in the same order as the two hot loops.
+        """
+        return _extra_torque(self, omega, theta, current, np.minimum, np.maximum, np.abs,
+                             np.cos, np.sin)
+
     # ------------------------------------------------------------------ stepping
     def step(self, omega_des: float | Array) -> Sample:
         """Advance one sample period with the velocity set point held; return the new sample."""
@@ -262,6 +331,7 @@ class Simulator:
         inertial = o.roller_model == 'inertial'
         held = o.umd_held
         cogging = o.cogging_torque != 0.0
+        extra = self._extra
         half = o.tube_half_length
         cr, a = self._cr, self._a
         kmm = self._kmm
@@ -289,6 +359,9 @@ class Simulator:
             t_umd, t_rpm, mdotb, ab, q3 = coupling_x(ry, rz, rx2, th, psi, kmm,
                                                      cos, sin, atan2, sqrt)
             t_load = -t_rpm if not cogging else -t_rpm + self.cogging(th)
+            if extra:
+                t_load = t_load + _extra_torque(self, w, th, x[0], np.minimum, np.maximum,
+                                                np.abs, np.cos, np.sin)
             # PI velocity loop with saturation and conditional integration
             err = wd - w
             v_raw = kp * err + ki * integ
@@ -346,6 +419,7 @@ class Simulator:
         inertial = o.roller_model == 'inertial'
         held = o.umd_held
         cog, cog_n = o.cogging_torque, o.cogging_order
+        extra = self._extra
         half = o.tube_half_length
         cur, w, th, integ = (float(s.current[0]), float(s.omega[0]), float(s.theta[0]),
                              float(s.integ[0]))
@@ -366,6 +440,8 @@ class Simulator:
             t_load = -t_rpm
             if cog != 0.0:
                 t_load += cog * sin(cog_n * th)
+            if extra:
+                t_load = t_load + _extra_torque(self, w, th, cur, min, max, abs, cos, sin)
             err = wd - w
             v_raw = kp * err + ki * integ
             v = min(max(v_raw, -vs), vs)
@@ -411,7 +487,9 @@ class Simulator:
         return Sample(
             t=s.t, theta=theta_m, omega=omega_m, current=cur, effort=self._kt * cur,
             p=r, psi=s.psi.copy(), theta_true=s.theta.copy(), omega_true=s.omega.copy(),
-            t_dis=-t_rpm + self.cogging(s.theta), t_mag=-t_rpm, t_umd=t_umd,
+            t_dis=(-t_rpm + self.cogging(s.theta) if not self._extra else -t_rpm
+                   + self.cogging(s.theta) + self.friction(s.omega, s.theta, s.current)),
+            t_mag=-t_rpm, t_umd=t_umd,
             coupled=coupled, slips=s.slips.copy(), moments=(self._M, self._m))
 
     def _sample_scalar(self) -> Sample:
@@ -436,7 +514,8 @@ class Simulator:
         return Sample(
             t=s.t, theta=arr(theta_m), omega=arr(omega_m), current=arr(cur),
             effort=arr(self._kt * cur), p=np.array([[rx, ry, rz]]), psi=arr(psi),
-            theta_true=arr(th), omega_true=arr(float(s.omega[0])), t_dis=arr(-t_rpm + cog),
+            theta_true=arr(th), omega_true=arr(float(s.omega[0])), t_dis=(arr(-t_rpm + cog) if not self._extra else arr(-t_rpm + cog)
+                   + self.friction(s.omega, s.theta, s.current)),
             t_mag=arr(-t_rpm), t_umd=arr(t_umd), moments=(self._M, self._m),
             coupled=np.array([(s.t - float(s.last_slip_t[0])) > o.stepout_window]),
             slips=s.slips.copy())

@@ -19,6 +19,7 @@ from typing import Any
 
 
 from rclpy.node import Node
+from rcl_interfaces.msg import ParameterDescriptor
 from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -54,6 +55,13 @@ _OPTION_DOC = {
     'umd_held': 'roller translation constrained (thesis Fig. 5)',
     'stepout_window': "seconds without a pole slip before 'coupled' again [s]",
     'seed': 'random seed of the sensor noise [-]',
+    'sim_coulomb_friction': 'true Coulomb friction, mean of both directions [N*m]',
+    'sim_coulomb_asymmetry': 'true Coulomb friction: half the forward-backward difference [N*m]',
+    'stribeck_torque': 'true extra friction at rest, T_s/(1+(w/w_s)^2) [N*m]',
+    'stribeck_velocity': 'Stribeck velocity w_s [rad/s]',
+    'friction_smoothing': 'sign(w) is clip(w/this, -1, 1) near rest [rad/s]',
+    'sim_cogging_harmonics': 'true cogging [a1, b1, a2, b2, ...] against the true angle [N*m]',
+    'ripple_harmonics': 'true torque ripple, relative [c1, d1, ...]: K_t I (1 + r(theta)) [-]',
 }
 #: Changing these needs a restart (they fix the time base and the discretisation).
 _RESTART_ONLY = ('sample_rate', 'substeps', 'seed')
@@ -61,6 +69,13 @@ _RESTART_ONLY = ('sample_rate', 'substeps', 'seed')
 
 def _option_value(name: str, value: Any, default: Any) -> Any:
     """Coerce one SimOptions value to the field's type, or raise ParameterError naming it."""
+    if isinstance(default, tuple):
+        if value is None:
+            return ()
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
+            msg = f'parameter {name!r} must be an array of numbers, got {value!r}'
+            raise ParameterError(msg)
+        return tuple(float(v) for v in value)
     if isinstance(default, bool):
         if not isinstance(value, bool):
             msg = f'parameter {name!r} must be a bool, got {value!r}'
@@ -94,7 +109,11 @@ class SimNode(Node):
         opts: dict[str, Any] = {}
         for f in dataclasses.fields(SimOptions):
             d = getattr(defaults, f.name)
-            raw = declare_value(self, f.name, d, _OPTION_DOC.get(f.name, f.name))
+            if isinstance(d, tuple):      # arrays: no default (a YAML cannot hold [])
+                raw = self.declare_parameter(f.name, None, ParameterDescriptor(
+                    description=_OPTION_DOC.get(f.name, f.name), dynamic_typing=True)).value
+            else:
+                raw = declare_value(self, f.name, d, _OPTION_DOC.get(f.name, f.name))
             opts[f.name] = _option_value(f.name, raw, d)
         self.options = SimOptions(**opts)
         self.publish_clock = bool(declare_value(

@@ -15,6 +15,10 @@ FIELDS = ('theta', 'omega', 'current', 'effort', 'p', 'psi', 't_dis', 't_mag', '
     SimOptions(),
     SimOptions(roller_model='inertial', cogging_torque=1e-5, seed=3),
     SimOptions(umd_held=True),
+    SimOptions(sim_coulomb_friction=2e-3, sim_coulomb_asymmetry=3e-4, stribeck_torque=5e-4,
+               sim_cogging_harmonics=(1e-4, -2e-4, 3e-4, 1e-4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                      5e-4, 2e-4),
+               ripple_harmonics=(0.0, 0.0, 0.01, -0.005), seed=5),
 ])
 def test_scalar_path_equals_vector_path(opts: SimOptions) -> None:
     prm = PhysicalParams(umd_initial_position=0.01, gap=0.1)

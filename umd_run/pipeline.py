@@ -77,7 +77,7 @@ def run_pipeline(*, truth: list[PhysicalParams], belief: list[PhysicalParams] | 
     goal3 = np.zeros((n, 3))
     for k in range(k_total):
         s = sim.step(cmd)
-        torque = dob.update(s.effort, s.omega)
+        torque = dob.update(s.effort, s.omega, theta=s.theta)
         out = est.update(s.theta, s.omega, torque)
         open_cmd, goal_y = schedule(s.t)
         closed = np.isnan(open_cmd)

@@ -334,7 +334,7 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
     for k in range(k_total):
         s = sim.step(cmd)
         effort = kt * (s.current + sigma * noise.draw()) if sigma > 0.0 else s.effort
-        torque = dob.update(effort, s.omega)
+        torque = dob.update(effort, s.omega, theta=s.theta)
         outs = [est.update(s.theta, s.omega, torque) for _, est in ests]
         open_cmd = np.broadcast_to(np.asarray(command(s.t), dtype=float), (n,))
         closed = np.isnan(open_cmd)
