@@ -3,7 +3,8 @@ from glob import glob
 from setuptools import setup
 
 package_name = 'umd_rpm'
-packages = ['rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller', 'msg_defs', 'bags']
+packages = ['rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller', 'msg_defs', 'bags',
+            'rpm_calib', 'umd_physics', 'umd_run', 'umd_run.experiments', 'rpm_driver']
 
 setup(
     name=package_name,
@@ -37,6 +38,7 @@ setup(
             'umd_bag_info = bags.info:main',
             'umd_driver_check = rpm_driver.check:main',
             'rpm_driver_adapter = rpm_driver.adapter:main',
+            'umd_calibrate = bags.calibrate:main',
         ],
     },
 )

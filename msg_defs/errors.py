@@ -1,7 +1,7 @@
 """Exception types shared by every package of umd_rpm."""
 from __future__ import annotations
 
-__all__ = ['UmdError', 'ParameterError', 'InputRejected', 'BagError']
+__all__ = ['UmdError', 'ParameterError', 'InputRejected', 'BagError', 'CalibrationRefused']
 
 
 class UmdError(Exception):
@@ -18,3 +18,7 @@ class InputRejected(UmdError, ValueError):
 
 class BagError(UmdError):
     """A bag cannot be read or written as asked."""
+
+
+class CalibrationRefused(UmdError, ValueError):
+    """The data cannot identify a parameter the calibration was asked for; the text says why."""

@@ -71,6 +71,9 @@ class SimOptions:
     friction_smoothing: float = 0.05     #: rad/s, sign(w) ~ clip(w/this, -1, 1) near rest
     sim_cogging_harmonics: tuple[float, ...] = ()   #: N*m, [a1, b1, a2, b2, ...] vs true theta
     ripple_harmonics: tuple[float, ...] = ()        #: relative, [c1, d1, ...]: K_t I (1 + r)
+    #: 'point': the current at the sample instant; 'mean': its mean over the sample period
+    #: (sub-steps), as a drive that filters its current reading reports it
+    current_sampling: Literal['point', 'mean'] = 'point'
 
     def __post_init__(self) -> None:
         if self.substeps < 1:
@@ -98,6 +101,9 @@ class SimOptions:
                 msg = f'parameter {name} needs pairs [a1, b1, a2, b2, ...], got {len(vals)}'
                 raise ParameterError(msg)
             object.__setattr__(self, name, vals)
+        if self.current_sampling not in ('point', 'mean'):
+            msg = f'parameter current_sampling = {self.current_sampling!r} must be point|mean'
+            raise ParameterError(msg)
         if self.roller_model not in ('overdamped', 'inertial'):
             msg = f'parameter roller_model = {self.roller_model!r} must be overdamped|inertial'
             raise ParameterError(msg)
@@ -258,6 +264,7 @@ class Simulator:
         self._harm = _pairs(options.sim_cogging_harmonics)
         self._ripple = _pairs(options.ripple_harmonics)
         self._extra = self._fric or bool(self._harm) or bool(self._ripple)
+        self._i_mean = np.zeros(n)
         self._magnet_path = magnet_path
         self._origin = np.zeros((n, 3))
         self._rng = np.random.default_rng(options.seed)
@@ -334,6 +341,8 @@ class Simulator:
         extra = self._extra
         half = o.tube_half_length
         cr, a = self._cr, self._a
+        mean_i = o.current_sampling == 'mean'
+        i_sum = np.zeros(self.n)
         kmm = self._kmm
         cos, sin, atan2, sqrt = np.cos, np.sin, np.arctan2, np.sqrt
         pi, two_pi = math.pi, 2.0 * math.pi
@@ -374,6 +383,8 @@ class Simulator:
             x_th = th
             x = c_i * x[0] + c_w * w + c_v * v + c_t * t_load
             x[2] += x_th
+            if mean_i:
+                i_sum = i_sum + x[0]
             w, th = x[1], x[2]
             # roller rotation, linearly implicit in the magnetic stiffness k = m.B >= 0
             stiff = np.maximum(mdotb, 0.0)
@@ -401,6 +412,8 @@ class Simulator:
         if not inertial:
             s.omega_r = dpsi / dt
         s.current, s.omega, s.theta = x[0].copy(), w.copy(), th.copy()
+        if mean_i:
+            self._i_mean = i_sum / o.substeps
         s.integ, s.psi, s.lag = integ, psi, lag
         p_rob[:, 1] = py
         s.t = t
@@ -420,6 +433,8 @@ class Simulator:
         held = o.umd_held
         cog, cog_n = o.cogging_torque, o.cogging_order
         extra = self._extra
+        mean_i = o.current_sampling == 'mean'
+        i_sum = 0.0
         half = o.tube_half_length
         cur, w, th, integ = (float(s.current[0]), float(s.omega[0]), float(s.theta[0]),
                              float(s.integ[0]))
@@ -451,6 +466,8 @@ class Simulator:
             cur = phi[0][0] * i0 + phi[0][1] * w0 + gam[0][0] * v + gam[0][1] * t_load
             w = phi[1][0] * i0 + phi[1][1] * w0 + gam[1][0] * v + gam[1][1] * t_load
             th = th + (phi[2][0] * i0 + phi[2][1] * w0 + gam[2][0] * v + gam[2][1] * t_load)
+            if mean_i:
+                i_sum = i_sum + cur
             stiff = max(mdotb, 0.0)
             if inertial:
                 wr = (wr + dt * t_umd / ir) / (1.0 + dt * cr / ir + dt * dt * stiff / ir)
@@ -469,6 +486,8 @@ class Simulator:
                 py = min(max(py - a * dpsi, -half), half)
             t += dt
         s.current[0], s.omega[0], s.theta[0], s.integ[0] = cur, w, th, integ
+        if mean_i:
+            self._i_mean = np.array([i_sum / o.substeps])
         s.psi[0], s.omega_r[0], s.lag[0] = psi, wr, lag0
         s.p_rob[0, 1] = py
         s.t = t
@@ -480,7 +499,8 @@ class Simulator:
         theta_m = count * self._cnt
         omega_m = (count - s.count) * self._cnt / self.h
         s.count = count
-        cur = s.current + o.current_noise * self._rng.standard_normal(self.n)
+        cur = (s.current if o.current_sampling == 'point' else self._i_mean) \
+            + o.current_noise * self._rng.standard_normal(self.n)
         r = self._rel(s.t)
         t_umd, t_rpm = self._magnetics(r, s.theta, s.psi)
         coupled = (s.t - s.last_slip_t) > o.stepout_window

@@ -62,6 +62,7 @@ _OPTION_DOC = {
     'friction_smoothing': 'sign(w) is clip(w/this, -1, 1) near rest [rad/s]',
     'sim_cogging_harmonics': 'true cogging [a1, b1, a2, b2, ...] against the true angle [N*m]',
     'ripple_harmonics': 'true torque ripple, relative [c1, d1, ...]: K_t I (1 + r(theta)) [-]',
+    'current_sampling': "current reading: 'point' (at the sample) or 'mean' (over the period)",
 }
 #: Changing these needs a restart (they fix the time base and the discretisation).
 _RESTART_ONLY = ('sample_rate', 'substeps', 'seed')
