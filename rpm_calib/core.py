@@ -424,7 +424,7 @@ def identify(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
     c = cfg or CalibConfig()
     win = make_windows(t, theta, effort, c)
     reasons: list[str] = []
-    if win.y.size < 4 + 2 * c.harmonics + 4:
+    if win.y.size < 5:
         msg = (f'calibration refused: only {win.y.size} usable windows (steady, turning, '
                f'|Omega| >= {c.min_speed:g} rad/s); run the calibration motion')
         raise CalibrationRefused(msg)
@@ -468,6 +468,9 @@ def identify(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
             reasons.append(f'no slow turn covering the revolution: windows slow enough for '
                            f'cogging order {c.harmonics} cover {100 * hit.mean():.0f} % of the '
                            'angle; add a slow full turn or lower --harmonics')
+    if not reasons and win.y.size < 2 * (4 + 2 * c.harmonics):
+        reasons.append(f'only {win.y.size} usable windows for {4 + 2 * c.harmonics} unknowns; '
+                       'hold the speeds longer')
     if reasons:
         msg = 'calibration refused: ' + '; '.join(reasons)
         raise CalibrationRefused(msg)
@@ -528,12 +531,20 @@ def _roller_check(win: Windows, r: Array, wt: Array, steady: list[NDArray[np.int
         loc_dof += g.size - 3
         fits.append((g, a_mat, xg))
     s2_loc = loc_rss / max(loc_dof, 1)
-    out = []
-    for g, a_mat, xg in fits:
+    covs = []
+    for g, a_mat, _ in fits:
         aw = a_mat * np.sqrt(wt[g])[:, None]
-        cg = np.linalg.pinv(aw.T @ aw)[1:, 1:] * s2_loc
-        d = xg[1:]
-        chi = float(np.sqrt(max(float(d @ np.linalg.pinv(cg) @ d), 0.0)))
+        covs.append(np.linalg.pinv(aw.T @ aw)[1:, 1:] * s2_loc)
+    if not fits:
+        return []
+    # what all speeds share (cogging the fit did not model) is not a roller: deviations from
+    # the inverse-covariance-weighted mean over the speeds
+    infos = [np.linalg.pinv(cg) for cg in covs]
+    common = np.linalg.solve(sum(infos), sum(i @ xg[1:] for i, (_, _, xg) in zip(infos, fits)))
+    out = []
+    for (g, _, xg), info in zip(fits, infos):
+        d = xg[1:] - common
+        chi = float(np.sqrt(max(float(d @ info @ d), 0.0)))
         out.append((float(np.mean(win.speed[g])), float(np.hypot(*d)), chi))
     return out
 

@@ -25,7 +25,12 @@ IDENTIFIED = ('rotor_inertia', 'viscous_friction', 'coulomb_friction',
 
 
 def _fmt(v: float) -> str:
-    return repr(float(v))
+    """A float YAML 1.1 readers (PyYAML) also parse as a float: '8.0e-05', not '8e-05'."""
+    text = repr(float(v))
+    mant, e, exp = text.partition('e')
+    if e and '.' not in mant:
+        text = f'{mant}.0e{exp}'
+    return text
 
 
 def params_yaml(cal: Calibration, base: PhysicalParams, *, source: str = '') -> str:

@@ -1,0 +1,277 @@
+"""The drive calibration (issue 16): identification against the simulator's known truth, the
+observer's compensation against its noise floor, refusals with reasons, the parameter file.
+
+The truth is not the model: the simulated drive has a Stribeck rise near rest that the
+calibration does not identify and the observer does not compensate, and its cogging is a
+function of the true angle while the calibration only sees the quantised encoder.
+"""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from msg_defs.errors import CalibrationRefused, ParameterError
+from msg_defs.params import PhysicalParams, load_params_file
+from rpm_calib.core import CalibConfig, MotionConfig, calibration_motion, identify
+from rpm_calib.report import params_yaml
+from rpm_observer.dob import DisturbanceObserver, DobConfig
+from rpm_sim.model import SimOptions
+
+from bags.calibrate import Run, calibrate, read_run, simulate_run, write_run
+
+BIN = Path(sys.executable).parent
+BASE = PhysicalParams()
+#: cogging truth, N*m: 1x and 2x from magnet and holder, 6x from the motor's poles
+COGGING = tuple(1e-3 * v for v in (0.1, -0.05, 0.3, 0.8, 0, 0, 0, 0, 0, 0, 0.6, -0.2))
+TC, DTC = 2e-3, 2e-4
+REAL = SimOptions(sim_coulomb_friction=TC, sim_coulomb_asymmetry=DTC, stribeck_torque=5e-4,
+                  stribeck_velocity=0.5, sim_cogging_harmonics=COGGING, seed=11)
+#: a shorter motion than the tool's default, to keep the tests quick
+MOTION = MotionConfig(hold=1.0, slow_turns=1.5)
+W_MAX = 2.0 * math.pi * max(MOTION.speeds_hz)
+
+
+def _within(got: float, want: float, rel: float, abs_tol: float) -> bool:
+    return abs(got - want) <= max(rel * abs(want), abs_tol)
+
+
+@pytest.fixture(scope='module')
+def mean_current_run() -> Run:
+    """A drive that reports its current averaged over the sample period."""
+    return simulate_run(BASE, replace(REAL, current_sampling='mean'), motion=MOTION)
+
+
+@pytest.fixture(scope='module')
+def point_run() -> Run:
+    """The default sensors: the current sampled at the sample instant."""
+    return simulate_run(BASE, REAL, motion=MOTION)
+
+
+@pytest.mark.physics
+def test_identifies_the_simulated_drive(mean_current_run: Run) -> None:
+    """J within 3 %; B, T_c+-, and the cogging harmonics 1..6 within 5 % or 0.05 mN*m (for B:
+    |dB| * the top speed); each error also within 5 of its own sigmas or the tolerance."""
+    cal = calibrate(mean_current_run, CalibConfig(harmonics=12))
+    assert abs(cal.rotor_inertia / BASE.rotor_inertia - 1.0) < 0.03, cal.rotor_inertia
+    assert _within(cal.viscous_friction * W_MAX, BASE.viscous_friction * W_MAX, 0.05, 5e-5)
+    assert _within(cal.coulomb_positive, TC + DTC, 0.05, 5e-5)
+    assert _within(cal.coulomb_negative, TC - DTC, 0.05, 5e-5)
+    assert _within(cal.coulomb_friction_asymmetry, DTC, 0.05, 5e-5)
+    for i in range(12):            # a1, b1 ... a6, b6
+        assert _within(cal.cogging_harmonics[i], COGGING[i], 0.05, 5e-5), (i, cal)
+    # the orders the truth does not have stay near 0
+    assert max(abs(v) for v in cal.cogging_harmonics[12:]) < 5e-5
+    assert 'K_t is not identifiable' in cal.notes[0]
+
+
+@pytest.mark.physics
+def test_point_sampled_current_hides_part_of_the_inertia(point_run: Run) -> None:
+    """With the current sampled at instants, each set-point step's current transient (a few
+    ms) falls partly between samples: J comes out low, and that low J is the one the observer
+    needs with those sensors (its torque during reversals is closer to 0)."""
+    cal = calibrate(point_run)
+    ratio = cal.rotor_inertia / BASE.rotor_inertia
+    assert 0.6 < ratio < 0.9, ratio
+    w = 2.0 * math.pi
+
+    def cmd(t: float) -> float:
+        return w if (t % 4.0) < 2.0 else -w
+
+    r = simulate_run(BASE, replace(REAL, seed=4), command=cmd, duration=8.0)
+    belief = cal.apply(BASE)
+    rms = []
+    for prm in (belief, belief.replace(rotor_inertia=BASE.rotor_inertia)):
+        tq = DisturbanceObserver(DobConfig.from_params(prm)).run(r.effort, r.omega, r.theta)
+        rms.append(float(np.sqrt(np.mean(tq[250:] ** 2))))
+    assert rms[0] < rms[1], rms
+
+
+def _observer_rms(opts: SimOptions, prm: PhysicalParams, cmd: object, seconds: float) -> float:
+    r = simulate_run(BASE, opts, command=cmd, duration=seconds)
+    tq = DisturbanceObserver(DobConfig.from_params(prm)).run(r.effort, r.omega, r.theta)
+    return float(np.sqrt(np.mean(tq[250:] ** 2)))       # after the first 0.5 s
+
+
+@pytest.mark.physics
+@pytest.mark.parametrize('omega', [2.0 * math.pi, 7.0])
+def test_compensated_observer_within_twice_its_noise_floor(point_run: Run, omega: float) -> None:
+    """No roller, the thesis's reversing drive (flips at 4 s and 12 s), default sensors.
+
+    Noise floor: the same observer on a friction-free, cogging-free motor with the same
+    sensors and motion. 1 Hz is 4 encoder counts per sample, the quietest velocity, where the
+    floor is lowest and the check is strict (uncompensated, it fails). 7 rad/s is not a whole
+    number of counts: the coarse velocity's quantisation, through the observer's J g Omega
+    term, then raises the floor to ~1.2 mN*m, and the check is weak there.
+    """
+    cal = calibrate(point_run)
+
+    def cmd(t: float) -> float:
+        return -omega if 4.0 <= t < 12.0 else omega
+
+    floor = _observer_rms(SimOptions(seed=5), BASE, cmd, 16.0)
+    comp = _observer_rms(replace(REAL, seed=5), cal.apply(BASE), cmd, 16.0)
+    raw = _observer_rms(replace(REAL, seed=5), BASE, cmd, 16.0)
+    print(f'omega {omega:.3f} rad/s: rms floor {floor * 1e3:.4f}, compensated '
+          f'{comp * 1e3:.4f}, uncompensated {raw * 1e3:.4f} mN*m')
+    assert comp < 2.0 * floor, (comp, floor)
+    assert comp < 0.7 * raw, (comp, raw)
+    if omega == 2.0 * math.pi:
+        assert raw > 2.0 * floor, (raw, floor)       # the test can fail: without it, it does
+
+
+# ------------------------------------------------------------------------------- refusals
+@pytest.mark.physics
+def test_refuses_a_bag_with_one_direction_only(tmp_path: Path) -> None:
+    run = simulate_run(BASE, REAL, motion=replace(MOTION, directions=(1,)))
+    bag = tmp_path / 'one_way'
+    write_run(bag, run)
+    out = tmp_path / 'rig.yaml'
+    p = subprocess.run([str(BIN / 'umd_calibrate'), str(bag), '--out', str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 3, p.stderr
+    assert 'one direction only' in p.stderr and 'forward' in p.stderr
+    assert not out.exists()
+
+
+@pytest.mark.physics
+def test_refuses_a_bag_with_the_roller_coupled(tmp_path: Path) -> None:
+    """The roller 0.12 m below the magnet follows it at the low speeds (and steps out at the
+    high ones): its 2-theta torque changes with speed and direction."""
+    run = simulate_run(BASE.replace(gap=0.12), SimOptions(tube_half_length=0.3, seed=2),
+                       motion=MOTION, roller=True)
+    bag = tmp_path / 'roller'
+    write_run(bag, run)
+    back, rejected = read_run(bag)
+    assert rejected == 0 and back.stamps.size == run.stamps.size
+    with pytest.raises(CalibrationRefused, match='roller is evidently coupled'):
+        calibrate(back)
+
+
+@pytest.mark.physics
+def test_a_far_roller_is_accepted(point_run: Run) -> None:
+    """The same check passes a roller-free run (the 2-theta cogging is the same everywhere)."""
+    cal = calibrate(point_run)
+    assert cal.roller_deviation_sigma < CalibConfig().roller_sigma
+
+
+@pytest.mark.physics
+def test_refuses_too_few_speeds_and_no_slow_turn() -> None:
+    run = simulate_run(BASE, REAL, motion=MotionConfig(speeds_hz=(4.0, 8.0), hold=1.0,
+                                                       slow_turns=0.0))
+    with pytest.raises(CalibrationRefused) as exc:
+        calibrate(run)
+    text = str(exc.value)
+    assert 'too few speeds forward' in text and 'too few speeds backward' in text
+    assert 'no slow turn' in text
+    # with fewer demands (2 speeds, no cogging) the same data identify the friction
+    cal = calibrate(run, CalibConfig(harmonics=0, min_speeds=2))
+    assert _within(cal.coulomb_friction, TC, 0.05, 5e-5)
+
+
+@pytest.mark.unit
+def test_refuses_without_velocity_steps() -> None:
+    """Synthetic constant speeds with no ramp between them: J is refused."""
+    h = 0.002
+    t = np.arange(0, 6.0, h)
+    w = np.where(t < 3.0, 3.0, -3.0)
+    theta = np.cumsum(w) * h
+    keep = np.abs(t - 3.0) > 0.3                  # the reversal is not in the data
+    effort = 2e-3 * np.sign(w) + 1e-5 * np.random.default_rng(0).standard_normal(t.size)
+    with pytest.raises(CalibrationRefused, match='no velocity steps'):
+        identify(t[keep], theta[keep], effort[keep], CalibConfig(harmonics=0, min_speeds=1))
+
+
+@pytest.mark.unit
+def test_bad_input_is_a_clear_error() -> None:
+    with pytest.raises(ParameterError, match='NaN'):
+        identify([0.0, 1.0], [0.0, math.nan], [0.0, 0.0])
+    with pytest.raises(ParameterError, match='equal 1-D'):
+        identify([0.0, 1.0], [0.0], [0.0, 0.0])
+    with pytest.raises(CalibrationRefused, match='usable windows'):
+        identify(np.arange(100) * 0.002, np.zeros(100), np.zeros(100))
+
+
+# -------------------------------------------------------------------------- parameter file
+@pytest.mark.physics
+def test_tool_writes_the_file_every_node_reads(point_run: Run, tmp_path: Path) -> None:
+    """Bag -> umd_calibrate -> YAML: the same values as the in-memory calibration, readable by
+    load_params_file + PhysicalParams (what every node and offline tool does)."""
+    bag = tmp_path / 'cal'
+    write_run(bag, point_run)
+    out, fig = tmp_path / 'rig.yaml', tmp_path / 'fig.png'
+    p = subprocess.run([str(BIN / 'umd_calibrate'), str(bag), '--out', str(out), '--figure',
+                        str(fig)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert 'rotor_inertia' in p.stdout and 'K_t is not identifiable' in p.stdout
+    prm = PhysicalParams.from_mapping(load_params_file(out))
+    want = calibrate(point_run).apply(BASE)
+    for name in ('rotor_inertia', 'viscous_friction', 'coulomb_friction',
+                 'coulomb_friction_asymmetry'):
+        assert getattr(prm, name) == pytest.approx(getattr(want, name), rel=1e-12)
+    assert np.allclose(prm.cogging_harmonics, want.cogging_harmonics, rtol=1e-12, atol=0)
+    assert prm.torque_constant == BASE.torque_constant          # not identified: kept
+    assert fig.stat().st_size > 10_000
+
+
+@pytest.mark.unit
+def test_params_yaml_round_trip_and_empty_cogging(tmp_path: Path, point_run: Run) -> None:
+    cal = calibrate(point_run, CalibConfig(harmonics=0))
+    text = params_yaml(cal, BASE)
+    assert 'cogging_harmonics:' not in text           # a ROS parameter file cannot hold []
+    path = tmp_path / 'p.yaml'
+    path.write_text(text)
+    prm = PhysicalParams.from_mapping(load_params_file(path))
+    assert prm.cogging_harmonics == () and prm.coulomb_friction > 0.0
+
+
+# ---------------------------------------------------------------- shared parameters, DOB
+@pytest.mark.unit
+def test_array_parameter_is_validated() -> None:
+    assert PhysicalParams(cogging_harmonics=[1e-4, 2e-4]).cogging_harmonics == (1e-4, 2e-4)
+    with pytest.raises(ParameterError, match='multiple of 2'):
+        PhysicalParams(cogging_harmonics=[1e-4])
+    with pytest.raises(ParameterError, match='must be a number'):
+        PhysicalParams(cogging_harmonics=['a', 'b'])
+    with pytest.raises(ParameterError, match='must be finite'):
+        PhysicalParams(cogging_harmonics=[math.inf, 0.0])
+    with pytest.raises(ParameterError, match='coulomb_friction_asymmetry'):
+        PhysicalParams(coulomb_friction=1e-3, coulomb_friction_asymmetry=2e-3)
+
+
+@pytest.mark.unit
+def test_observer_defaults_are_bit_identical_and_compensation_subtracts() -> None:
+    rng = np.random.default_rng(1)
+    k = 400
+    theta = np.cumsum(rng.uniform(0.0, 0.02, k))
+    omega = rng.uniform(-10.0, 10.0, k)
+    effort = rng.normal(0.0, 1e-3, k)
+    old = DobConfig(torque_constant=0.03, rotor_inertia=3e-5, viscous_friction=2e-6,
+                    observer_cutoff=50.0, sample_rate=500.0)
+    zero = replace(old, coulomb_friction=0.0, coulomb_friction_asymmetry=0.0,
+                   cogging_harmonics=())
+    a, b = DisturbanceObserver(old), DisturbanceObserver(zero)
+    ya = np.array([a.update([effort[i]], [omega[i]])[0] for i in range(k)])
+    yb = np.array([b.update([effort[i]], [omega[i]], theta=[theta[i]])[0] for i in range(k)])
+    assert np.array_equal(ya, yb)
+    # an effort that is exactly friction + cogging gives the same torque as no effort at all
+    comp = replace(old, coulomb_friction=2e-3, coulomb_friction_asymmetry=1e-4,
+                   cogging_harmonics=(3e-4, -1e-4, 0.0, 5e-4))
+    fr = comp.friction(omega, theta)
+    c = DisturbanceObserver(comp).run(effort + fr, omega, theta)
+    ref = DisturbanceObserver(old).run(effort, omega)
+    assert np.allclose(c, ref, rtol=0, atol=1e-15)
+    with pytest.raises(ParameterError, match='no angle'):
+        DisturbanceObserver(comp).update([0.0], [1.0])
+
+
+@pytest.mark.unit
+def test_motion_turns_both_ways_and_ends_at_rest() -> None:
+    t, w = calibration_motion(MOTION)
+    assert w[0] == 0.0 and w[-1] == 0.0 and np.all(np.diff(t) > 0)
+    assert w.max() == pytest.approx(W_MAX) and w.min() == pytest.approx(-W_MAX)
