@@ -17,14 +17,14 @@ from msg_defs.params import ARRAY_SPECS, PHYSICAL_SPECS, PhysicalParams
 from rpm_calib.core import Calibration
 from umd_physics.friction import cogging_torque
 
-__all__ = ['params_yaml', 'summary_dict', 'write_figure', 'IDENTIFIED']
+__all__ = ['params_yaml', 'summary_dict', 'write_figure', 'yaml_float', 'IDENTIFIED']
 
 #: The shared parameters a calibration sets; every other value is copied from the base.
 IDENTIFIED = ('rotor_inertia', 'viscous_friction', 'coulomb_friction',
               'coulomb_friction_asymmetry', 'cogging_harmonics')
 
 
-def _fmt(v: float) -> str:
+def yaml_float(v: float) -> str:
     """A float YAML 1.1 readers (PyYAML) also parse as a float: '8.0e-05', not '8e-05'."""
     text = repr(float(v))
     mant, e, exp = text.partition('e')
@@ -58,12 +58,12 @@ def params_yaml(cal: Calibration, base: PhysicalParams, *, source: str = '') -> 
         if f.name == 'cogging_harmonics':
             if not v:
                 continue
-            body = ', '.join(_fmt(x) for x in v)
+            body = ', '.join(yaml_float(x) for x in v)
             lines.append(f'    # [a1, b1, a2, b2, ...] of sum a_k cos(k theta) + b_k sin(k theta), '
                          f'{units[f.name]}, theta the encoder angle')
             lines.append(f'    {f.name}: [{body}]  # identified')
             continue
-        lines.append(f'    {f.name}: {_fmt(v)}  # [{units.get(f.name, "")}]{mark}')
+        lines.append(f'    {f.name}: {yaml_float(v)}  # [{units.get(f.name, "")}]{mark}')
     return '\n'.join(lines) + '\n'
 
 
