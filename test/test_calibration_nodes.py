@@ -1,0 +1,77 @@
+"""The nodes read the calibration's parameter file (the rcl YAML parser, the array parameter).
+
+In-process nodes on a private rclpy Context; run inside a private network namespace like the
+other graph tests (``make test``).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from msg_defs.params import PhysicalParams
+from rpm_calib.core import Calibration
+from rpm_calib.report import params_yaml
+
+
+def _calibration() -> Calibration:
+    return Calibration(rotor_inertia=2.6e-5, viscous_friction=1.9e-6, coulomb_friction=2.0e-3,
+                       coulomb_friction_asymmetry=2.0e-4,
+                       cogging_harmonics=(1e-4, -5e-5, 3e-4, 8e-4),
+                       sigma={'rotor_inertia': 1e-7, 'viscous_friction': 1e-7,
+                              'coulomb_friction': 1e-6, 'coulomb_friction_asymmetry': 1e-6,
+                              'cogging_harmonics': (1e-6,) * 4},
+                       residual_rms=5e-5, speeds=(-3.0, 3.0), roller_deviation=0.0,
+                       roller_deviation_sigma=0.0, n_windows=100, n_samples=1000)
+
+
+@pytest.mark.graph
+def test_observer_and_simulator_read_the_calibration_file(tmp_path: Path) -> None:
+    import rclpy
+    from rclpy.parameter import Parameter
+
+    from rpm_observer.node import ObserverNode
+    from rpm_sim.node import SimNode
+
+    path = tmp_path / 'rig.yaml'
+    path.write_text(params_yaml(_calibration(), PhysicalParams()))
+    ctx = rclpy.Context()
+    rclpy.init(args=['--ros-args', '--params-file', str(path)], context=ctx)
+    nodes = []
+    try:
+        obs = ObserverNode(context=ctx)
+        nodes.append(obs)
+        assert obs.cfg.cogging_harmonics == (1e-4, -5e-5, 3e-4, 8e-4)
+        assert obs.cfg.coulomb_friction == 2.0e-3
+        assert obs.cfg.coulomb_friction_asymmetry == 2.0e-4
+        assert obs.cfg.rotor_inertia == 2.6e-5
+        # an odd-length array is refused with a reason, the old value stays
+        res = obs.set_parameters([Parameter('cogging_harmonics', value=[1e-4, 2e-4, 3e-4])])
+        assert not res[0].successful and 'multiple of 2' in res[0].reason
+        assert obs.cfg.cogging_harmonics == (1e-4, -5e-5, 3e-4, 8e-4)
+        res = obs.set_parameters([Parameter('cogging_harmonics', value=[0.0, 1e-4])])
+        assert res[0].successful and obs.cfg.cogging_harmonics == (0.0, 1e-4)
+        # the simulator declares its array options and ignores the belief's friction
+        sim = SimNode(context=ctx)
+        nodes.append(sim)
+        assert sim.options.sim_cogging_harmonics == () and sim.options.sim_coulomb_friction == 0
+    finally:
+        for n in nodes:
+            n.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.graph
+def test_observer_without_the_new_parameters_is_unchanged() -> None:
+    import rclpy
+
+    from rpm_observer.node import ObserverNode
+
+    ctx = rclpy.Context()
+    rclpy.init(args=[], context=ctx)
+    try:
+        obs = ObserverNode(context=ctx)
+        assert not obs.cfg.compensates and obs.cfg.cogging_harmonics == ()
+        obs.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
