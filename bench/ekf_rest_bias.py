@@ -44,7 +44,9 @@ def main(argv: list[str] | None = None) -> int:
         def command(t: float) -> np.ndarray:
             return np.full(n, amp * w * math.cos(w * t))
     run = common.run_cells(cells, duration=args.seconds, command=command,
-                           estimators=[common.EstimatorSpec('ekf')], sim_options=SimOptions())
+                           estimators=[common.EstimatorSpec('ekf')],
+                           sim_options=(common.mismatch_drive(SimOptions()) if args.mismatch
+                                        else SimOptions()))
     at = [int(np.searchsorted(run.t, k * args.seconds / 10)) for k in range(10)]
     print('t [s]            ' + ' '.join(f'{run.t[j]:6.1f}' for j in at))
     for i, off in enumerate(OFFSETS):

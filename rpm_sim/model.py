@@ -304,6 +304,11 @@ class Simulator:
             return np.zeros_like(theta)
         return o.cogging_torque * np.sin(o.cogging_order * theta)
 
+    @property
+    def drive_friction(self) -> bool:
+        """True when the options add a real drive's friction, cogging harmonics or ripple."""
+        return self._extra
+
     def friction(self, omega: Array, theta: Array, current: Array) -> Array:
         """What a real drive adds to the load, N*m (:class:`SimOptions` ``sim_*``, Stribeck,
         ripple), at true velocity (rad/s), true angle (rad) and current (A), shapes (n,).

@@ -68,6 +68,8 @@ def run_experiment(name: str, ctx: Any) -> dict[str, Any]:
         msg = f'parameter experiment = {name!r} is not one of {list(EXPERIMENTS)}'
         raise ParameterError(msg)
     mod = mods[name]
+    if getattr(ctx, 'mismatch', False):    # issue 16: the mismatch's truth is a real drive
+        ctx.sim_options = common.mismatch_drive(ctx.sim_options)
     ctx.out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     res = mod.run(ctx)

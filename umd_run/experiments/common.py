@@ -11,6 +11,13 @@ Everything here is offline and deterministic given the seed. Design points:
 * **Per-cell cogging.** The mismatch scenario needs an unmodelled cogging torque scaled to each
   cell's coupling torque, which a single ``SimOptions.cogging_torque`` cannot express; a small
   Simulator subclass overrides :meth:`~rpm_sim.model.Simulator.cogging` per cell.
+* **A real drive under the mismatch.** ``--mismatch`` also gives the truth's motor what a
+  real drive has (:data:`MISMATCH_DRIVE`: Coulomb friction, Stribeck, cogging harmonics,
+  ripple), and the belief what a calibration of a no-roller run of that drive identified
+  (:func:`drive_calibration`, once per motor and process): the estimator knows the drive as
+  well as ``umd_calibrate`` would tell it, no better. ``CellRun.torque_true`` is the load the
+  compensated observer estimates (coupling plus the per-cell unmodelled cogging), without the
+  drive's own friction.
 * :func:`run_cells` is the loop of :func:`umd_run.pipeline.run_pipeline` (sample, DOB, localizer,
   controller) with those two additions, several estimators fed from one simulation, and a
   progress hook; ``test_experiments`` checks it equals ``run_pipeline`` bit for bit.
@@ -46,7 +53,8 @@ from umd_run.crlb import BOUNDS
 __all__ = [
     'Context', 'EstimatorSpec', 'CellSpec', 'CellRun', 'Progress', 'run_cells', 'run_chunks',
     'split', 'mismatch_belief', 'coupling_amplitude', 'stepout_limit', 'crlb_hook',
-    'write_results', 'format_table', 'parse_estimators', 'plt', 'MISMATCH',
+    'write_results', 'format_table', 'parse_estimators', 'plt', 'MISMATCH', 'MISMATCH_DRIVE',
+    'mismatch_drive', 'drive_calibration',
 ]
 
 Array = NDArray[np.float64]
@@ -55,6 +63,15 @@ Array = NDArray[np.float64]
 MISMATCH: dict[str, float] = {'rpm_moment': +0.05, 'umd_moment': -0.05,
                               'fluid_viscosity': +0.05, 'slip_factor': -0.05}
 MISMATCH_COGGING = 0.02   #: unmodelled cogging amplitude / coupling torque amplitude
+#: issue 16: the real drive of the mismatch scenario's truth (SimOptions fields): 2 mN*m of
+#: Coulomb friction 10 % asymmetric, a Stribeck rise, cogging at 1x, 2x, 6x, 0.5 % ripple at 2x
+MISMATCH_DRIVE: dict[str, Any] = {
+    'sim_coulomb_friction': 2e-3, 'sim_coulomb_asymmetry': 2e-4, 'stribeck_torque': 5e-4,
+    'stribeck_velocity': 0.5,
+    'sim_cogging_harmonics': tuple(1e-3 * v for v in (0.1, -0.05, 0.3, 0.8, 0, 0, 0, 0, 0, 0,
+                                                      0.6, -0.2)),
+    'ripple_harmonics': (0.0, 0.0, 0.005, 0.0)}
+_DRIVE_CALIBRATIONS: dict[tuple[float, ...], dict[str, Any]] = {}
 
 
 # ---------------------------------------------------------------------------------------- specs
@@ -157,9 +174,32 @@ def coupling_amplitude(prm: PhysicalParams, *, p_y: float = 0.0, samples: int = 
     return 0.5 * float(np.ptp(t))
 
 
+def mismatch_drive(opts: SimOptions) -> SimOptions:
+    """``opts`` with the mismatch scenario's real drive (:data:`MISMATCH_DRIVE`)."""
+    return replace(opts, **MISMATCH_DRIVE)
+
+
+def drive_calibration(truth: PhysicalParams) -> dict[str, Any]:
+    """What ``umd_calibrate`` identifies on the mismatch drive with ``truth``'s motor, from a
+    no-roller run of the calibration motion at the default sensors (its own noise seed);
+    cached per motor. Shared parameter names -> values."""
+    key = tuple(float(getattr(truth, k)) for k in (
+        'sample_rate', 'torque_constant', 'rotor_inertia', 'viscous_friction',
+        'winding_resistance', 'winding_inductance'))
+    if key not in _DRIVE_CALIBRATIONS:
+        from bags.calibrate import calibrate, simulate_run
+        run = simulate_run(truth, mismatch_drive(SimOptions(seed=101)))
+        vals = calibrate(run).shared_values()
+        _DRIVE_CALIBRATIONS[key] = {k: (tuple(v) if isinstance(v, list) else v)
+                                    for k, v in vals.items()}
+    return _DRIVE_CALIBRATIONS[key]
+
+
 def mismatch_belief(truth: PhysicalParams) -> PhysicalParams:
-    """The estimator's belief in the mismatch scenario (:data:`MISMATCH`)."""
-    return truth.replace(**{k: getattr(truth, k) * (1.0 + d) for k, d in MISMATCH.items()})
+    """The estimator's belief in the mismatch scenario (:data:`MISMATCH`), with the drive as
+    its calibration identified it (:func:`drive_calibration`)."""
+    return truth.replace(**{k: getattr(truth, k) * (1.0 + d) for k, d in MISMATCH.items()},
+                         **drive_calibration(truth))
 
 
 def make_cell(truth: PhysicalParams, index: int, *, mismatch: bool) -> CellSpec:
@@ -351,7 +391,8 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
             run.t[j] = s.t
             run.p_true[:, j] = s.p
             run.theta[:, j] = s.theta_true
-            run.torque_true[:, j] = s.t_dis
+            run.torque_true[:, j] = s.t_dis if not sim.drive_friction else (
+                s.t_dis - sim.friction(s.omega_true, s.theta_true, sim.state.current))
             run.torque_est[:, j] = torque
             run.command[:, j] = cmd
             run.coupled_true[:, j] = s.coupled

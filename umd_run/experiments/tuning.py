@@ -85,7 +85,8 @@ def run(ctx: Context) -> dict[str, Any]:
                             record_raw=True, progress=lambda f: bar.update(0.2 * f))
     raw = run_.raw
     torque = np.stack([DisturbanceObserver(DobConfig.from_params(
-        cell.belief.replace(observer_cutoff=g)), 1).run(raw['effort'], raw['omega'])[0]
+        cell.belief.replace(observer_cutoff=g)), 1).run(raw['effort'], raw['omega'],
+                                                        raw['theta'])[0]
         for g in cut])
     spec = ctx.estimators[0]
     tasks = [_Task(int(s), list(cut), spec, cell.belief, raw['theta'][0], raw['omega'][0],
