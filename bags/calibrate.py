@@ -150,8 +150,8 @@ def write_run(path: str | Path, run: Run, *, overwrite: bool = False) -> Path:
                 orientation=t['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0))
             hdr = t['std_msgs/msg/Header'](
                 stamp=t['builtin_interfaces/msg/Time'](sec=sec, nanosec=nsec), frame_id='rpm_base')
-            ptpl = bytes(ts.serialize_cdr(t['geometry_msgs/msg/PoseStamped'](header=hdr, pose=pose),
-                                          'geometry_msgs/msg/PoseStamped'))
+            msg = t['geometry_msgs/msg/PoseStamped'](header=hdr, pose=pose)
+            ptpl = bytes(ts.serialize_cdr(msg, 'geometry_msgs/msg/PoseStamped'))
             offs = _template(ptpl, [pk(sec, nsec), struct.pack('<3d', s4, s5, s6)])
             hp = w.add_topic('/' + POSE_TRUE, 'geometry_msgs/msg/PoseStamped', qos=[make_qos()])
         buf = bytearray(tpl)

@@ -19,3 +19,8 @@
     gap:                  0.12        # [m] known gap p_z between magnet centre and line of travel
     umd_initial_position: 0.0         # [m] p_y at start, where it is known
     observer_cutoff:      50.0        # [rad/s] DOB cut-off frequency g
+    # The drive's friction and cogging, which the observer subtracts (0 / absent: none).
+    # Write them with `umd_calibrate --out rig.yaml` on a run without the roller (docs/calibration.md).
+    coulomb_friction:            0.0  # [N*m] T_c, mean of both directions
+    coulomb_friction_asymmetry:  0.0  # [N*m] (T_c+ - T_c-)/2: T_c + this forward, T_c - this backward
+    # cogging_harmonics: [a1, b1, a2, b2, ...]  # [N*m] sum a_k cos(k theta) + b_k sin(k theta)

@@ -283,7 +283,8 @@ def make_windows(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
     th = np.asarray(theta, dtype=float)
     ef = np.asarray(effort, dtype=float)
     if not (t.shape == th.shape == ef.shape) or t.ndim != 1:
-        msg = f'calibration needs equal 1-D t, theta, effort; got {t.shape}, {th.shape}, {ef.shape}'
+        msg = (f'calibration needs equal 1-D t, theta, effort; got {t.shape}, {th.shape}, '
+               f'{ef.shape}')
         raise ParameterError(msg)
     if not (np.isfinite(t).all() and np.isfinite(th).all() and np.isfinite(ef).all()):
         msg = 'calibration data contain NaN or inf'
@@ -590,4 +591,3 @@ def summary_lines(cal: Calibration, truth: dict[str, float] | None = None) -> li
                f'({cal.roller_deviation_sigma:.1f} sigma): no roller coupled')
     out += [f'  note: {n}' for n in cal.notes]
     return out
-

@@ -59,7 +59,7 @@ def params_yaml(cal: Calibration, base: PhysicalParams, *, source: str = '') -> 
             if not v:
                 continue
             body = ', '.join(yaml_float(x) for x in v)
-            lines.append(f'    # [a1, b1, a2, b2, ...] of sum a_k cos(k theta) + b_k sin(k theta), '
+            lines.append('    # [a1, b1, a2, b2, ...] of sum a_k cos(k theta) + b_k sin(k theta), '
                          f'{units[f.name]}, theta the encoder angle')
             lines.append(f'    {f.name}: [{body}]  # identified')
             continue
@@ -108,8 +108,9 @@ def write_figure(cal: Calibration, theta: ArrayLike, path: str | Path, *,
     ax[0].plot(win.speed, 1e3 * fr, 'o', ms=2.5, alpha=0.5, label='windows')
     ax[0].set_xlabel('speed [rad/s]')
     ax[0].set_ylabel('friction torque [mN m]')
-    ax[0].set_title(f'B = {cal.viscous_friction:.3g} N m s, T_c+ = {1e3 * cal.coulomb_positive:.3f}'
-                    f', T_c- = {1e3 * cal.coulomb_negative:.3f} mN m', fontsize=8)
+    ax[0].set_title(f'B = {cal.viscous_friction:.3g} N m s, '
+                    f'T_c+ = {1e3 * cal.coulomb_positive:.3f}, '
+                    f'T_c- = {1e3 * cal.coulomb_negative:.3f} mN m', fontsize=8)
     ax[0].legend(fontsize=7)
     # (2) inertia: the integral minus friction and cogging, against the velocity change
     jpart = win.y - reg[:, 1:] @ x[1:]

@@ -539,8 +539,9 @@ class Simulator:
         return Sample(
             t=s.t, theta=arr(theta_m), omega=arr(omega_m), current=arr(cur),
             effort=arr(self._kt * cur), p=np.array([[rx, ry, rz]]), psi=arr(psi),
-            theta_true=arr(th), omega_true=arr(float(s.omega[0])), t_dis=(arr(-t_rpm + cog) if not self._extra else arr(-t_rpm + cog)
-                   + self.friction(s.omega, s.theta, s.current)),
+            theta_true=arr(th), omega_true=arr(float(s.omega[0])),
+            t_dis=(arr(-t_rpm + cog) if not self._extra
+                   else arr(-t_rpm + cog) + self.friction(s.omega, s.theta, s.current)),
             t_mag=arr(-t_rpm), t_umd=arr(t_umd), moments=(self._M, self._m),
             coupled=np.array([(s.t - float(s.last_slip_t[0])) > o.stepout_window]),
             slips=s.slips.copy())

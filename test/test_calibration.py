@@ -18,7 +18,8 @@ import pytest
 
 from msg_defs.errors import CalibrationRefused, ParameterError
 from msg_defs.params import PhysicalParams, load_params_file
-from rpm_calib.core import CalibConfig, MotionConfig, calibration_motion, identify
+from rpm_calib.core import (CalibConfig, MotionConfig, calibration_motion, identify,
+                            summary_lines)
 from rpm_calib.report import params_yaml
 from rpm_observer.dob import DisturbanceObserver, DobConfig
 from rpm_sim.model import SimOptions
@@ -58,6 +59,10 @@ def test_identifies_the_simulated_drive(mean_current_run: Run) -> None:
     """J within 3 %; B, T_c+-, and the cogging harmonics 1..6 within 5 % or 0.05 mN*m (for B:
     |dB| * the top speed); each error also within 5 of its own sigmas or the tolerance."""
     cal = calibrate(mean_current_run, CalibConfig(harmonics=12))
+    print('\n'.join(summary_lines(cal, {'rotor_inertia': BASE.rotor_inertia,
+                                         'viscous_friction': BASE.viscous_friction,
+                                         'coulomb_friction': TC,
+                                         'coulomb_friction_asymmetry': DTC})))
     assert abs(cal.rotor_inertia / BASE.rotor_inertia - 1.0) < 0.03, cal.rotor_inertia
     assert _within(cal.viscous_friction * W_MAX, BASE.viscous_friction * W_MAX, 0.05, 5e-5)
     assert _within(cal.coulomb_positive, TC + DTC, 0.05, 5e-5)
@@ -89,6 +94,8 @@ def test_point_sampled_current_hides_part_of_the_inertia(point_run: Run) -> None
     for prm in (belief, belief.replace(rotor_inertia=BASE.rotor_inertia)):
         tq = DisturbanceObserver(DobConfig.from_params(prm)).run(r.effort, r.omega, r.theta)
         rms.append(float(np.sqrt(np.mean(tq[250:] ** 2))))
+    print(f'point-sampled current: J identified / true {ratio:.3f}; observer rms with it '
+          f'{rms[0] * 1e3:.4f} mN*m, with the true J {rms[1] * 1e3:.4f} mN*m')
     assert rms[0] < rms[1], rms
 
 

@@ -75,3 +75,29 @@ def test_observer_without_the_new_parameters_is_unchanged() -> None:
         obs.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+@pytest.mark.graph
+def test_live_calibration_of_the_simulator_node(procs: object, tmp_path: Path) -> None:
+    """umd_calibrate live against rpm_sim (roller removed, 2 mN*m Coulomb friction, cogging):
+    it drives the motion through rpm/velocity_command and identifies the friction; a short
+    motion (about 10 s), so the tolerances are wide; rates are not asserted."""
+    import subprocess
+    import sys
+
+    from msg_defs.params import load_params_file
+
+    sim_yaml = tmp_path / 'sim.yaml'
+    sim_yaml.write_text('/**:\n  ros__parameters:\n    umd_moment: 1.0e-9\n'
+                        '    sim_coulomb_friction: 2.0e-3\n'
+                        '    sim_cogging_harmonics: [0.0, 0.0, 3.0e-4, 8.0e-4]\n')
+    procs.start('rpm_sim', '--ros-args', '--params-file', str(sim_yaml))  # type: ignore[attr-defined]
+    out = tmp_path / 'rig.yaml'
+    exe = str(Path(sys.executable).parent / 'umd_calibrate')
+    p = subprocess.run([exe, '--out', str(out), '--speeds', '1,2,4', '--hold', '0.8',
+                        '--slow-turns', '1', '--harmonics', '4', '--min-speeds', '2',
+                        '--wait', '20'], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr
+    prm = PhysicalParams.from_mapping(load_params_file(out))
+    assert prm.coulomb_friction == pytest.approx(2.0e-3, rel=0.1)
+    assert prm.cogging_harmonics[3] == pytest.approx(8.0e-4, abs=1.5e-4)
