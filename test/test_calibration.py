@@ -57,12 +57,11 @@ def point_run() -> Run:
 @pytest.mark.physics
 def test_identifies_the_simulated_drive(mean_current_run: Run) -> None:
     """J within 3 %; B, T_c+-, and the cogging harmonics 1..6 within 5 % or 0.05 mN*m (for B:
-    |dB| * the top speed); each error also within 5 of its own sigmas or the tolerance."""
+    |dB| * the top speed)."""
     cal = calibrate(mean_current_run, CalibConfig(harmonics=12))
-    print('\n'.join(summary_lines(cal, {'rotor_inertia': BASE.rotor_inertia,
-                                         'viscous_friction': BASE.viscous_friction,
-                                         'coulomb_friction': TC,
-                                         'coulomb_friction_asymmetry': DTC})))
+    truth = {'rotor_inertia': BASE.rotor_inertia, 'viscous_friction': BASE.viscous_friction,
+             'coulomb_friction': TC, 'coulomb_friction_asymmetry': DTC}
+    print('\n'.join(summary_lines(cal, truth)))
     assert abs(cal.rotor_inertia / BASE.rotor_inertia - 1.0) < 0.03, cal.rotor_inertia
     assert _within(cal.viscous_friction * W_MAX, BASE.viscous_friction * W_MAX, 0.05, 5e-5)
     assert _within(cal.coulomb_positive, TC + DTC, 0.05, 5e-5)

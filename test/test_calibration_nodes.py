@@ -91,7 +91,8 @@ def test_live_calibration_of_the_simulator_node(procs: object, tmp_path: Path) -
     sim_yaml.write_text('/**:\n  ros__parameters:\n    umd_moment: 1.0e-9\n'
                         '    sim_coulomb_friction: 2.0e-3\n'
                         '    sim_cogging_harmonics: [0.0, 0.0, 3.0e-4, 8.0e-4]\n')
-    procs.start('rpm_sim', '--ros-args', '--params-file', str(sim_yaml))  # type: ignore[attr-defined]
+    start = procs.start  # type: ignore[attr-defined]
+    start('rpm_sim', '--ros-args', '--params-file', str(sim_yaml))
     out = tmp_path / 'rig.yaml'
     exe = str(Path(sys.executable).parent / 'umd_calibrate')
     p = subprocess.run([exe, '--out', str(out), '--speeds', '1,2,4', '--hold', '0.8',
