@@ -368,9 +368,11 @@ def test_monitor_raw_decoding_matches_rclpy() -> None:
 
 
 def test_default_yaml_is_the_shared_defaults() -> None:
-    from msg_defs.params import PhysicalParams, load_params_file
+    from msg_defs.params import ARRAY_SPECS, PhysicalParams, load_params_file
     values = load_params_file(REPO / 'config' / 'default.yaml', 'rpm_sim')
-    assert set(values) == set(PhysicalParams.__dataclass_fields__) - {'extra'}
+    # array parameters default to empty, which a ROS parameter file cannot write: absent
+    arrays = {s.name for s in ARRAY_SPECS}
+    assert set(values) == set(PhysicalParams.__dataclass_fields__) - {'extra'} - arrays
     assert PhysicalParams.from_mapping(values) == PhysicalParams()
 
 
