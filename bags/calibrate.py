@@ -224,6 +224,10 @@ def main(argv: list[str] | None = None) -> None:
 
     full = list(sys.argv if argv is None else argv)
     args = parse_args(remove_ros_args(full)[1:])
+    out = Path(args.out)
+    if out.exists() and not args.overwrite:          # before the motor moves
+        print(f'error: {out} exists (use --overwrite)', file=sys.stderr)
+        sys.exit(2)
     try:
         base = PhysicalParams.from_mapping(load_params_file(args.params_file)) \
             if args.params_file else PhysicalParams()
@@ -255,10 +259,6 @@ def main(argv: list[str] | None = None) -> None:
         print(f'error: {exc}', file=sys.stderr)
         sys.exit(2)
     print('\n'.join(summary_lines(cal)))
-    out = Path(args.out)
-    if out.exists() and not args.overwrite:
-        print(f'error: {out} exists (use --overwrite)', file=sys.stderr)
-        sys.exit(2)
     out.write_text(params_yaml(cal, base, source=source))
     print(f'wrote {out}')
     if args.figure:
