@@ -40,6 +40,7 @@ setup(
             'umd_driver_check = rpm_driver.check:main',
             'rpm_driver_adapter = rpm_driver.adapter:main',
             'umd_foxglove = umd_viz.foxglove_node:main',
+            'umd_calibrate = bags.calibrate:main',
         ],
     },
 )

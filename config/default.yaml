@@ -6,18 +6,20 @@
 # `umd_localizer:` (docs/parameters.md lists them all).
 /**:
   ros__parameters:
-    sample_rate:           500.0       # [Hz] driver sample rate
-    torque_constant:       0.0302      # [N*m/A] motor torque constant K_t
-    rotor_inertia:         3.35e-05    # [kg*m^2] J = J_1 + J_2, rotor plus magnet
-    viscous_friction:      2.0e-06     # [N*m*s] motor viscous friction B
-    winding_resistance:    0.3         # [ohm] winding resistance R
-    winding_inductance:    8.0e-05     # [H] winding inductance L
-    rpm_moment:            22.0        # [A*m^2] dipole moment |M| of the rotating magnet
-    umd_moment:            0.9         # [A*m^2] dipole moment |m| of the roller
-    umd_radius:            0.006       # [m] roller radius
-    fluid_viscosity:       0.97        # [Pa*s] dynamic viscosity eta of the fluid
-    slip_factor:           0.000176    # [m/rad] a in v = a*omega_roller
-    film_thickness:        1.0e-05     # [m] fluid film between roller and wall, delta of eqs. 13/16 (extension)
-    gap:                   0.12        # [m] known gap p_z between magnet centre and line of travel
-    umd_initial_position:  0.0         # [m] p_y at start, where it is known
-    observer_cutoff:       50.0        # [rad/s] DOB cut-off frequency g
+    sample_rate:                 500.0       # [Hz] driver sample rate
+    torque_constant:             0.0302      # [N*m/A] motor torque constant K_t
+    rotor_inertia:               3.35e-05    # [kg*m^2] J = J_1 + J_2, rotor plus magnet
+    viscous_friction:            2.0e-06     # [N*m*s] motor viscous friction B
+    winding_resistance:          0.3         # [ohm] winding resistance R
+    winding_inductance:          8.0e-05     # [H] winding inductance L
+    rpm_moment:                  22.0        # [A*m^2] dipole moment |M| of the rotating magnet
+    umd_moment:                  0.9         # [A*m^2] dipole moment |m| of the roller
+    umd_radius:                  0.006       # [m] roller radius
+    fluid_viscosity:             0.97        # [Pa*s] dynamic viscosity eta of the fluid
+    slip_factor:                 0.000176    # [m/rad] a in v = a*omega_roller
+    film_thickness:              1.0e-05     # [m] fluid film between roller and wall, delta of eqs. 13/16 (extension)
+    gap:                         0.12        # [m] known gap p_z between magnet centre and line of travel
+    umd_initial_position:        0.0         # [m] p_y at start, where it is known
+    observer_cutoff:             50.0        # [rad/s] DOB cut-off frequency g
+    coulomb_friction:            0.0         # [N*m] Coulomb friction T_c, the mean of both directions (extension)
+    coulomb_friction_asymmetry:  0.0         # [N*m] half the difference T_c+ - T_c- of the two directions (extension)

@@ -19,8 +19,8 @@ from typing import Any, Mapping
 
 from msg_defs.errors import ParameterError
 
-__all__ = ['ParamSpec', 'PhysicalParams', 'PHYSICAL_SPECS', 'load_params_file', 'check_range',
-           'param', 'specs_of', 'check_fields']
+__all__ = ['ParamSpec', 'ArraySpec', 'PhysicalParams', 'PHYSICAL_SPECS', 'ARRAY_SPECS',
+           'load_params_file', 'check_range', 'param', 'specs_of', 'arrays_of', 'check_fields']
 
 
 @dataclass(frozen=True)
@@ -96,12 +96,16 @@ def specs_of(cls: Any, prefix: str = '') -> tuple[ParamSpec, ...]:
                  for f in dataclasses.fields(cls) if 'spec' in f.metadata)
 
 
-def check_fields(obj: Any) -> None:
-    """Validate (and convert) every :func:`param` field of a frozen dataclass, in place.
+def arrays_of(cls: Any) -> tuple[ArraySpec, ...]:
+    """The :class:`ArraySpec` of every array field of ``cls`` (``metadata={'array': ...}``)."""
+    return tuple(f.metadata['array'] for f in dataclasses.fields(cls) if 'array' in f.metadata)
 
-    Call it from ``__post_init__``; raises :class:`ParameterError` naming the parameter.
+
+def check_fields(obj: Any) -> None:
+    """Validate (and convert) every :func:`param` and array field of a frozen dataclass, in
+    place. Call it from ``__post_init__``; raises :class:`ParameterError` naming the parameter.
     """
-    for spec in specs_of(type(obj)):
+    for spec in (*specs_of(type(obj)), *arrays_of(type(obj))):
         object.__setattr__(obj, spec.name, spec.check(getattr(obj, spec.name)))
 
 
@@ -119,6 +123,52 @@ def check_range(name: str, value: Any, lo: float, hi: float, *, lo_open: bool = 
         msg = f'parameter {name!r} = {v} is outside {left}{lo}, {hi}]'
         raise ParameterError(msg)
     return v
+
+
+@dataclass(frozen=True)
+class ArraySpec:
+    """Declaration of one flat double-array parameter: element unit, bound and length rule.
+
+    The default is always the empty array (a ROS 2 parameter file cannot hold an empty list, so
+    "absent" and "empty" mean the same). Elements are finite and within ``[-bound, bound]``;
+    the length is at most ``max_len`` and a multiple of ``multiple_of``.
+    """
+
+    name: str
+    unit: str
+    description: str
+    bound: float = math.inf
+    max_len: int = 256
+    multiple_of: int = 1
+    default: tuple[float, ...] = ()
+    kind = tuple
+    choices: tuple[str, ...] = ()
+    lo_open = False
+
+    @property
+    def lo(self) -> float:
+        return -self.bound
+
+    @property
+    def hi(self) -> float:
+        return self.bound
+
+    def check(self, value: Any) -> tuple[float, ...]:
+        """Return ``value`` as a tuple of floats, or raise :class:`ParameterError`."""
+        if value is None:
+            return ()
+        if isinstance(value, (str, bytes)) or not hasattr(value, '__len__'):
+            msg = f'parameter {self.name!r} must be an array of numbers, got {value!r}'
+            raise ParameterError(msg)
+        vals = tuple(check_range(self.name, v, -self.bound, self.bound) for v in value)
+        if len(vals) > self.max_len or len(vals) % self.multiple_of:
+            msg = (f'parameter {self.name!r} has {len(vals)} elements; it needs a multiple of '
+                   f'{self.multiple_of}, at most {self.max_len}')
+            raise ParameterError(msg)
+        return vals
+
+    def describe(self) -> str:
+        return f'{self.description} [{self.unit}]' if self.unit else self.description
 
 
 @dataclass(frozen=True)
@@ -156,10 +206,23 @@ class PhysicalParams:
                                         1.0)
     observer_cutoff: float = param(50.0, 'rad/s', 'DOB cut-off frequency g', 0.0, 1e5,
                                    lo_open=True)
+    coulomb_friction: float = param(0.0, 'N*m', 'Coulomb friction T_c, the mean of both '
+                                    'directions (extension)', 0.0, 1.0)
+    coulomb_friction_asymmetry: float = param(0.0, 'N*m', 'half the difference T_c+ - T_c- of '
+                                              'the two directions (extension)', -1.0, 1.0)
+    cogging_harmonics: tuple[float, ...] = field(default=(), metadata={'array': ArraySpec(
+        'cogging_harmonics', 'N*m', 'cogging and ripple torque against the encoder angle, '
+        '[a1, b1, a2, b2, ...] of sum a_k cos(k theta) + b_k sin(k theta) (extension)', 1.0,
+        2 * 64, 2)})
     extra: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if abs(self.coulomb_friction_asymmetry) > self.coulomb_friction:
+            msg = (f'parameter coulomb_friction_asymmetry = {self.coulomb_friction_asymmetry} '
+                   f'must not exceed coulomb_friction = {self.coulomb_friction} in magnitude '
+                   '(both directions\' friction T_c +- asymmetry must be >= 0)')
+            raise ParameterError(msg)
         if self.film_thickness >= self.umd_radius:
             msg = (f'parameter film_thickness = {self.film_thickness} must be smaller than '
                    f'umd_radius = {self.umd_radius}')
@@ -183,6 +246,8 @@ class PhysicalParams:
 
 #: The shared physical parameters, as every node declares them.
 PHYSICAL_SPECS: tuple[ParamSpec, ...] = specs_of(PhysicalParams)
+#: Array-valued shared parameters (declared with :func:`msg_defs.ros_io.declare_array_specs`).
+ARRAY_SPECS: tuple[ArraySpec, ...] = arrays_of(PhysicalParams)
 
 
 def load_params_file(path: str | Path, node_name: str | None = None) -> dict[str, Any]:

@@ -16,8 +16,9 @@ from sensor_msgs.msg import JointState
 
 from msg_defs import convert
 from msg_defs.liveness import Liveness
-from msg_defs.params import PHYSICAL_SPECS, ParamSpec
-from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for
+from msg_defs.params import ARRAY_SPECS, PHYSICAL_SPECS, ParamSpec
+from msg_defs.ros_io import (PUB_QOS, SUB_QOS, NodeHelper, declare_array_specs, declare_specs,
+                             main_for)
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES
 from rpm_observer.dob import DobConfig
 from rpm_observer.stream import ObserverStream
@@ -27,13 +28,16 @@ __all__ = ['ObserverNode', 'main', 'OBSERVER_SPECS']
 #: Watchdog period, s.
 WATCHDOG_PERIOD = 0.02
 _SHARED = ('torque_constant', 'rotor_inertia', 'viscous_friction', 'observer_cutoff',
-           'sample_rate')
+           'sample_rate', 'coulomb_friction', 'coulomb_friction_asymmetry')
+#: the identified cogging map the observer subtracts (an array parameter)
+_COGGING = tuple(s for s in ARRAY_SPECS if s.name == 'cogging_harmonics')
 OBSERVER_SPECS: tuple[ParamSpec, ...] = (
     *(s for s in PHYSICAL_SPECS if s.name in _SHARED),
     ParamSpec('stall_timeout', 0.15, 's', 'no valid sample for this long is a stall', 0.0, 60.0,
               True),
     ParamSpec('joint_name', JOINT_NAME, '', 'joint name expected in rpm/joint_states'),
 )
+_KEYS = tuple(s.name for s in _COGGING)
 
 
 class ObserverNode(Node):
@@ -42,8 +46,8 @@ class ObserverNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rpm_observer', **kwargs)
         self.helper = NodeHelper(self, hardware_id='rpm_observer')
-        vals = declare_specs(self, OBSERVER_SPECS)
-        self.stream = ObserverStream(DobConfig(**{k: vals[k] for k in _SHARED}),
+        vals = {**declare_specs(self, OBSERVER_SPECS), **declare_array_specs(self, _COGGING)}
+        self.stream = ObserverStream(DobConfig(**{k: vals[k] for k in (*_SHARED, *_KEYS)}),
                                      joint_name=vals['joint_name'])
         self.live = Liveness(vals['stall_timeout'], time.monotonic())
         self.helper.add_validator(self._on_params)
@@ -53,13 +57,14 @@ class ObserverNode(Node):
         self.create_timer(1.0, self._report)
 
     def _on_params(self, changes: dict[str, Any]) -> str | None:
-        vals = {s.name: s.check(changes[s.name]) for s in OBSERVER_SPECS if s.name in changes}
+        vals = {s.name: s.check(changes[s.name]) for s in (*OBSERVER_SPECS, *_COGGING)
+                if s.name in changes}
         jn = changes.get('joint_name', self.stream.joint_name)
         if not isinstance(jn, str) or not jn:
             return f'parameter joint_name must be a non-empty string, got {jn!r}'
-        shared = {k: v for k, v in vals.items() if k in _SHARED}
+        shared = {k: v for k, v in vals.items() if k in (*_SHARED, *_KEYS)}
         if shared:
-            cur = {k: getattr(self.stream.cfg, k) for k in _SHARED}
+            cur = {k: getattr(self.stream.cfg, k) for k in (*_SHARED, *_KEYS)}
             self.stream.configure(DobConfig(**{**cur, **shared}))
         self.live.stall_timeout = vals.get('stall_timeout', self.live.stall_timeout)
         self.stream.joint_name = jn

@@ -89,7 +89,7 @@ class ObserverStream:
             self.dob.reset()
         self.last_stamp = s.stamp_ns
         self.samples += 1
-        t_est = float(self.dob.update([s.effort], [s.omega])[0])
+        t_est = float(self.dob.update([s.effort], [s.omega], theta=[s.theta])[0])
         if not math.isfinite(t_est):  # pragma: no cover - finite inputs give finite output
             self.dob.reset()
             return 'non-finite torque estimate'
@@ -152,19 +152,21 @@ class ObserverStream:
         restarts = [0, *(np.flatnonzero(missing_time(step, h) > 0.0) + 1).tolist()] \
             if accepted.size else []
         tq = np.zeros(accepted.size)
-        ef_a, w_a = ef[accepted], w[accepted]
+        ef_a, w_a, th_a = ef[accepted], w[accepted], th[accepted]
         bounds = [*restarts, accepted.size]
         for a, b in zip(bounds[:-1], bounds[1:]):
-            tq[a:b] = self._dob_segment(ef_a[a:b], w_a[a:b])
+            tq[a:b] = self._dob_segment(ef_a[a:b], w_a[a:b], th_a[a:b])
         return ObserverRun(accepted=accepted, torque=tq, restarts=restarts, rejected=rejected)
 
-    def _dob_segment(self, tau: Array, w: Array) -> Array:
+    def _dob_segment(self, tau: Array, w: Array, theta: Array) -> Array:
         """:meth:`DisturbanceObserver.update` over one restart-free segment, vectorised
         (bit-identical: the first sample initialises the filter, then
         :func:`rpm_observer.dob.q_recursion`)."""
         c = self.cfg
         jg = c.rotor_inertia * c.observer_cutoff
         u = tau - c.viscous_friction * w + jg * w
+        if c.compensates:                   # the identified friction and cogging (DobConfig)
+            u = u - c.friction(w, theta)
         if u.size == 0:
             return u
         a = q_coefficient(c.observer_cutoff, 1.0 / c.sample_rate)

@@ -11,7 +11,9 @@ Physics (``docs/physics.md`` §1-§5):
 * a PI velocity loop with voltage saturation and conditional-integration anti-windup, running at
   ``substeps * sample_rate`` on the driver's internal high-resolution velocity;
 * the load on the motor is the torque on the *magnet*, T_dis = -(M x B_m(-p))_x, plus an optional
-  unmodelled cogging torque;
+  unmodelled cogging torque, and optionally what a real drive adds (:meth:`Simulator.friction`):
+  Coulomb friction per direction with a Stribeck rise near rest, cogging harmonics against the
+  true angle, and torque ripple (a relative modulation of K_t I with the angle);
 * the roller turns about x, overdamped by default, c_r dpsi/dt = (m x B_M(p))_x, integrated
   linearly-implicitly so small, stiff rollers are stable at the default step; an inertial
   variant is available;
@@ -25,14 +27,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
 
 from msg_defs.errors import ParameterError
-from msg_defs.params import PhysicalParams, check_fields, param
+from msg_defs.params import ArraySpec, PhysicalParams, check_fields, param
 from umd_physics import dipole as physics
 from umd_physics.dipole import coupling_x, field_lag
 from umd_physics.drag import rotational_drag
@@ -67,9 +69,34 @@ class SimOptions:
     stepout_window: float = param(1.0, 's', "seconds without a pole slip before 'coupled' "
                                   'again', 0.0, 100.0)
     seed: int = param(0, '-', 'random seed of the sensor noise', 0, 2**32 - 1)
+    # what a real drive adds (all off by default; the names differ from the shared belief
+    # parameters coulomb_friction/cogging_harmonics so one YAML can hold both)
+    sim_coulomb_friction: float = param(0.0, 'N*m', 'true Coulomb friction T_c, mean of both '
+                                        'directions', 0.0, 1.0)
+    sim_coulomb_asymmetry: float = param(0.0, 'N*m', 'true dT: T_c + dT forward, T_c - dT '
+                                         'backward', -1.0, 1.0)
+    stribeck_torque: float = param(0.0, 'N*m', 'true extra friction at rest, '
+                                   'T_s/(1+(w/w_s)^2)', 0.0, 1.0)
+    stribeck_velocity: float = param(1.0, 'rad/s', 'Stribeck velocity w_s', 0.0, 1e4,
+                                     lo_open=True)
+    friction_smoothing: float = param(0.05, 'rad/s', 'sign(w) ~ clip(w/this, -1, 1) near rest',
+                                      0.0, 1e3, lo_open=True)
+    sim_cogging_harmonics: tuple[float, ...] = field(default=(), metadata={'array': ArraySpec(
+        'sim_cogging_harmonics', 'N*m', 'true cogging [a1, b1, a2, b2, ...] against the true '
+        'angle', 1.0, 256, 2)})
+    ripple_harmonics: tuple[float, ...] = field(default=(), metadata={'array': ArraySpec(
+        'ripple_harmonics', '-', 'true torque ripple, relative [c1, d1, ...]: K_t I (1 + r)',
+        1.0, 256, 2)})
+    current_sampling: str = param('point', '', "current reading: 'point' (at the sample) or "
+                                  "'mean' (over the sample period, as a filtering drive reports "
+                                  'it)', choices=('point', 'mean'))
 
     def __post_init__(self) -> None:
         check_fields(self)
+        if abs(self.sim_coulomb_asymmetry) > self.sim_coulomb_friction:
+            msg = (f'parameter sim_coulomb_asymmetry = {self.sim_coulomb_asymmetry} must not '
+                   f'exceed sim_coulomb_friction = {self.sim_coulomb_friction} in magnitude')
+            raise ParameterError(msg)
 
 
 @dataclass
@@ -140,6 +167,38 @@ def motor_discretisation(prm: PhysicalParams, dt: float) -> tuple[Array, Array]:
     return e[:3, :3], e[:3, 3:]
 
 
+def _pairs(flat: tuple[float, ...]) -> tuple[tuple[float, float, float], ...]:
+    """(k, a_k, b_k) of a flat [a1, b1, a2, b2, ...], zero pairs left out."""
+    return tuple((float(i + 1), flat[2 * i], flat[2 * i + 1]) for i in range(len(flat) // 2)
+                 if flat[2 * i] != 0.0 or flat[2 * i + 1] != 0.0)
+
+
+def _extra_torque(sim: Simulator, w: Any, th: Any, cur: Any, lo: Any, hi: Any, ab: Any,
+                  cos: Any, sin: Any) -> Any:
+    """Friction, Stribeck, cogging harmonics and ripple of a real drive as load torque, N*m.
+
+    Written once for both hot loops: called with numpy's functions on arrays and with
+    math's on floats, it performs the same IEEE operations in the same order.
+    """
+    o = sim.options
+    t = 0.0 * w
+    if sim._fric:
+        z = lo(hi(w / o.friction_smoothing, -1.0), 1.0)
+        q = w / o.stribeck_velocity
+        t = t + (z * (o.sim_coulomb_friction + o.stribeck_torque / (1.0 + q * q))
+                 + o.sim_coulomb_asymmetry * ab(z))
+    for k, ak, bk in sim._harm:
+        kth = k * th
+        t = t + (ak * cos(kth) + bk * sin(kth))
+    if sim._ripple:
+        r = 0.0 * th
+        for k, ck, dk in sim._ripple:
+            kth = k * th
+            r = r + (ck * cos(kth) + dk * sin(kth))
+        t = t - sim._kt * cur * r
+    return t
+
+
 class Simulator:
     """Batched simulator of ``n`` cells.
 
@@ -191,6 +250,12 @@ class Simulator:
         mass = options.umd_density * 4.0 / 3.0 * math.pi * rad**3
         self._ir = 0.4 * mass * rad**2
         self._kt = p0.torque_constant
+        self._fric = (options.sim_coulomb_friction != 0.0 or options.stribeck_torque != 0.0
+                      or options.sim_coulomb_asymmetry != 0.0)
+        self._harm = _pairs(options.sim_cogging_harmonics)
+        self._ripple = _pairs(options.ripple_harmonics)
+        self._extra = self._fric or bool(self._harm) or bool(self._ripple)
+        self._i_mean = np.zeros(n)
         self._magnet_path = magnet_path
         self._origin = np.zeros((n, 3))
         self._rng = np.random.default_rng(options.seed)
@@ -230,6 +295,20 @@ class Simulator:
             return np.zeros_like(theta)
         return o.cogging_torque * np.sin(o.cogging_order * theta)
 
+    @property
+    def drive_friction(self) -> bool:
+        """True when the options add a real drive's friction, cogging harmonics or ripple."""
+        return self._extra
+
+    def friction(self, omega: Array, theta: Array, current: Array) -> Array:
+        """What a real drive adds to the load, N*m (:class:`SimOptions` ``sim_*``, Stribeck,
+        ripple), at true velocity (rad/s), true angle (rad) and current (A), shapes (n,).
+
+        The same operations in the same order as the two hot loops.
+        """
+        return _extra_torque(self, omega, theta, current, np.minimum, np.maximum, np.abs,
+                             np.cos, np.sin)
+
     # ------------------------------------------------------------------ stepping
     def step(self, omega_des: float | Array) -> Sample:
         """Advance one sample period with the velocity set point held; return the new sample."""
@@ -255,8 +334,11 @@ class Simulator:
         inertial = o.roller_model == 'inertial'
         held = o.umd_held
         cogging = o.cogging_torque != 0.0
+        extra = self._extra
         half = o.tube_half_length
         cr, a = self._cr, self._a
+        mean_i = o.current_sampling == 'mean'
+        i_sum = np.zeros(self.n)
         kmm = self._kmm
         cos, sin, atan2, sqrt = np.cos, np.sin, np.arctan2, np.sqrt
         pi, two_pi = math.pi, 2.0 * math.pi
@@ -282,6 +364,9 @@ class Simulator:
             t_umd, t_rpm, mdotb, ab, q3 = coupling_x(ry, rz, rx2, th, psi, kmm,
                                                      cos, sin, atan2, sqrt)
             t_load = -t_rpm if not cogging else -t_rpm + self.cogging(th)
+            if extra:
+                t_load = t_load + _extra_torque(self, w, th, x[0], np.minimum, np.maximum,
+                                                np.abs, np.cos, np.sin)
             # PI velocity loop with saturation and conditional integration
             err = wd - w
             v_raw = kp * err + ki * integ
@@ -294,6 +379,8 @@ class Simulator:
             x_th = th
             x = c_i * x[0] + c_w * w + c_v * v + c_t * t_load
             x[2] += x_th
+            if mean_i:
+                i_sum = i_sum + x[0]
             w, th = x[1], x[2]
             # roller rotation, linearly implicit in the magnetic stiffness k = m.B >= 0
             stiff = np.maximum(mdotb, 0.0)
@@ -321,6 +408,8 @@ class Simulator:
         if not inertial:
             s.omega_r = dpsi / dt
         s.current, s.omega, s.theta = x[0].copy(), w.copy(), th.copy()
+        if mean_i:
+            self._i_mean = i_sum / o.substeps
         s.integ, s.psi, s.lag = integ, psi, lag
         p_rob[:, 1] = py
         s.t = t
@@ -339,6 +428,9 @@ class Simulator:
         inertial = o.roller_model == 'inertial'
         held = o.umd_held
         cog, cog_n = o.cogging_torque, o.cogging_order
+        extra = self._extra
+        mean_i = o.current_sampling == 'mean'
+        i_sum = 0.0
         half = o.tube_half_length
         cur, w, th, integ = (float(s.current[0]), float(s.omega[0]), float(s.theta[0]),
                              float(s.integ[0]))
@@ -359,6 +451,8 @@ class Simulator:
             t_load = -t_rpm
             if cog != 0.0:
                 t_load += cog * sin(cog_n * th)
+            if extra:
+                t_load = t_load + _extra_torque(self, w, th, cur, min, max, abs, cos, sin)
             err = wd - w
             v_raw = kp * err + ki * integ
             v = min(max(v_raw, -vs), vs)
@@ -368,6 +462,8 @@ class Simulator:
             cur = phi[0][0] * i0 + phi[0][1] * w0 + gam[0][0] * v + gam[0][1] * t_load
             w = phi[1][0] * i0 + phi[1][1] * w0 + gam[1][0] * v + gam[1][1] * t_load
             th = th + (phi[2][0] * i0 + phi[2][1] * w0 + gam[2][0] * v + gam[2][1] * t_load)
+            if mean_i:
+                i_sum = i_sum + cur
             stiff = max(mdotb, 0.0)
             if inertial:
                 wr = (wr + dt * t_umd / ir) / (1.0 + dt * cr / ir + dt * dt * stiff / ir)
@@ -386,6 +482,8 @@ class Simulator:
                 py = min(max(py - a * dpsi, -half), half)
             t += dt
         s.current[0], s.omega[0], s.theta[0], s.integ[0] = cur, w, th, integ
+        if mean_i:
+            self._i_mean = np.array([i_sum / o.substeps])
         s.psi[0], s.omega_r[0], s.lag[0] = psi, wr, lag0
         s.p_rob[0, 1] = py
         s.t = t
@@ -397,14 +495,17 @@ class Simulator:
         theta_m = count * self._cnt
         omega_m = (count - s.count) * self._cnt / self.h
         s.count = count
-        cur = s.current + o.current_noise * self._rng.standard_normal(self.n)
+        cur = (s.current if o.current_sampling == 'point' else self._i_mean) \
+            + o.current_noise * self._rng.standard_normal(self.n)
         r = self._rel(s.t)
         t_umd, t_rpm = self._magnetics(r, s.theta, s.psi)
         coupled = (s.t - s.last_slip_t) > o.stepout_window
         return Sample(
             t=s.t, theta=theta_m, omega=omega_m, current=cur, effort=self._kt * cur,
             p=r, psi=s.psi.copy(), theta_true=s.theta.copy(), omega_true=s.omega.copy(),
-            t_dis=-t_rpm + self.cogging(s.theta), t_mag=-t_rpm, t_umd=t_umd,
+            t_dis=(-t_rpm + self.cogging(s.theta) if not self._extra else -t_rpm
+                   + self.cogging(s.theta) + self.friction(s.omega, s.theta, s.current)),
+            t_mag=-t_rpm, t_umd=t_umd,
             coupled=coupled, slips=s.slips.copy(), moments=(self._M, self._m))
 
     def _sample_scalar(self) -> Sample:
@@ -429,7 +530,9 @@ class Simulator:
         return Sample(
             t=s.t, theta=arr(theta_m), omega=arr(omega_m), current=arr(cur),
             effort=arr(self._kt * cur), p=np.array([[rx, ry, rz]]), psi=arr(psi),
-            theta_true=arr(th), omega_true=arr(float(s.omega[0])), t_dis=arr(-t_rpm + cog),
+            theta_true=arr(th), omega_true=arr(float(s.omega[0])),
+            t_dis=(arr(-t_rpm + cog) if not self._extra
+                   else arr(-t_rpm + cog) + self.friction(s.omega, s.theta, s.current)),
             t_mag=arr(-t_rpm), t_umd=arr(t_umd), moments=(self._M, self._m),
             coupled=np.array([(s.t - float(s.last_slip_t[0])) > o.stepout_window]),
             slips=s.slips.copy())

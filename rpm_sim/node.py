@@ -17,15 +17,17 @@ from std_msgs.msg import Float64MultiArray
 
 from msg_defs import convert
 from msg_defs.liveness import Liveness
-from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, specs_of
-from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for
+from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, arrays_of, specs_of
+from msg_defs.ros_io import (PUB_QOS, SUB_QOS, NodeHelper, declare_array_specs, declare_specs,
+                             main_for)
 from msg_defs.topics import CLOCK, JOINT_NAME, JOINT_STATES, POSE_TRUE, VELOCITY_COMMAND
 from rpm_sim.driver import SimDriver
 from rpm_sim.model import SimOptions
 
 __all__ = ['SimNode', 'main', 'SIM_SPECS']
 
-_OPTIONS = tuple(s.name for s in specs_of(SimOptions))
+_ARRAYS = arrays_of(SimOptions)
+_OPTIONS = tuple(s.name for s in (*specs_of(SimOptions), *_ARRAYS))
 SIM_SPECS: tuple[ParamSpec, ...] = (
     *PHYSICAL_SPECS, *specs_of(SimOptions),
     ParamSpec('publish_clock', False, '', 'publish /clock; stamps start at 0 (sim time) instead '
@@ -43,7 +45,7 @@ class SimNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('rpm_sim', **kwargs)
         self.helper = NodeHelper(self, hardware_id='rpm_sim')
-        v = self.vals = declare_specs(self, SIM_SPECS)
+        v = self.vals = {**declare_specs(self, SIM_SPECS), **declare_array_specs(self, _ARRAYS)}
         self.drv = SimDriver(PhysicalParams.from_mapping(v),
                              SimOptions(**{k: v[k] for k in _OPTIONS}),
                              t0_ns=0 if v['publish_clock'] else self.get_clock().now().nanoseconds,
@@ -66,7 +68,7 @@ class SimNode(Node):
         for name in _RESTART_ONLY:
             if name in changes and changes[name] != self.vals[name]:
                 return f'parameter {name!r} cannot change while running; restart the node'
-        vals = {**self.vals, **{s.name: s.check(changes[s.name]) for s in SIM_SPECS
+        vals = {**self.vals, **{s.name: s.check(changes[s.name]) for s in (*SIM_SPECS, *_ARRAYS)
                                 if s.name in changes}}
         if self.drv.reconfigure(PhysicalParams.from_mapping(vals),
                                 SimOptions(**{k: vals[k] for k in _OPTIONS})):

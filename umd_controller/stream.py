@@ -163,6 +163,8 @@ class ControlStream:
         """(level, message, values) for ``/diagnostics``."""
         name = self.state.name if self.state is not None else ''
         level, msg = ((0, 'idle: no goal') if self.goal is None else
+                      (1, 'stale estimate: stopping (upstream stall)')
+                      if self.state == EstimateState.STALLED else
                       (1, f'localizer state {name}: stopping') if not self.usable else
                       (1, 'stale estimate: stopping') if self.stale else (0, 'tracking'))
         diag = getattr(self.ctl, 'diagnostics', None)
