@@ -39,7 +39,8 @@ from msg_defs.errors import CalibrationRefused, ParameterError
 from msg_defs.params import PhysicalParams, check_range
 from umd_physics.friction import harmonic_basis
 
-__all__ = ['CalibConfig', 'Calibration', 'Windows', 'identify', 'make_windows',
+__all__ = ['CalibConfig', 'Calibration', 'Windows', 'identify', 'make_windows', 'Recording',
+           'motion_setpoint',
            'calibration_motion', 'MotionConfig', 'KT_NOTE', 'summary_lines']
 
 Array = NDArray[np.float64]
@@ -591,3 +592,30 @@ def summary_lines(cal: Calibration, truth: dict[str, float] | None = None) -> li
                f'({cal.roller_deviation_sigma:.1f} sigma): no roller coupled')
     out += [f'  note: {n}' for n in cal.notes]
     return out
+
+
+@dataclass(frozen=True)
+class Recording:
+    """What a calibration run recorded: stamps (ns), angle (rad), velocity (rad/s), effort
+    (N*m), shapes (k,), and the number of rejected samples."""
+
+    stamps: NDArray[np.int64]
+    theta: Array
+    omega: Array
+    effort: Array
+    rejected: int
+
+    @classmethod
+    def from_rows(cls, rows: list[tuple[int, float, float, float]], *, rejected: int
+                  ) -> Recording:
+        """From (stamp ns, theta, omega, effort) rows."""
+        a = np.array(rows, dtype=float).reshape(-1, 4)
+        return cls(stamps=np.array([r[0] for r in rows], dtype=np.int64), theta=a[:, 1].copy(),
+                   omega=a[:, 2].copy(), effort=a[:, 3].copy(), rejected=rejected)
+
+
+def motion_setpoint(knots_t: Array, knots_w: Array, t: float) -> float:
+    """Omega_des (rad/s) of the calibration motion at ``t`` s; 0 before and after."""
+    if t < 0.0 or t >= float(knots_t[-1]):
+        return 0.0
+    return float(np.interp(t, knots_t, knots_w))

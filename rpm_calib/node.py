@@ -11,11 +11,8 @@ It moves the motor: only run it with the roller removed (or far away) and the ma
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -26,26 +23,12 @@ from msg_defs import convert
 from msg_defs.errors import ParameterError
 from msg_defs.ros_io import PUB_QOS, SUB_QOS, NodeHelper
 from msg_defs.topics import JOINT_NAME, JOINT_STATES, VELOCITY_COMMAND
-from rpm_calib.core import MotionConfig, calibration_motion
+from rpm_calib.core import MotionConfig, Recording, calibration_motion, motion_setpoint
 
 __all__ = ['CalibrationRunNode', 'Recording', 'record_live', 'COMMAND_PERIOD']
 
 #: Period of the velocity commands, s (the set point is the motion at the current time).
 COMMAND_PERIOD = 0.002
-
-Array = NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class Recording:
-    """What a calibration run recorded: stamps (ns), angle (rad), velocity (rad/s), effort
-    (N*m), shapes (k,), and the number of rejected samples."""
-
-    stamps: NDArray[np.int64]
-    theta: Array
-    omega: Array
-    effort: Array
-    rejected: int
 
 
 class CalibrationRunNode(Node):
@@ -72,9 +55,7 @@ class CalibrationRunNode(Node):
 
     def setpoint(self, t: float) -> float:
         """Omega_des (rad/s) at ``t`` s into the motion; 0 before and after."""
-        if t < 0.0 or t >= self.duration:
-            return 0.0
-        return float(np.interp(t, self.knots_t, self.knots_w))
+        return motion_setpoint(self.knots_t, self.knots_w, t)
 
     def _send(self) -> None:
         if self.t0 is None or self.done:
@@ -103,10 +84,7 @@ class CalibrationRunNode(Node):
             self._pub.publish(convert.velocity_command_msg(0.0))
 
     def recording(self) -> Recording:
-        a = np.array(self.rows, dtype=float).reshape(-1, 4)
-        return Recording(stamps=np.array([r[0] for r in self.rows], dtype=np.int64),
-                         theta=a[:, 1].copy(), omega=a[:, 2].copy(), effort=a[:, 3].copy(),
-                         rejected=self.helper.rejections.total)
+        return Recording.from_rows(self.rows, rejected=self.helper.rejections.total)
 
 
 def record_live(motion: MotionConfig, *, ros_args: list[str] | None = None,
