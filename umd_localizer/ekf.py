@@ -47,6 +47,7 @@ from umd_physics.dipole import MU0_4PI
 from umd_physics.drag import rotational_drag
 from umd_physics.qfilter import q_coefficient
 from umd_localizer.base import LocalizerOutput
+from umd_localizer.coherence import CoherenceMonitor
 
 __all__ = ['EkfLocalizer', 'EkfOptions', 'IDX']
 
@@ -201,19 +202,11 @@ class EkfLocalizer:
         self._acc_beta = math.exp(-t_b / float(o.accel_tau))
         self._sigma_acc = (1.0 - self._acc_beta) * math.sqrt(2.0) * sig_q / t_b ** 2
         self._w_lp = np.full(n, np.nan)
-        # coupling monitor: coherence of the 2 Omega torque component with the encoder angle
-        self._coh_blk_beta = math.exp(-self.h * self.block / float(o.coherence_window))
-        self._coh_lo, self._coh_hi = float(o.coherence_low), float(o.coherence_high)
-        self._mean_blk_beta = math.exp(-self.h * self.block / 0.2)
-        self._coh_holdoff = 0.3          #: s after a transient before the statistics restart
+        # the coupling monitor: coherence of the 2 Omega torque component with the angle
+        self.monitor = CoherenceMonitor(n, h=self.h, block=self.block,
+                                        window=o.coherence_window, low=o.coherence_low,
+                                        high=o.coherence_high, enabled=bool(o.stepout_detect))
         self._since_gate = np.zeros(n)
-        self._c2 = np.zeros(n, dtype=complex)
-        self._dsum = np.zeros(n, dtype=complex)
-        self._esum = np.zeros(n, dtype=complex)
-        self._tmean = np.zeros(n)
-        self._tvar = np.zeros(n)
-        self._coh_n = np.zeros(n)
-        self.coherence = np.ones(n)
         self._accel_gate = float(o.accel_gate)
         self._omega_min = float(o.omega_min)
         self._tube = float(o.tube_half_length)
@@ -222,7 +215,6 @@ class EkfLocalizer:
         self._wabs = np.zeros(n)
         self._t_out = np.zeros(n)
         self._holdoff = max(1, int(math.ceil(o.holdoff / (self.h * self.block))))
-        self._stepout_detect = bool(o.stepout_detect)
         self._wsum = np.zeros(n)
         self._wprev = np.full(n, np.nan)
         self._gate = np.full(n, self._holdoff)
@@ -236,8 +228,21 @@ class EkfLocalizer:
         self._th_prev: Array | None = None
         self._have_y = np.zeros(n, dtype=bool)
         self._count = 0
-        self.coupled = np.ones(n, dtype=bool)
         self.amp = np.full(n, np.nan)
+        #: the last block's innovation y, its variance S and the gain K (filterpy's names)
+        self.y = np.zeros(n)
+        self.S = np.ones(n)
+        self.K = np.zeros((n, _D))
+
+    @property
+    def coupled(self) -> NDArray[np.bool_]:
+        """The monitor's coupling state, shape (n,)."""
+        return self.monitor.coupled
+
+    @property
+    def coherence(self) -> Array:
+        """The monitor's coherence, shape (n,)."""
+        return self.monitor.coherence
 
     # ----------------------------------------------------------------- model
     def _roller_eq_angle(self, th: Array, py: Array, pz: Array) -> Array:
@@ -325,15 +330,14 @@ class EkfLocalizer:
             self._resync |= resync
         self._have_y |= have
         e2 = np.exp(-2j * th)
-        self._dsum += np.where(have, tau, 0.0) * e2
-        self._esum += np.where(have, e2, 0.0)
+        self.monitor.add(tau, e2, have)
         self._zsum += np.where(have, tau, 0.0)
         self._zcnt += have
         self._zlast = np.where(have, tau, self._zlast)
         self._wsum += np.broadcast_to(np.asarray(omega, dtype=float), (n,))
         self._count += 1
         if self._count % self.block == 0:
-            self._end_block()
+            self.predict()
             self._correct()
             self._begin_block()
         return self._output()
@@ -392,8 +396,9 @@ class EkfLocalizer:
         amp = np.abs(t[:, 0])
         self.amp = np.where(np.isnan(self.amp), amp, np.maximum(0.999 * self.amp, amp))
 
-    def _end_block(self) -> None:
-        """Block transition: the mean is the propagated copy 0; F from the copies' spread."""
+    def predict(self) -> None:
+        """The block's prediction step: x is the mean propagated over the block (copy 0) and
+        P = F P F^T + Q, with F from the finite-difference copies' spread."""
         X = self._X
         n = self.n
         F = np.zeros((n, _D, _D))
@@ -416,6 +421,7 @@ class EkfLocalizer:
         else:
             self._t_out = np.zeros(n)
         self._wabs = np.zeros(n)
+        self.F, self.Q = F, q                  #: the block's Jacobian and (diagonal) Q
         self.P = F @ self.P @ F.transpose(0, 2, 1)
         self.P[:, range(_D), range(_D)] += q
 
@@ -452,7 +458,7 @@ class EkfLocalizer:
         self._wsum = np.zeros(n)
         self._gate = np.where(jump | ~np.isfinite(wmean), self._holdoff, self._gate - 1)
         # a reversal flips the lag, and so the 2 Omega phase: restart the coherence statistics
-        self._coh_n = np.where(jump, 0.0, self._coh_n)
+        self.monitor.restart(jump)
         gated = self._gate > 0
         self._since_gate = np.where(gated, 0.0, self._since_gate + 1.0)
         realign = self._gate == 0
@@ -465,45 +471,15 @@ class EkfLocalizer:
         # coherence statistics from live blocks of a spinning magnet only (transients would
         # swamp the variance; at rest nothing rotates, so nothing can step out: hold the state)
         spinning = np.abs(wmean) > self._omega_min
-        self._coh_n = np.where(spinning, self._coh_n, 0.0)
-        upd = live & spinning & (self._since_gate * nb * self.h >= self._coh_holdoff)
-        bb = np.where(upd, self._coh_blk_beta, 1.0)
-        bm = np.where(upd, self._mean_blk_beta, 1.0)   # the mean follows slow load changes
-        first = upd & (self._coh_n == 0)
-        self._tmean = np.where(first, z, self._tmean)
-        self._tvar = np.where(first, 0.0, self._tvar)
-        # demodulate the mean-removed torque, so a partial turn does not leak the mean in
-        d = (self._dsum - self._tmean * self._esum) / np.maximum(cnt, 1)
-        self._c2 = np.where(first, d, self._c2)
-        self._tmean = bm * self._tmean + (1.0 - bm) * z
-        self._tvar = bb * self._tvar + (1.0 - bb) * (z - self._tmean) ** 2
-        self._c2 = bb * self._c2 + (1.0 - bb) * d
-        self._dsum = np.zeros(n, dtype=complex)
-        self._esum = np.zeros(n, dtype=complex)
-        self._coh_n = self._coh_n + upd
-        self.coherence = 2.0 * np.abs(self._c2) ** 2 / np.maximum(self._tvar, 1e-30)
-        warm = self._coh_n * self.block * self.h > 1.5
-        if self._stepout_detect:
-            was = self.coupled
-            self.coupled = np.where(~warm, was, np.where(was, self.coherence > self._coh_lo,
-                                                         self.coherence > self._coh_hi))
-            back = self.coupled & ~was
-            if back.any():   # re-acquire: the model's roller may have slipped meanwhile
-                self.x[back, IDX['psi']] = self._roller_eq_angle(
-                    self._th_prev[back], self.x[back, IDX['py']], self.x[back, IDX['pz']])
-                self.P[back, IDX['psi'], :] = 0.0
-                self.P[back, :, IDX['psi']] = 0.0
-                self.P[back, IDX['psi'], IDX['psi']] = 0.3
-        use = live & self.coupled
-        gain = pa / s[:, None]
-        dx = gain * np.where(use, innov, 0.0)[:, None]
-        self.x += dx
-        # Joseph form: (I - K H) P (I - K H)^T + K R K^T stays symmetric positive semi-definite
-        ikh = np.broadcast_to(np.eye(_D), (n, _D, _D)).copy()
-        ikh -= gain[:, :, None] * hv[:, None, :]
-        pj = ikh @ self.P @ ikh.transpose(0, 2, 1) + r[:, None, None] * (
-            gain[:, :, None] * gain[:, None, :])
-        self.P = np.where(use[:, None, None], pj, self.P)
+        back = self.monitor.end_block(z, cnt, live=live, spinning=spinning,
+                                      since_transient_s=self._since_gate * nb * self.h)
+        if back.any():   # re-acquire: the model's roller may have slipped meanwhile
+            self.x[back, IDX['psi']] = self._roller_eq_angle(
+                self._th_prev[back], self.x[back, IDX['py']], self.x[back, IDX['pz']])
+            self.P[back, IDX['psi'], :] = 0.0
+            self.P[back, :, IDX['psi']] = 0.0
+            self.P[back, IDX['psi'], IDX['psi']] = 0.3
+        self.kf_update(innov, hv, r, live & self.coupled, pht=pa, s=s)
         # reset the block accumulator
         self.x[:, IDX['A']] = 0.0
         self.P[:, IDX['A'], :] = 0.0
@@ -511,6 +487,26 @@ class EkfLocalizer:
         self._zsum = np.zeros(n)
         self._zcnt = np.zeros(n)
         self.P = 0.5 * (self.P + self.P.transpose(0, 2, 1))
+
+    def kf_update(self, y: Array, H: Array, R: Array, mask: NDArray[np.bool_], *, pht: Array,
+                  s: Array) -> None:
+        """The measurement update (filterpy's names), for the cells in ``mask``.
+
+        y : (n,) innovation z - H x;  H : (n, D);  R : (n,) measurement variance;
+        pht : (n, D) P H^T and s : (n,) S = H P H^T + R, both from the predicted covariance.
+        K = P H^T / S, x += K y, and the Joseph form P = (I - K H) P (I - K H)^T + K R K^T,
+        which stays symmetric positive semi-definite.
+        """
+        n = self.n
+        gain = pht / s[:, None]
+        self.y, self.S, self.K = y, s, gain
+        dx = gain * np.where(mask, y, 0.0)[:, None]
+        self.x += dx
+        ikh = np.broadcast_to(np.eye(_D), (n, _D, _D)).copy()
+        ikh -= gain[:, :, None] * H[:, None, :]
+        pj = ikh @ self.P @ ikh.transpose(0, 2, 1) + R[:, None, None] * (
+            gain[:, :, None] * gain[:, None, :])
+        self.P = np.where(mask[:, None, None], pj, self.P)
 
     # ------------------------------------------------------- whole sequences
     def run_sequence(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike,
@@ -561,19 +557,19 @@ class EkfLocalizer:
         c[[K.C_RNOISE, K.C_MODEL_ERR, K.C_SIG_P0, K.C_SIG_GAP0, K.C_SIG_B0, K.C_SIG_J0]] = (
             self._r_noise, self._model_error, self._sigma_p0, self._sigma_gap0,
             self._sigma_b0, self._sigma_j0)
+        mon = self.monitor
         c[[K.C_ACC_BETA, K.C_SIG_ACC, K.C_COH_BB, K.C_COH_LO, K.C_COH_HI, K.C_MEAN_BB,
-           K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, self._coh_blk_beta,
-                             self._coh_lo, self._coh_hi, self._mean_blk_beta, self._coh_holdoff)
+           K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, mon.blk_beta, mon.low, mon.high,
+                             mon.mean_blk_beta, mon.HOLDOFF)
         c[[K.C_ACC_GATE, K.C_OMEGA_MIN, K.C_TUBE, K.C_MAX_STEP, K.C_HOLDOFF, K.C_STEPOUT]] = (
             self._accel_gate, self._omega_min, self._tube, self._max_step, self._holdoff,
-            float(self._stepout_detect))
+            float(mon.enabled))
         c[K.C_QC:K.C_QC + _D] = self._Qc
         s = np.zeros(K.S_LEN)
         started = self._th_prev is not None
         s[K.S_STARTED] = float(started)
         s[K.S_TH_PREV] = self._th_prev[0] if started else 0.0
-        for i, z in ((K.S_C2R, self._c2[0]), (K.S_DSR, self._dsum[0]),
-                     (K.S_ESR, self._esum[0])):
+        for i, z in ((K.S_C2R, mon.c2[0]), (K.S_DSR, mon.dsum[0]), (K.S_ESR, mon.esum[0])):
             s[i], s[i + 1] = z.real, z.imag
         for i, v in self._kernel_scalars().items():
             s[i] = float(v[0])
@@ -584,9 +580,10 @@ class EkfLocalizer:
 
     def _kernel_scalars(self) -> dict[int, Array]:
         from umd_localizer import ekf_kernel as K
+        mon = self.monitor
         return {K.S_W_LP: self._w_lp, K.S_SINCE_GATE: self._since_gate,
-                K.S_TMEAN: self._tmean, K.S_TVAR: self._tvar, K.S_COH_N: self._coh_n,
-                K.S_COH: self.coherence, K.S_WABS: self._wabs, K.S_T_OUT: self._t_out,
+                K.S_TMEAN: mon.tmean, K.S_TVAR: mon.tvar, K.S_COH_N: mon.n_blocks,
+                K.S_COH: mon.coherence, K.S_WABS: self._wabs, K.S_T_OUT: self._t_out,
                 K.S_WSUM: self._wsum, K.S_WPREV: self._wprev, K.S_GATE: self._gate,
                 K.S_ZSUM: self._zsum, K.S_ZCNT: self._zcnt, K.S_ZLAST: self._zlast,
                 K.S_HAVE_Y: self._have_y, K.S_COUPLED: self.coupled, K.S_AMP: self.amp}
@@ -596,9 +593,10 @@ class EkfLocalizer:
         if s[K.S_STARTED] < 0.5:
             return
         self._th_prev = np.array([s[K.S_TH_PREV]])
-        self._c2 = np.array([complex(s[K.S_C2R], s[K.S_C2I])])
-        self._dsum = np.array([complex(s[K.S_DSR], s[K.S_DSI])])
-        self._esum = np.array([complex(s[K.S_ESR], s[K.S_ESI])])
+        mon = self.monitor
+        mon.c2 = np.array([complex(s[K.S_C2R], s[K.S_C2I])])
+        mon.dsum = np.array([complex(s[K.S_DSR], s[K.S_DSI])])
+        mon.esum = np.array([complex(s[K.S_ESR], s[K.S_ESI])])
         for i, v in self._kernel_scalars().items():
             v[0] = bool(s[i] > 0.5) if v.dtype == bool else s[i]
         self._count = int(s[K.S_COUNT])

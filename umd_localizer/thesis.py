@@ -2,8 +2,9 @@
 
 At every sample the scalar residual (T_est - T_model(p_y))^2 is minimised over p_y within
 [p0 - delta, p0 + delta], p0 being the previous per-sample solution (the thesis's fmincon
-set-up, ``docs/physics.md`` §2 explains why this is badly conditioned). The model is eq. 9 with the roller's
-moment along the local field, lagging by the eq. 4 phase phi = asin(kappa eta V Omega / (m B)).
+set-up, ``docs/physics.md`` §2 explains why this is badly conditioned). The model is eq. 9 with
+the roller's moment along the local field, lagging by the eq. 4 phase
+phi = asin(kappa eta V Omega / (m B)).
 The published estimate is the moving average of the last ``span`` solutions (MATLAB ``smooth``'s
 trailing window). The minimisation is a vectorised bounded grid search plus a parabolic
 refinement, identical in every cell, so a whole grid is estimated at once.
