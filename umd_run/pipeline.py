@@ -18,6 +18,7 @@ from rpm_sim.model import SimOptions, Simulator
 from umd_controller.pid import PositionController
 from umd_localizer.base import Localizer
 from umd_localizer.registry import make_estimator
+from umd_run.loop import command_after_sample
 
 __all__ = ['Trace', 'run_pipeline', 'Schedule']
 
@@ -80,13 +81,8 @@ def run_pipeline(*, truth: list[PhysicalParams], belief: list[PhysicalParams] | 
         torque = dob.update(s.effort, s.omega, theta=s.theta)
         out = est.update(s.theta, s.omega, torque)
         open_cmd, goal_y = schedule(s.t)
-        closed = np.isnan(open_cmd)
-        cmd = np.where(closed, 0.0, open_cmd)
-        if controller is not None and closed.any():
-            goal3[:, 1] = np.where(np.isnan(goal_y), out.p[:, 1], goal_y)
-            u = controller.update(dt=h, p_est=out.p, cov=out.cov, coupled=out.coupled,
-                                  goal=goal3)
-            cmd = np.where(closed & ~np.isnan(goal_y), u, cmd)
+        cmd = command_after_sample(open_cmd, lambda g=goal_y: g, out, controller, dt=h,
+                                   goal3=goal3)
         if k % record_every == 0:
             j = k // record_every
             tr.t[j] = s.t

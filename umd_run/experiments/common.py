@@ -49,6 +49,7 @@ from rpm_sim.model import SimOptions, Simulator
 from umd_localizer import model as umodel
 from umd_localizer.registry import ESTIMATORS, make_estimator
 from umd_run.crlb import BOUNDS
+from umd_run.loop import command_after_sample
 
 __all__ = [
     'Context', 'EstimatorSpec', 'CellSpec', 'CellRun', 'Progress', 'run_cells', 'run_chunks',
@@ -377,15 +378,10 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
         torque = dob.update(effort, s.omega, theta=s.theta)
         outs = [est.update(s.theta, s.omega, torque) for _, est in ests]
         open_cmd = np.broadcast_to(np.asarray(command(s.t), dtype=float), (n,))
-        closed = np.isnan(open_cmd)
-        cmd = np.where(closed, 0.0, open_cmd)
-        if ctl is not None and closed.any() and outs:
-            out = outs[0]
-            goal_y = (np.broadcast_to(np.asarray(goal(s.t), dtype=float), (n,))
-                      if goal is not None else np.full(n, np.nan))
-            goal3[:, 1] = np.where(np.isnan(goal_y), out.p[:, 1], goal_y)
-            u = ctl.update(dt=h, p_est=out.p, cov=out.cov, coupled=out.coupled, goal=goal3)
-            cmd = np.where(closed & ~np.isnan(goal_y), u, cmd)
+        cmd = command_after_sample(
+            open_cmd, lambda t=s.t: (np.broadcast_to(np.asarray(goal(t), dtype=float), (n,))
+                                     if goal is not None else np.full(n, np.nan)),
+            outs[0] if outs else None, ctl, dt=h, goal3=goal3)
         if k % record_every == 0:
             j = k // record_every
             run.t[j] = s.t
