@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams, check_fields, param
-from umd_physics.dipole import MU0_4PI
+from umd_physics.dipole import MU0_4PI, field_yz, inverse_powers
 from umd_physics.drag import rotational_drag
 from umd_physics.qfilter import q_coefficient
 from umd_localizer.base import LocalizerOutput
@@ -117,13 +117,8 @@ class EkfOptions:
 
 def _unit_fields(th: Array, ry: Array, rz: Array) -> tuple[Array, ...]:
     """Field of a unit magnet at angle th at (ry, rz), times 1/(mu0/4pi): (by, bz, inv3, inv5)."""
-    r2 = ry * ry + rz * rz
-    inv3 = 1.0 / (r2 * np.sqrt(r2))
-    inv5 = inv3 / r2
-    c, s = np.cos(th), np.sin(th)
-    rm = ry * c + rz * s
-    by = 3.0 * ry * rm * inv5 - c * inv3
-    bz = 3.0 * rz * rm * inv5 - s * inv3
+    inv3, inv5 = inverse_powers(ry, rz, np.sqrt)
+    by, bz = field_yz(np.cos(th), np.sin(th), ry, rz, inv3, inv5)
     return by, bz, inv3, inv5
 
 

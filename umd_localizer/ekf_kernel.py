@@ -21,7 +21,11 @@ from typing import Any, Callable
 
 import numpy as np
 
+from umd_physics.dipole import field_yz
+
 __all__ = ['AVAILABLE', 'run_kernel', 'C_LEN', 'S_LEN']
+
+_field_yz = field_yz          # compiled by _compile() where numba is there
 
 # configuration vector c
 (C_H, C_ALPHA, C_SUB, C_BLOCK, C_2D, C_KAPPA0, C_MM, C_GAP, C_RNOISE, C_MODEL_ERR,
@@ -61,12 +65,15 @@ def _clip(a: float, lo: float, hi: float) -> float:
 
 def _unit_field(th: float, py: float, pz: float) -> tuple[float, float]:
     """(B_y, B_z) of a unit dipole at angle th, at (py, pz), over mu0/4pi (ekf._unit_fields)."""
+    inv3, inv5 = _inverse_powers(py, pz)
+    return _field_yz(math.cos(th), math.sin(th), py, pz, inv3, inv5)
+
+
+def _inverse_powers(py: float, pz: float) -> tuple[float, float]:
+    """umd_physics.dipole.inverse_powers with math.sqrt (numba takes no function arguments)."""
     r2 = py * py + pz * pz
     inv3 = 1.0 / (r2 * math.sqrt(r2))
-    inv5 = inv3 / r2
-    c, s = math.cos(th), math.sin(th)
-    rm = py * c + pz * s
-    return 3.0 * py * rm * inv5 - c * inv3, 3.0 * pz * rm * inv5 - s * inv3
+    return inv3, inv3 / r2
 
 
 def _eq_angle(th: float, py: float, pz: float) -> float:
@@ -419,8 +426,10 @@ def _compile() -> tuple[bool, Callable[..., None]]:
     # exception
     jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model='numpy')
     g = globals()
-    for name in ('_maximum', '_clip', '_unit_field', '_eq_angle', '_propagate', '_start',
-                 '_begin_block', '_sandwich', '_end_block', '_correct', '_jump', '_output'):
+    g['_field_yz'] = jit(field_yz)
+    for name in ('_maximum', '_clip', '_inverse_powers', '_unit_field', '_eq_angle',
+                 '_propagate', '_start', '_begin_block', '_sandwich', '_end_block', '_correct',
+                 '_jump', '_output'):
         g[name] = jit(g[name])
     return True, jit(_run)
 

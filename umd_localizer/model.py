@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from umd_physics import dipole
 from umd_physics.dipole import MU0_4PI
 
 __all__ = ['field_yz', 'field_rate', 'roller_angle', 'load_torque']
@@ -28,13 +29,9 @@ def field_yz(theta: ArrayLike, p: ArrayLike, rpm_moment: float
     inv5 = inv3 / r2
     c, s = np.cos(th), np.sin(th)
     k = MU0_4PI * rpm_moment
-    rm = ry * c + rz * s
-    drm = -ry * s + rz * c
-    by = k * (3.0 * ry * rm * inv5 - c * inv3)
-    bz = k * (3.0 * rz * rm * inv5 - s * inv3)
-    dby = k * (3.0 * ry * drm * inv5 + s * inv3)
-    dbz = k * (3.0 * rz * drm * inv5 - c * inv3)
-    return by, bz, dby, dbz
+    by, bz = dipole.field_yz(c, s, ry, rz, inv3, inv5)
+    dby, dbz = dipole.field_yz(-s, c, ry, rz, inv3, inv5)   # d/dtheta: the moment turned 90 deg
+    return k * by, k * bz, k * dby, k * dbz
 
 
 def field_rate(by: ArrayLike, bz: ArrayLike, dby: ArrayLike, dbz: ArrayLike) -> Array:
@@ -78,7 +75,6 @@ def load_torque(theta: ArrayLike, p: ArrayLike, psi: ArrayLike, *, rpm_moment: f
     inv5 = inv3 / r2
     uy, uz = umd_moment * np.cos(ps), umd_moment * np.sin(ps)
     my_, mz_ = rpm_moment * np.cos(th), rpm_moment * np.sin(th)
-    rm = ry * uy + rz * uz
-    cy = MU0_4PI * (3.0 * ry * rm * inv5 - uy * inv3)
-    cz = MU0_4PI * (3.0 * rz * rm * inv5 - uz * inv3)
+    cy, cz = dipole.field_yz(uy, uz, ry, rz, inv3, inv5)      # the roller's field at the magnet
+    cy, cz = MU0_4PI * cy, MU0_4PI * cz
     return -(my_ * cz - mz_ * cy)

@@ -14,11 +14,12 @@ from typing import Any, Callable
 
 import numpy as np
 
-from umd_physics.dipole import MU0_4PI
+from umd_physics.dipole import MU0_4PI, field_yz
 
 __all__ = ['AVAILABLE', 'run_kernel']
 
 _MU = MU0_4PI
+_field_yz = field_yz          # compiled by _compile() where numba is there
 _BIG = float(np.finfo(np.float64).max)
 
 
@@ -39,12 +40,9 @@ def _model(th: float, w: float, py: float, pz: float, big: float, small: float,
     inv5 = inv3 / r2
     c, s = math.cos(th), math.sin(th)
     k = _MU * big
-    rm = py * c + pz * s
-    drm = -py * s + pz * c
-    by = k * (3.0 * py * rm * inv5 - c * inv3)
-    bz = k * (3.0 * pz * rm * inv5 - s * inv3)
-    dby = k * (3.0 * py * drm * inv5 + s * inv3)
-    dbz = k * (3.0 * pz * drm * inv5 - c * inv3)
+    by, bz = _field_yz(c, s, py, pz, inv3, inv5)
+    dby, dbz = _field_yz(-s, c, py, pz, inv3, inv5)
+    by, bz, dby, dbz = k * by, k * bz, k * dby, k * dbz
     beta = math.atan2(bz, by)
     bmag = math.sqrt(by * by + bz * bz)
     fr = (by * dbz - bz * dby) / (by * by + bz * bz) * w
@@ -53,9 +51,8 @@ def _model(th: float, w: float, py: float, pz: float, big: float, small: float,
     psi = beta - math.asin(x)
     uy, uz = small * math.cos(psi), small * math.sin(psi)
     my_, mz_ = big * c, big * s
-    rm = py * uy + pz * uz
-    cy = _MU * (3.0 * py * rm * inv5 - uy * inv3)
-    cz = _MU * (3.0 * pz * rm * inv5 - uz * inv3)
+    cy, cz = _field_yz(uy, uz, py, pz, inv3, inv5)
+    cy, cz = _MU * cy, _MU * cz
     return -(my_ * cz - mz_ * cy)
 
 
@@ -107,10 +104,11 @@ def _compile() -> tuple[bool, Callable[..., None]]:
         import numba
     except ImportError:
         return False, _run
-    global _model, _clip
+    global _model, _clip, _field_yz
     # error_model='numpy': inf / NaN on a division by zero, as in the numpy estimator
     jit = numba.njit(cache=True, nogil=True, error_model='numpy')
     _clip = jit(_clip)
+    _field_yz = jit(field_yz)
     _model = jit(_model)
     return True, jit(_run)
 

@@ -12,7 +12,8 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     'MU0_4PI', 'dipole_field', 'dipole_force', 'torque_on_dipole', 'coupling',
-    'rpm_dipole', 'umd_dipole', 'field_angle', 'coupling_x', 'field_lag',
+    'rpm_dipole', 'umd_dipole', 'field_angle', 'coupling_x', 'field_lag', 'inverse_powers',
+    'field_yz',
 ]
 
 MU0_4PI = 1e-7  #: mu_0 / (4 pi) in T*m/A
@@ -146,3 +147,22 @@ def field_lag(ab: tuple[Any, Any], q3: Any, cos: Callable[[Any], Any],
     """
     a, b = ab
     return atan2(-sin(a), (q3 - 1.0) * cos(a)) - b
+
+
+def inverse_powers(ry: Any, rz: Any, sqrt: Callable[[Any], Any]) -> tuple[Any, Any]:
+    """(|r|^-3, |r|^-5) of r = (0, ry, rz), with the caller's ``sqrt`` (numpy or math)."""
+    r2 = ry * ry + rz * rz
+    inv3 = 1.0 / (r2 * sqrt(r2))
+    return inv3, inv3 / r2
+
+
+def field_yz(my: Any, mz: Any, ry: Any, rz: Any, inv3: Any, inv5: Any) -> tuple[Any, Any]:
+    """In-plane field (B_y, B_z) / (mu0/4pi) of a dipole (0, m_y, m_z) at (0, ry, rz) from it.
+
+    Eq. 1 in the y-z plane, given ``inv3, inv5 = inverse_powers(ry, rz, sqrt)``. Arithmetic
+    only, so the same function serves numpy arrays, plain floats and the numba kernels (which
+    compile it); multiply by mu0/4pi for tesla. The field is even in r, so the roller's field
+    at the magnet is the same call with the roller's moment.
+    """
+    rm = ry * my + rz * mz
+    return 3.0 * ry * rm * inv5 - my * inv3, 3.0 * rz * rm * inv5 - mz * inv3

@@ -42,7 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
-from umd_physics.dipole import MU0_4PI
+from umd_physics.dipole import MU0_4PI, field_yz
 from umd_physics.drag import rotational_drag
 
 __all__ = ['EPS_C', 'critical_ratio', 'phase_locked', 'StepoutModel',
@@ -182,16 +182,13 @@ def _locked_at(omega: float, p: Array, prm: PhysicalParams, c_r: float, *, turns
     m = prm.umd_moment
 
     def rate(theta: float, psi: float) -> float:
-        c, s = math.cos(theta), math.sin(theta)
-        rm = ry * c + rz * s
-        by = k * (3.0 * ry * rm * inv5 - c * inv3)
-        bz = k * (3.0 * rz * rm * inv5 - s * inv3)
+        by, bz = field_yz(math.cos(theta), math.sin(theta), ry, rz, inv3, inv5)
+        by, bz = k * by, k * bz
         return m * (math.cos(psi) * bz - math.sin(psi) * by) / c_r
 
     theta = 0.0
-    c, s = 1.0, 0.0
-    rm = ry * c + rz * s
-    psi = math.atan2(k * (3.0 * rz * rm * inv5 - s * inv3), k * (3.0 * ry * rm * inv5 - c * inv3))
+    by0, bz0 = field_yz(1.0, 0.0, ry, rz, inv3, inv5)
+    psi = math.atan2(k * bz0, k * by0)
     psi_start_last = psi
     for turn in range(turns):
         if turn == turns - 1:
