@@ -41,20 +41,21 @@ def test_observer_and_simulator_read_the_calibration_file(tmp_path: Path) -> Non
     try:
         obs = ObserverNode(context=ctx)
         nodes.append(obs)
-        assert obs.cfg.cogging_harmonics == (1e-4, -5e-5, 3e-4, 8e-4)
-        assert obs.cfg.coulomb_friction == 2.0e-3
-        assert obs.cfg.coulomb_friction_asymmetry == 2.0e-4
-        assert obs.cfg.rotor_inertia == 2.6e-5
+        assert obs.stream.cfg.cogging_harmonics == (1e-4, -5e-5, 3e-4, 8e-4)
+        assert obs.stream.cfg.coulomb_friction == 2.0e-3
+        assert obs.stream.cfg.coulomb_friction_asymmetry == 2.0e-4
+        assert obs.stream.cfg.rotor_inertia == 2.6e-5
         # an odd-length array is refused with a reason, the old value stays
         res = obs.set_parameters([Parameter('cogging_harmonics', value=[1e-4, 2e-4, 3e-4])])
         assert not res[0].successful and 'multiple of 2' in res[0].reason
-        assert obs.cfg.cogging_harmonics == (1e-4, -5e-5, 3e-4, 8e-4)
+        assert obs.stream.cfg.cogging_harmonics == (1e-4, -5e-5, 3e-4, 8e-4)
         res = obs.set_parameters([Parameter('cogging_harmonics', value=[0.0, 1e-4])])
-        assert res[0].successful and obs.cfg.cogging_harmonics == (0.0, 1e-4)
+        assert res[0].successful and obs.stream.cfg.cogging_harmonics == (0.0, 1e-4)
         # the simulator declares its array options and ignores the belief's friction
         sim = SimNode(context=ctx)
         nodes.append(sim)
-        assert sim.options.sim_cogging_harmonics == () and sim.options.sim_coulomb_friction == 0
+        opts = sim.drv.options
+        assert opts.sim_cogging_harmonics == () and opts.sim_coulomb_friction == 0
     finally:
         for n in nodes:
             n.destroy_node()
@@ -71,7 +72,7 @@ def test_observer_without_the_new_parameters_is_unchanged() -> None:
     rclpy.init(args=[], context=ctx)
     try:
         obs = ObserverNode(context=ctx)
-        assert not obs.cfg.compensates and obs.cfg.cogging_harmonics == ()
+        assert not obs.stream.cfg.compensates and obs.stream.cfg.cogging_harmonics == ()
         obs.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)

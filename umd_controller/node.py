@@ -74,10 +74,10 @@ class ControllerNode(Node):
     def _on_state(self, msg: UInt8) -> None:
         if self.stream.set_state(int(msg.data), time.monotonic()):
             name = self.stream.state.name if self.stream.state is not None else '?'
-            log = self.get_logger()
-            (log.info if self.stream.usable else log.warning)(
-                f'localizer state: {name}' + ('' if self.stream.usable else
-                                              ': ramping the command to zero'))
+            if self.stream.usable:   # one severity per call site (rclpy caches it there)
+                self.get_logger().info(f'localizer state: {name}')
+            else:
+                self.get_logger().warning(f'localizer state: {name}: ramping the command to zero')
             self._report()
 
     def _on_goal(self, msg: PointStamped) -> None:
