@@ -28,6 +28,11 @@ run: $(STAMP)
 # The graph tests start real DDS processes: run them in a private network namespace when we
 # can (root + unshare), so no discovery traffic can leave the machine or meet a parallel run.
 test: $(STAMP)
+	@# the independent npm bag reader (test_bag_npm) is installed here, where the registry is
+	@# reachable; the tests themselves run without a network
+	@if command -v npm >/dev/null && [ ! -d test/npm/node_modules/@mcap/core ]; then \
+	  (cd test/npm && npm ci --no-audit --no-fund --silent) || echo "npm ci failed: test_bag_npm will skip"; \
+	fi
 	@if [ "$$(id -u)" = 0 ] && command -v unshare >/dev/null && unshare -n true 2>/dev/null; then \
 	  echo "running tests in a private network namespace (ROS_DOMAIN_ID=$$ROS_DOMAIN_ID)"; \
 	  unshare -n sh -c 'ip link set lo up && exec $(BIN)/python -m pytest -q -p no:cacheprovider test'; \

@@ -54,6 +54,8 @@ def _plain(v: Any) -> Any:
 
 
 def _messages(k: int) -> dict[str, Any]:
+    from std_msgs.msg import UInt8
+
     from msg_defs import convert
 
     st = 1_000_000_000 + k * 2_000_000
@@ -72,6 +74,7 @@ def _messages(k: int) -> dict[str, Any]:
         'umd/goal': convert.goal_msg(st, (0.0, 0.02, -0.12)),
         '/clock': convert.clock_msg(st),
         '/diagnostics': convert.diagnostic_array(st, 'probe', 'probe', k % 3, 'ok', {'k': k}),
+        'umd/estimate_state': UInt8(data=k % 4),
     }
 
 

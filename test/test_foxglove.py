@@ -122,6 +122,8 @@ def test_scene_ids_are_stable_and_the_ellipsoid_comes_from_the_covariance() -> N
 
 # ---------------------------------------------------------------------------------- the node
 def _contract_messages(k: int) -> dict[str, Any]:
+    from std_msgs.msg import UInt8
+
     from msg_defs import convert
 
     st = 1_000_000_000 + k * 2_000_000
@@ -140,6 +142,7 @@ def _contract_messages(k: int) -> dict[str, Any]:
         'umd/goal': convert.goal_msg(st, (0.0, 0.02, -0.12)),
         '/clock': convert.clock_msg(st),
         '/diagnostics': convert.diagnostic_array(st, 'probe', 'probe', 0, 'ok', {'k': k}),
+        'umd/estimate_state': UInt8(data=k % 4),
     }
 
 
