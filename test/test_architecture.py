@@ -44,7 +44,7 @@ def test_every_package_is_layered() -> None:
 
 
 def test_nodes_are_wiring() -> None:
-    nodes = [p for p in REPO.glob('*/node.py')]
+    nodes = [*REPO.glob('*/node.py'), *REPO.glob('*/*_node.py')]
     assert len(nodes) >= 4
     long = {p.relative_to(REPO).as_posix(): n for p in nodes
             if (n := len(p.read_text().splitlines())) > NODE_MAX_LINES}
