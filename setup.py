@@ -3,7 +3,8 @@ from glob import glob
 from setuptools import setup
 
 package_name = 'umd_rpm'
-packages = ['rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller', 'msg_defs', 'bags']
+packages = ['rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller', 'msg_defs', 'bags',
+            'umd_physics', 'rpm_driver', 'umd_run', 'umd_run.experiments']
 
 setup(
     name=package_name,
