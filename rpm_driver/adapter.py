@@ -12,9 +12,15 @@ current in A, Dynamixel a current in mA. This node converts, by parameters, and 
 Parameters: ``input_topic``, ``output_command_topic``, ``input_joint_name`` ('' = the message's
 only joint), ``angle_unit`` (rad|turns|deg), ``velocity_unit`` (rad/s|turns/s|rpm|deg/s),
 ``effort_kind`` (torque|current_A|current_mA), ``torque_constant`` (N*m/A, shared name),
-``input_qos`` (reliable|sensor_data), ``stamp_source`` (header|receipt), ``stall_timeout`` (s).
-Units, joint name, torque constant and stall timeout can change at run time; topics and QoS
-cannot (the change is refused with the reason).
+``input_qos`` (reliable|sensor_data), ``stamp_source`` (header|receipt), ``stall_timeout`` (s),
+``command_timeout`` (s, default 0.5; 0 disables) and ``command_ramp_rate`` (rad/s^2).
+Units, joint name, torque constant, stall timeout and the command timeout can change at run
+time; topics and QoS cannot (the change is refused with the reason).
+
+Command timeout (:mod:`msg_defs.command`): when no ``rpm/velocity_command`` arrived for
+``command_timeout`` s, the adapter itself sends the driver a ramp to zero at
+``command_ramp_rate`` (every 20 ms, then one final 0), so the magnet stops even if the
+workstation or the link died. A new command is forwarded at once, as before.
 """
 from __future__ import annotations
 
@@ -26,6 +32,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from msg_defs.command import COMMAND_SPECS, CommandTimeout, CommandTimeoutConfig
 from msg_defs.convert import joint_state, stamp_to_ns, velocity_command_of, velocity_command_msg
 from msg_defs.errors import ParameterError
 from msg_defs.params import PHYSICAL_SPECS, check_range
@@ -81,6 +88,10 @@ class DriverAdapter(Node):
             _STAMP_CHOICES)
         self.stall_timeout = _stall_timeout(declare_value(
             self, 'stall_timeout', 0.15, 'no input for this long is reported as a stall [s]'))
+        self.cmd_rule = CommandTimeout(CommandTimeoutConfig.from_mapping(
+            declare_specs(self, COMMAND_SPECS)))
+        self._sent_command: float | None = None
+        self.command_timeouts = 0
         if not isinstance(self.joint, str):
             msg = f'parameter input_joint_name = {self.joint!r} must be a string'
             raise ParameterError(msg)
@@ -124,6 +135,11 @@ class DriverAdapter(Node):
             _choice('stamp_source', changes['stamp_source'], _STAMP_CHOICES)
         if 'stall_timeout' in changes:
             _stall_timeout(changes['stall_timeout'])
+        if 'command_timeout' in changes or 'command_ramp_rate' in changes:
+            cfg = self.cmd_rule.config
+            CommandTimeoutConfig(timeout=float(changes.get('command_timeout', cfg.timeout)),
+                                 ramp_rate=float(changes.get('command_ramp_rate',
+                                                             cfg.ramp_rate)))
         return None
 
     def _apply(self, params: list[Parameter]) -> None:
@@ -136,6 +152,11 @@ class DriverAdapter(Node):
         self.joint = ch.get('input_joint_name', self.joint)
         self.stamp_source = ch.get('stamp_source', self.stamp_source)
         self.stall_timeout = ch.get('stall_timeout', self.stall_timeout)
+        if 'command_timeout' in ch or 'command_ramp_rate' in ch:
+            cfg = self.cmd_rule.config
+            self.cmd_rule.set_config(CommandTimeoutConfig(
+                timeout=float(ch.get('command_timeout', cfg.timeout)),
+                ramp_rate=float(ch.get('command_ramp_rate', cfg.ramp_rate))))
 
     # ---------------------------------------------------------------- data path
     def _on_joint_state(self, msg: JointState) -> None:
@@ -180,10 +201,24 @@ class DriverAdapter(Node):
             self.helper.reject(v)
             return
         self.commands += 1
+        self.cmd_rule.feed(v, time.monotonic())
+        self._send(v)
+
+    def _send(self, v: float) -> None:
+        self._sent_command = v
         self._cmd_pub.publish(velocity_command_msg(self.units.command_to_driver(v)))
 
     # ---------------------------------------------------------------- health
     def _watchdog(self) -> None:
+        now = time.monotonic()
+        if self.cmd_rule.timed_out(now) and self._sent_command not in (None, 0.0):
+            v = self.cmd_rule.value(now)
+            if self._sent_command == self.cmd_rule.command:
+                self.command_timeouts += 1
+                self.get_logger().warning(
+                    f'no rpm/velocity_command for {self.cmd_rule.config.timeout:g} s: ramping '
+                    f'the driver from {self._sent_command:.3f} rad/s to zero')
+            self._send(v)
         if self.forwarded and not self._stalled and \
                 time.monotonic() - self._last_rx > self.stall_timeout:
             self._stalled = True
@@ -205,6 +240,8 @@ class DriverAdapter(Node):
         self.helper.publish_diagnostics(level, text, {
             'input_rate_hz': f'{rate:.1f}', 'forwarded': self.forwarded,
             'commands_forwarded': self.commands, 'last_sample_age_s': f'{age:.3f}',
+            'command_timeouts': self.command_timeouts,
+            'command_timed_out': self.cmd_rule.timed_out(now),
             'angle_unit': self.units.angle_unit, 'velocity_unit': self.units.velocity_unit,
             'effort_kind': self.units.effort_kind, 'torque_constant': self.units.torque_constant})
 

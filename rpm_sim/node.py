@@ -1,8 +1,10 @@
 """The simulated motor driver as a ROS 2 node (thin shell around :class:`rpm_sim.model.Simulator`).
 
 Publishes ``rpm/joint_states`` and ``umd/pose_true`` at ``sample_rate`` (and ``/clock`` before
-every sample when ``publish_clock`` is true), obeys ``rpm/velocity_command`` (holding the last
-command) and reports on ``/diagnostics``.
+every sample when ``publish_clock`` is true), obeys ``rpm/velocity_command`` and reports on
+``/diagnostics``. The last command is held for ``command_timeout`` s (default 0.5; 0 holds it
+forever); then the magnet is ramped to zero at ``command_ramp_rate`` (rad/s^2), as a real driver
+must do when its commander goes silent (:mod:`msg_defs.command`).
 
 Timing: a timer at ``sample_rate`` steps, in each callback, as many samples as the wall clock
 says are due (at most :data:`MAX_CATCH_UP`), so the average rate holds even when a callback is
@@ -25,6 +27,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from msg_defs import convert
+from msg_defs.command import COMMAND_SPECS, CommandTimeout, CommandTimeoutConfig
 from msg_defs.errors import ParameterError
 from msg_defs.params import PHYSICAL_SPECS, PhysicalParams
 from msg_defs.ros_io import (NODE_EXECUTOR, PUB_QOS, SUB_QOS, NodeHelper, declare_specs,
@@ -106,6 +109,8 @@ class SimNode(Node):
         if self.start_subscribers < 0:
             msg = f'parameter start_subscribers = {self.start_subscribers} must be >= 0'
             raise ParameterError(msg)
+        self.cmd_rule = CommandTimeout(CommandTimeoutConfig.from_mapping(
+            declare_specs(self, COMMAND_SPECS)))
         self.helper.add_validator(self._validate)
         # ---- core and I/O
         self.sim = Simulator(self.params, self.options, n=1)
@@ -125,6 +130,8 @@ class SimNode(Node):
         self._last: Sample | None = None
         self._rate_k, self._rate_wall = 0, self._wall0
         self._rate = 0.0
+        self._cmd_timed_out = False
+        self.command_timeouts = 0
         self._timer = self.create_timer(1.0 / self.params.sample_rate, self._on_timer)
         self.create_timer(1.0, self._report)
         self.get_logger().info(
@@ -143,6 +150,11 @@ class SimNode(Node):
             return "parameter 'start_subscribers' must be an integer >= 0"
         if 'publish_clock' in changes:
             return "parameter 'publish_clock' cannot change while running; restart the node"
+        if 'command_timeout' in changes or 'command_ramp_rate' in changes:
+            cfg = self.cmd_rule.config
+            self.cmd_rule.set_config(CommandTimeoutConfig(   # raises ParameterError if bad
+                timeout=float(changes.get('command_timeout', cfg.timeout)),
+                ramp_rate=float(changes.get('command_ramp_rate', cfg.ramp_rate))))
         phys = {k: v for k, v in changes.items() if k in PhysicalParams.__dataclass_fields__}
         optf = {f.name: f for f in dataclasses.fields(SimOptions)}
         defaults = SimOptions()
@@ -175,6 +187,7 @@ class SimNode(Node):
         if isinstance(v, str):
             self.helper.reject(v)
             return
+        self.cmd_rule.feed(v, time.monotonic())
         self.omega_des = v
         self.commands += 1
 
@@ -185,6 +198,7 @@ class SimNode(Node):
                 return
             self.start_subscribers = 0
             self.get_logger().info('subscribers matched: starting')
+        self._apply_command_rule()
         h = self.sim.h
         due = int((time.monotonic() - self._wall0) / h) - (self.k + self.skipped)
         if due * h > MAX_BACKLOG_S and not self.publish_clock:
@@ -198,6 +212,23 @@ class SimNode(Node):
             due = 1
         for _ in range(min(max(due, 0), MAX_CATCH_UP)):
             self._step_once()
+
+    def _apply_command_rule(self) -> None:
+        """The command to apply now: the last one, or the timeout's stop ramp."""
+        now = time.monotonic()
+        # only a non-zero command that went silent is overridden (and reported)
+        timed_out = self.cmd_rule.timed_out(now) and self.cmd_rule.command != 0.0
+        before = self.omega_des
+        self.omega_des = self.cmd_rule.value(now)
+        if timed_out and not self._cmd_timed_out:
+            self.command_timeouts += 1
+            self.get_logger().warning(
+                f'no rpm/velocity_command for {self.cmd_rule.config.timeout:g} s: ramping the '
+                f'magnet from {before:.3f} rad/s to zero')
+        if timed_out != self._cmd_timed_out or (timed_out and before != 0.0
+                                                and self.omega_des == 0.0):
+            self._cmd_timed_out = timed_out
+            self._report()         # the stamps of these reports time the stop
 
     def _step_once(self) -> None:
         s = self.sim.step(self.omega_des)
@@ -233,6 +264,9 @@ class SimNode(Node):
         msg = 'coupled' if coupled else 'stepped out'
         if self.backlog_resets:
             msg += f', fell behind real time {self.backlog_resets} time(s)'
+        if self._cmd_timed_out:
+            level = max(level, 1)
+            msg += ', command timed out: stopping' if self.omega_des else ', command timed out'
         self.helper.publish_diagnostics(level, msg, {
             'rate_hz': f'{self._rate:.1f}', 'sample_rate_hz': self.params.sample_rate,
             'samples': self.k, 'skipped_samples': self.skipped,
@@ -240,6 +274,8 @@ class SimNode(Node):
             'slips': int(s.slips[0]) if s is not None else 0,
             'omega_des': f'{self.omega_des:.4f}', 'commands': self.commands,
             'rejected_commands': self.helper.rejections.total,
+            'command_timed_out': self._cmd_timed_out, 'command_timeouts': self.command_timeouts,
+            'command_age_s': f'{min(self.cmd_rule.age(time.monotonic()), 1e9):.3f}',
         })
 
 
