@@ -28,6 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
+from msg_defs.dds import use_dds_profile
 from msg_defs.errors import BagError
 from msg_defs.topics import CLOCK
 
@@ -206,6 +207,7 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(2)
     if bag.salvage is not None:
         print(f'umd_bag_play: warning: damaged bag, {bag.salvage.summary()}', file=sys.stderr)
+    use_dds_profile()
     rclpy.init(args=argv)
     node: Player | None = None
     code = 0

@@ -26,6 +26,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from msg_defs.dds import use_dds_profile
 from msg_defs.errors import BagError
 from msg_defs.ros_io import make_executor
 from msg_defs.topics import TOPIC_TYPES
@@ -229,6 +230,7 @@ def main(argv: list[str] | None = None) -> None:
     except BagError as exc:
         print(f'umd_bag_record: error: {exc}', file=sys.stderr)
         sys.exit(2)
+    use_dds_profile()
     rclpy.init(args=argv)
     node: Recorder | None = None
     code = 0

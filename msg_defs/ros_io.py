@@ -19,6 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 
 from msg_defs.convert import diagnostic_array
+from msg_defs.dds import use_dds_profile
 from msg_defs.errors import ParameterError
 from msg_defs.params import ParamSpec
 from msg_defs.topics import DIAGNOSTICS, QOS_DEPTH
@@ -138,6 +139,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     ``executor`` is 'single' (SingleThreadedExecutor) or 'events' (EventsExecutor).
     Returns a process exit code: 0 on a normal stop (Ctrl-C, SIGTERM), 2 on a parameter error.
     """
+    use_dds_profile()
     rclpy.init(args=args)
     nodes: list[Node] = []
     code = 0

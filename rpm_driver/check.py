@@ -34,6 +34,7 @@ from std_msgs.msg import Float64MultiArray
 from rpm_driver.conformance import CheckConfig, CommandSample, EndpointQos, RawSample, Report, \
     analyse
 from msg_defs.convert import stamp_to_ns, velocity_command_msg
+from msg_defs.dds import use_dds_profile
 from msg_defs.ros_io import PUB_QOS
 from msg_defs.topics import JOINT_NAME, JOINT_STATES, VELOCITY_COMMAND
 
@@ -151,6 +152,7 @@ def report_json(rep: Report, strict: bool) -> dict[str, Any]:
 def run_check(args: argparse.Namespace, ros_args: list[str] | None) -> Report:
     """Start rclpy, listen, analyse; returns the report."""
     ctx = rclpy.Context()
+    use_dds_profile()
     rclpy.init(args=ros_args, context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
     node = None

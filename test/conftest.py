@@ -16,6 +16,8 @@ from typing import Iterator
 
 import pytest
 
+from msg_defs.dds import use_dds_profile
+
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
@@ -30,6 +32,7 @@ DOMAIN_ID = _domain_id()
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ['ROS_DOMAIN_ID'] = str(DOMAIN_ID)
 os.environ.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
+use_dds_profile()      # the project's Fast DDS profile, as every entry point uses it
 
 
 def ros_env(**extra: str) -> dict[str, str]:

@@ -39,6 +39,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from msg_defs import convert
+from msg_defs.dds import use_dds_profile
 from msg_defs.errors import ParameterError
 from msg_defs.params import load_params_file
 from msg_defs.ros_io import EXECUTORS, NODE_EXECUTOR, PUB_QOS, SUB_QOS, make_executor
@@ -575,6 +576,7 @@ def run(argv: Sequence[str]) -> int:
     kids: list[tuple[str, subprocess.Popen[bytes]]] = []
     nodes: list[Node] = []
     code = 0
+    use_dds_profile()
     rclpy.init(args=['umd_graph', *ros])
     t_start = time.monotonic()
     try:
