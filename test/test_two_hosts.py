@@ -4,8 +4,8 @@ Two network namespaces joined by a veth pair (10.213.0.1/24 and 10.213.0.2/24, a
 exists only inside them). The "motor" host runs ``rpm_sim`` and ``rpm_observer`` (and, as the
 test's instrument, a recorder of what the motor side saw); the "station" host runs
 ``umd_localizer``, ``umd_controller``, ``umd_bag_record`` and the scenario player of
-``umd_graph`` (8 s open-loop triangle, then 30 s of closed loop to +10 mm). Discovery is SUBNET with
-static peers, Fast DDS UDPv4 only (no shared memory), so every sample crosses the veth.
+``umd_graph`` (8 s open-loop triangle, then 30 s of closed loop to +10 mm). Discovery is
+SUBNET with static peers, Fast DDS UDPv4 only (no shared memory): every sample crosses the veth.
 
 One second into the closed loop the link goes down for 2 s. Everything is judged afterwards
 from the two bags:
@@ -25,6 +25,7 @@ from the two bags:
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -158,7 +159,6 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     n_js_station = len(st['rpm/joint_states'])
     assert tx > 100 * n_js_station, (tx, n_js_station)
     # ---- rate before the cut and after the recovery
-    js_log = np.array([t for t, _ in st['rpm/joint_states']])
     js_stamp = np.array([_stamp(m) for _, m in st['rpm/joint_states']])
     assert np.all(np.diff(js_stamp) > 0), 'joint-state stamps not strictly increasing'
     before = js_stamp[(js_stamp > js_stamp[0] + 1e9) & (js_stamp < t_down - int(0.1e9))]
@@ -192,7 +192,7 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     final_err = abs(true_y - GOAL_OFFSET)
     # ---- bag intact: an independent reader decodes every message the project reader found
     counts = _independent_counts(station_bag)
-    print(f'\nexit codes on SIGINT: {codes}')
+    print(f'\nexit codes on SIGINT: {codes}; load average {os.getloadavg()}')
     print(f"two hosts: joint-state rate before the cut {rates[0]:.1f} Hz, after "
           f"{rates[1]:.1f} Hz ({100 * min(rates) / SAMPLE_RATE:.1f} % of {SAMPLE_RATE:g}); "
           f"stamp->estimate p50 {p50 * 1e3:.2f} ms, p99 {p99 * 1e3:.2f} ms (n={steady.size}); "

@@ -1,0 +1,84 @@
+"""Every node SIGKILLed and restarted 10 times; its peers resume within 2 s every time.
+
+The graph (rpm_sim, rpm_observer, umd_localizer, umd_controller) runs as four processes with
+the project's Fast DDS profile (``config/fastdds.xml``, loaded by every entry point); the probe
+publishes a goal at 5 Hz so the controller is active. Round robin over the nodes, ten rounds:
+SIGKILL one node, restart the same entry point, and time from the restart (process spawn, so
+Python's start-up is included) until the data flowing through it resumes at its consumer:
+
+* ``rpm_sim``: an estimate of a sample stamped after the restart (the observer and the
+  localizer both took the new simulator's samples);
+* ``rpm_observer``: an estimate of a sample stamped after the restart (the localizer paired
+  the new observer's torque);
+* ``umd_localizer``: an estimate from the new localizer at the probe;
+* ``umd_controller``: a command from the new controller (it got the estimates and the goal).
+
+Why the profile: a restarted process learns of its running peers only from their periodic
+participant announcements, every 3 s by default in Fast DDS, so restarts took 0.4-4.4 s
+(``UMD_DDS_PROFILE=none`` reproduces it); the profile announces every 0.5 s.
+``UMD_RESTART_ROUNDS`` changes the number of rounds (for the before/after measurement).
+"""
+from __future__ import annotations
+
+import os
+import signal
+import time
+from typing import Any
+
+import pytest
+
+from conftest import Procs, spin_for
+
+NODES = ('rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller')
+ROUNDS = int(os.environ.get('UMD_RESTART_ROUNDS', '10'))
+RESUME_BOUND = 2.0
+
+
+@pytest.mark.graph
+def test_every_node_restart_resumes_within_2_s(procs: Procs, rclpy_node: Any) -> None:
+    from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
+    from std_msgs.msg import Float64MultiArray
+
+    from msg_defs.convert import goal_msg
+    from msg_defs.ros_io import PUB_QOS, SUB_QOS
+
+    node = rclpy_node
+    est: list[tuple[float, int]] = []      # (receipt s, stamp ns)
+    cmds: list[float] = []
+
+    def on_est(m: Any) -> None:
+        est.append((time.monotonic(), m.header.stamp.sec * 1_000_000_000
+                    + m.header.stamp.nanosec))
+    node.create_subscription(PoseWithCovarianceStamped, 'umd/pose_estimate', on_est, SUB_QOS)
+    node.create_subscription(Float64MultiArray, 'rpm/velocity_command',
+                             lambda m: cmds.append(time.monotonic()), SUB_QOS)
+    goal = node.create_publisher(PointStamped, 'umd/goal', PUB_QOS)
+    node.create_timer(0.2, lambda: goal.publish(goal_msg(node.get_clock().now().nanoseconds,
+                                                         (0.0, 0.01, -0.12))))
+    live = {n: procs.start(n) for n in NODES}
+    assert spin_for(node, 60.0, until=lambda: len(est) > 100 and len(cmds) > 100), \
+        (len(est), len(cmds))
+    times: dict[str, list[float]] = {n: [] for n in NODES}
+    for _ in range(ROUNDS):
+        for name in NODES:
+            procs.stop(live[name], signal.SIGKILL)
+            spin_for(node, 0.3)
+            t0 = time.monotonic()
+            t0_ns = time.time_ns()
+            live[name] = procs.start(name)
+            if name in ('rpm_sim', 'rpm_observer'):
+                done = lambda: any(s > t0_ns for _, s in est[-50:])  # noqa: E731
+            elif name == 'umd_localizer':
+                done = lambda: bool(est) and est[-1][0] > t0  # noqa: E731
+            else:
+                done = lambda: bool(cmds) and cmds[-1] > t0  # noqa: E731
+            ok = spin_for(node, 15.0, until=done)
+            times[name].append(time.monotonic() - t0 if ok else float('inf'))
+            spin_for(node, 0.3)
+    print('\nrestart -> peers resumed [s]:')
+    for name, ts in times.items():
+        print(f'  {name:15s} max {max(ts):.2f}  ' + ' '.join(f'{t:.2f}' for t in ts))
+    for name, ts in times.items():
+        assert all(t <= RESUME_BOUND for t in ts), (name, ts)
+        assert len(ts) == ROUNDS
+    assert all(p.poll() is None for p in live.values())
