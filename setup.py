@@ -17,6 +17,8 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.xml')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'rosbags', 'matplotlib', 'numba'],
+    # umd_experiment --scheduler (Dask distributed); local --jobs needs nothing extra
+    extras_require={'cluster': ['dask[distributed]']},
     zip_safe=True,
     maintainer='umd_rpm maintainers',
     maintainer_email='maintainers@umd-rpm.invalid',

@@ -1,7 +1,8 @@
 """``umd_experiment``: the thesis's experiments as commands, offline and deterministic.
 
     umd_experiment NAME --out DIR [--params-file F] [--estimator E] [--jobs N] [--seed S]
-                   [--quick] [experiment options]
+                   [--quick] [--scheduler ADDRESS] [--chunk-cells K] [--resume]
+                   [experiment options]
 
 NAME is one of :data:`EXPERIMENTS` (``umd_experiment --help`` lists them). Each run writes
 ``DIR/results.json`` (documented fields in ``rows``, aggregates in ``summary``) and PNG figures,
@@ -10,6 +11,12 @@ batched in-process (``--jobs`` processes), so a run is reproducible from its see
 
 ``--estimator`` takes registry names joined by ``+``, each with optional ``:key=value,...``
 options, e.g. ``--estimator ekf:mode=2d+thesis``; all of them see the same simulation.
+
+``--scheduler tcp://HOST:8786`` runs the chunks on a Dask distributed cluster instead of local
+processes (``--jobs`` then counts chunks; default: the cluster's worker threads). Each finished
+chunk is saved to ``DIR/chunks/`` at once; ``--resume`` reuses those of an interrupted run of
+the same command. ``--chunk-cells K`` caps the cells per chunk, the unit a resume can skip.
+The rows do not depend on the executor, the number of workers or the chunking.
 """
 from __future__ import annotations
 
@@ -34,7 +41,7 @@ def _modules() -> dict[str, ModuleType]:
 EXPERIMENTS: tuple[str, ...] = ('torque-estimation', 'thesis-grid', 'tuning', 'pid-steps')
 
 _COMMON = ('out', 'params_file', 'estimator', 'jobs', 'seed', 'quick', 'no_progress',
-           'no_figures', 'experiment')
+           'no_figures', 'experiment', 'scheduler', 'resume', 'chunk_cells')
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -48,7 +55,16 @@ def _parser() -> argparse.ArgumentParser:
                        help='ROS parameter YAML (physical parameters and SimOptions fields)')
         p.add_argument('--estimator', default=getattr(mod, 'DEFAULT_ESTIMATOR', 'thesis'),
                        help="estimator(s): NAME[:k=v,...][+NAME...] (default %(default)s)")
-        p.add_argument('--jobs', type=int, default=1, help='worker processes (default 1)')
+        p.add_argument('--jobs', type=int, default=None,
+                       help='worker processes (default 1); with --scheduler, chunks (default: '
+                       "the cluster's worker threads)")
+        p.add_argument('--scheduler', default=None, metavar='ADDRESS',
+                       help='run the chunks on this Dask distributed scheduler '
+                       '(tcp://host:port) instead of local processes')
+        p.add_argument('--resume', action='store_true',
+                       help='reuse the finished chunks in OUT/chunks/ of an interrupted run')
+        p.add_argument('--chunk-cells', type=int, default=0, metavar='K',
+                       help='at most K cells per chunk (0: one chunk per job)')
         p.add_argument('--seed', type=int, default=0, help='noise seed (default 0)')
         p.add_argument('--quick', action='store_true', help='reduced grid (tests, smoke runs)')
         p.add_argument('--no-progress', action='store_true', help='no progress bar')
@@ -68,11 +84,18 @@ def run_experiment(name: str, ctx: Any) -> dict[str, Any]:
         raise ParameterError(msg)
     mod = mods[name]
     ctx.out.mkdir(parents=True, exist_ok=True)
+    opts = ctx.extra.get('run_options') or common.RunOptions()
+    opts = common.RunOptions(out=ctx.out, resume=opts.resume, scheduler=opts.scheduler,
+                             chunk_cells=opts.chunk_cells)
+    if not opts.resume:
+        common.ChunkStore(ctx.out / 'chunks').clear()
     t0 = time.monotonic()
-    res = mod.run(ctx)
+    with common.run_options(opts):
+        res = mod.run(ctx)
     wall = time.monotonic() - t0
     figures = [] if ctx.extra.get('no_figures') else mod.plot(res, ctx)
     payload = {k: v for k, v in res.items() if not k.startswith('_')}
+    executor = ({'scheduler': opts.scheduler} if opts.scheduler else {'jobs': ctx.jobs})
     payload = {
         'experiment': name, 'estimators': [s.label for s in ctx.estimators],
         'seed': ctx.seed, 'quick': ctx.quick, 'jobs': ctx.jobs,
@@ -80,7 +103,7 @@ def run_experiment(name: str, ctx: Any) -> dict[str, Any]:
                    if k != 'extra'},
         'sim_options': {k: getattr(ctx.sim_options, k)
                         for k in ctx.sim_options.__dataclass_fields__},
-        **payload, 'figures': figures,
+        **payload, 'figures': figures, 'executor': executor,
         'timing': {'wall_s': wall, 'cpu_s': res.get('cpu_s'),
                    'sim_seconds': res.get('sim_seconds')},
     }
@@ -94,11 +117,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     mod = _modules()[args.experiment]
     extra = {k: v for k, v in vars(args).items() if k not in _COMMON}
     try:
+        if args.chunk_cells < 0:
+            from msg_defs.errors import ParameterError
+            msg = f'parameter chunk_cells = {args.chunk_cells} must be >= 0'
+            raise ParameterError(msg)
+        jobs = args.jobs
+        if jobs is None:
+            jobs = 1
+            if args.scheduler:
+                from umd_run.experiments.cluster import cluster_threads
+                jobs = cluster_threads(args.scheduler)
+        opts = common.RunOptions(resume=args.resume, scheduler=args.scheduler,
+                                 chunk_cells=args.chunk_cells)
         ctx = common.Context.from_file(
             args.out, args.params_file, estimators=common.parse_estimators(args.estimator),
-            jobs=max(1, args.jobs), seed=args.seed, quick=args.quick,
+            jobs=max(1, jobs), seed=args.seed, quick=args.quick,
             progress=not args.no_progress,
-            extra=extra | {'no_figures': args.no_figures})
+            extra=extra | {'no_figures': args.no_figures, 'run_options': opts})
         for key in ('mismatch', 'controller', 'gap', 'steps'):
             if extra.get(key) is not None:
                 setattr(ctx, key, extra[key])

@@ -11,6 +11,11 @@ Everything here is offline and deterministic given the seed. Design points:
 * **Per-cell cogging.** The mismatch scenario needs an unmodelled cogging torque scaled to each
   cell's coupling torque, which a single ``SimOptions.cogging_torque`` cannot express; a small
   Simulator subclass overrides :meth:`~rpm_sim.model.Simulator.cogging` per cell.
+* **Executors.** :func:`run_chunks` runs the chunks in this process, on ``--jobs`` local
+  processes, or on a Dask distributed cluster (``--scheduler``, :mod:`.cluster`); every
+  finished chunk streams to ``OUT/chunks/`` at once, so ``--resume`` skips finished chunks after
+  an interruption. Because of the per-cell streams the rows are the same, bit for bit, with
+  any executor and any number of workers.
 * :func:`run_cells` is the loop of :func:`umd_run.pipeline.run_pipeline` (sample, DOB, localizer,
   controller) with those two additions, several estimators fed from one simulation, and a
   progress hook; ``test_experiments`` checks it equals ``run_pipeline`` bit for bit.
@@ -19,18 +24,22 @@ matplotlib is imported lazily, inside the plotting helpers only.
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
+import hashlib
 import importlib
 import inspect
 import json
 import math
 import multiprocessing as mp
 import os
+import pickle
 import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -46,7 +55,8 @@ from umd_run.crlb import BOUNDS
 __all__ = [
     'Context', 'EstimatorSpec', 'CellSpec', 'CellRun', 'Progress', 'run_cells', 'run_chunks',
     'split', 'mismatch_belief', 'coupling_amplitude', 'stepout_limit', 'crlb_hook',
-    'write_results', 'format_table', 'parse_estimators', 'plt', 'MISMATCH',
+    'write_results', 'format_table', 'parse_estimators', 'plt', 'MISMATCH', 'RunOptions',
+    'run_options', 'ChunkStore',
 ]
 
 Array = NDArray[np.float64]
@@ -219,8 +229,9 @@ class _CellSimulator(Simulator):
         else:
             options = replace(options, cogging_torque=float(cogging[0]))
         super().__init__(truth, options, magnet_path=magnet_path)
-        if self._cog is not None:
-            self._scalar_ok = False
+        # always the vectorised path: the plain-float path of a one-cell chunk rounds
+        # differently, and a cell's numbers must not depend on the chunk it runs in
+        self._scalar_ok = False
 
     def cogging(self, theta: Array) -> Array:
         if self._cog is None:
@@ -372,7 +383,14 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
 
 # ----------------------------------------------------------------------------- parallel chunks
 def split(items: Sequence[Any], jobs: int) -> list[list[Any]]:
-    """Split into at most ``jobs`` contiguous, nearly equal, non-empty chunks."""
+    """Split into at most ``jobs`` contiguous, nearly equal, non-empty chunks.
+
+    Under :func:`run_options` with ``chunk_cells = k > 0``, into at least ``ceil(n / k)``
+    chunks (so no chunk has more than ``k`` items): the unit that ``--resume`` can skip.
+    """
+    k = _RUN.get().chunk_cells
+    if k > 0:
+        jobs = max(int(jobs), -(-len(items) // k))
     jobs = max(1, min(int(jobs), len(items)))
     bounds = np.linspace(0, len(items), jobs + 1).round().astype(int)
     return [list(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
@@ -386,12 +404,87 @@ def _init_worker(shared: Any) -> None:
     _SHARED = shared
 
 
-def _call(payload: tuple[Callable[..., Any], int, Any]) -> Any:
+def _call(payload: tuple[Callable[..., Any], int, Any]) -> tuple[int, Any]:
     fn, i, task = payload
 
     def report(frac: float) -> None:
         _SHARED[i] = frac
-    return fn(task, report)
+    return i, fn(task, report)
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """Where and how :func:`run_chunks` runs the chunks of the current experiment.
+
+    Attributes
+    ----------
+    out : Path or None
+        Output directory; finished chunks stream to ``out/chunks/`` as they finish.
+    resume : bool
+        Reuse the chunks already in ``out/chunks/`` (same task, same function) instead of
+        running them again.
+    scheduler : str or None
+        Address of a Dask distributed scheduler; None runs locally (``--jobs`` processes).
+    chunk_cells : int
+        Most cells per chunk (0: one chunk per job, the default); see :func:`split`.
+    """
+
+    out: Path | None = None
+    resume: bool = False
+    scheduler: str | None = None
+    chunk_cells: int = 0
+
+
+_RUN: contextvars.ContextVar[RunOptions] = contextvars.ContextVar('umd_run_options',
+                                                                  default=RunOptions())
+
+
+@contextlib.contextmanager
+def run_options(options: RunOptions) -> Iterator[RunOptions]:
+    """Make ``options`` apply to every :func:`run_chunks` call inside the ``with`` block."""
+    token = _RUN.set(options)
+    try:
+        yield options
+    finally:
+        _RUN.reset(token)
+
+
+class ChunkStore:
+    """Finished chunks on disk, ``DIR/<key>.pkl``, each written atomically when it finishes.
+
+    The key is a digest of the function's qualified name and the pickled task, so a chunk is
+    reused by ``--resume`` only for exactly the same work; the task carries its cells, their
+    seeds and every option, and a cell's result does not depend on the chunking.
+    """
+
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    @staticmethod
+    def key(fn: Callable[..., Any], task: Any) -> str:
+        h = hashlib.sha256(f'{fn.__module__}.{fn.__qualname__}\n'.encode())
+        h.update(pickle.dumps(task, protocol=4))
+        return h.hexdigest()[:32]
+
+    def path(self, key: str) -> Path:
+        return self.root / f'{key}.pkl'
+
+    def load(self, key: str) -> tuple[bool, Any]:
+        """(True, result) if the chunk is stored intact, else (False, None)."""
+        try:
+            return True, pickle.loads(self.path(key).read_bytes())
+        except (OSError, EOFError, pickle.UnpicklingError, AttributeError, ValueError):
+            return False, None
+
+    def save(self, key: str, result: Any) -> None:
+        tmp = self.root / f'.{key}.{os.getpid()}.tmp'
+        tmp.write_bytes(pickle.dumps(result, protocol=4))
+        os.replace(tmp, self.path(key))
+
+    def clear(self) -> None:
+        for f in self.root.glob('*.pkl'):
+            f.unlink()
 
 
 def run_chunks(fn: Callable[[Any, Callable[[float], None]], Any], tasks: Sequence[Any], *,
@@ -399,28 +492,65 @@ def run_chunks(fn: Callable[[Any, Callable[[float], None]], Any], tasks: Sequenc
     """``[fn(task, report) for task in tasks]``, over ``jobs`` processes, keeping the order.
 
     ``fn`` must be a module-level function; it calls ``report(fraction)`` to drive the bar.
+    Under :func:`run_options` the chunks run on a Dask scheduler instead (``scheduler``), each
+    finished chunk is saved at once (``out``), and stored chunks are reused (``resume``).
     """
     n = len(tasks)
     if n == 0:
         return []
-    if jobs <= 1 or n == 1:
-        out = []
-        for i, task in enumerate(tasks):
-            def report(frac: float, i: int = i) -> None:
+    opts = _RUN.get()
+    store = ChunkStore(opts.out / 'chunks') if opts.out is not None else None
+    keys = [ChunkStore.key(fn, t) for t in tasks] if store is not None else []
+    out: list[Any] = [None] * n
+    todo = list(range(n))
+    if store is not None and opts.resume:
+        todo = []
+        for i, k in enumerate(keys):
+            ok, res = store.load(k)
+            if ok:
+                out[i] = res
+            else:
+                todo.append(i)
+        note = getattr(progress, 'note', None)
+        if callable(note) and len(todo) < n:
+            note(f'resumed {n - len(todo)} of {n} chunk(s) from {store.root}')
+
+    def done(i: int, res: Any) -> None:
+        out[i] = res
+        if store is not None:
+            store.save(keys[i], res)
+
+    skipped = n - len(todo)
+    if opts.scheduler is not None and todo:
+        from umd_run.experiments.cluster import run_on_dask
+        run_on_dask(opts.scheduler, fn, [(i, tasks[i]) for i in todo], done=done,
+                    progress=None if progress is None else (
+                        lambda f: progress.update((skipped + f * len(todo)) / n)))
+    elif (jobs <= 1 or len(todo) == 1) and todo:
+        for j, i in enumerate(todo):
+            def report(frac: float, j: int = j) -> None:
                 if progress is not None:
-                    progress.update((i + frac) / n)
-            out.append(fn(task, report))
-        return out
-    methods = mp.get_all_start_methods()
-    ctx = mp.get_context('fork' if 'fork' in methods else 'spawn')
-    shared = ctx.Array('d', n, lock=False)
-    with ctx.Pool(min(jobs, n), initializer=_init_worker, initargs=(shared,)) as pool:
-        res = pool.map_async(_call, [(fn, i, t) for i, t in enumerate(tasks)], chunksize=1)
-        while not res.ready():
-            res.wait(0.25)
-            if progress is not None:
-                progress.update(sum(shared) / n)
-        out = res.get()
+                    progress.update((skipped + j + frac) / n)
+            done(i, fn(tasks[i], report))
+    elif todo:
+        methods = mp.get_all_start_methods()
+        ctx = mp.get_context('fork' if 'fork' in methods else 'spawn')
+        shared = ctx.Array('d', n, lock=False)
+        with ctx.Pool(min(jobs, len(todo)), initializer=_init_worker,
+                      initargs=(shared,)) as pool:
+            it = pool.imap_unordered(_call, [(fn, i, tasks[i]) for i in todo], chunksize=1)
+            left = len(todo)
+            while left:
+                try:
+                    i, res = it.next(timeout=0.25)
+                except mp.TimeoutError:
+                    pass
+                else:
+                    done(i, res)
+                    shared[i] = 1.0
+                    left -= 1
+                if progress is not None:
+                    progress.update((skipped + sum(shared)) / n)
     if progress is not None:
         progress.update(1.0)
     return out
@@ -453,6 +583,12 @@ class Progress:
         end = '' if tty else '\n'
         self.stream.write(f'\r{self.label} [{bar}] {pct:3d}% {el:6.1f} s{end}')
         self.stream.flush()
+
+    def note(self, text: str) -> None:
+        """One line of information (resumed chunks, cluster size) unless disabled."""
+        if self.enabled:
+            self.stream.write(f'{self.label}: {text}\n')
+            self.stream.flush()
 
     def close(self) -> None:
         tty = getattr(self.stream, 'isatty', lambda: False)()
