@@ -64,7 +64,8 @@ class ControllerNode(Node):
             self, 'controller', 'safe', f'controller: {" | ".join(CONTROLLERS)}'))
         self.localizer_name = str(declare_value(
             self, 'localizer_name', 'umd_localizer',
-            'node name whose /diagnostics "coupled" value reports step-out'))
+            'node name whose /diagnostics "coupled" value reports step-out (relative: in '
+            "this node's namespace; absolute: exactly that node)"))
         self.helper.add_validator(self._validate)
         # ---- core and I/O
         self.ctl: PositionController = self._build(self.controller_name, self.vals)
@@ -111,7 +112,7 @@ class ControllerNode(Node):
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         """Follow the localizer's coupling state ('coupled' key of its status)."""
         for st in msg.status:
-            if not str(st.name).rstrip('/').endswith(self.localizer_name):
+            if not self._is_my_localizer(str(st.name)):
                 continue
             vals = {kv.key: str(kv.value).strip().lower() for kv in st.values}
             if 'coupled' in vals:
@@ -131,6 +132,16 @@ class ControllerNode(Node):
                                         time.monotonic() - self.vals['stale_timeout'] - 1e-3)
                     self._report_stall = True
                 self.upstream_stall = stalled
+
+    def _is_my_localizer(self, name: str) -> bool:
+        """Is this /diagnostics status the localizer's of this graph? In a namespace only the
+        localizer of the same namespace counts (/diagnostics is shared by every rig on the
+        domain); in the root namespace any name ending in ``localizer_name`` does."""
+        ns = self.get_namespace().strip('/')
+        got, want = name.strip('/'), self.localizer_name.strip('/')
+        if self.localizer_name.startswith('/') or ns:
+            return got == (want if self.localizer_name.startswith('/') else f'{ns}/{want}')
+        return got.endswith(want)
 
     def _on_goal(self, msg: PointStamped) -> None:
         try:
