@@ -10,8 +10,9 @@ Python's start-up is included) until the data flowing through it resumes at its 
   localizer both took the new simulator's samples);
 * ``rpm_observer``: an estimate of a sample stamped after the restart (the localizer paired
   the new observer's torque);
-* ``umd_localizer``: an estimate from the new localizer at the probe;
-* ``umd_controller``: a command from the new controller (it got the estimates and the goal).
+* ``umd_localizer``: an estimate of a sample stamped after the restart, at the probe;
+* ``umd_controller``: ten commands from the new controller (it got the estimates and the
+  goal; one command per estimate).
 
 Why the profile: a restarted process learns of its running peers only from their periodic
 participant announcements, every 3 s by default in Fast DDS, so restarts took 0.4-4.4 s
@@ -66,12 +67,13 @@ def test_every_node_restart_resumes_within_2_s(procs: Procs, rclpy_node: Any) ->
             t0 = time.monotonic()
             t0_ns = time.time_ns()
             live[name] = procs.start(name)
-            if name in ('rpm_sim', 'rpm_observer'):
+            if name != 'umd_controller':
+                # an estimate of a sample taken after the restart: nothing queued before it
                 done = lambda: any(s > t0_ns for _, s in est[-50:])  # noqa: E731
-            elif name == 'umd_localizer':
-                done = lambda: bool(est) and est[-1][0] > t0  # noqa: E731
             else:
-                done = lambda: bool(cmds) and cmds[-1] > t0  # noqa: E731
+                # a stream of commands (the controller publishes one per estimate), not a
+                # stray message delivered late
+                done = lambda: sum(t > t0 for t in cmds[-20:]) >= 10  # noqa: E731
             ok = spin_for(node, 15.0, until=done)
             times[name].append(time.monotonic() - t0 if ok else float('inf'))
             spin_for(node, 0.3)
