@@ -22,13 +22,14 @@ participant announcements, every 3 s by default in Fast DDS, so restarts took 0.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import time
 from typing import Any
 
 import pytest
 
-from conftest import Procs, spin_for
+from conftest import Procs, ros_env, spin_for
 
 NODES = ('rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller')
 ROUNDS = int(os.environ.get('UMD_RESTART_ROUNDS', '10'))
@@ -56,17 +57,20 @@ def test_every_node_restart_resumes_within_2_s(procs: Procs, rclpy_node: Any) ->
     goal = node.create_publisher(PointStamped, 'umd/goal', PUB_QOS)
     node.create_timer(0.2, lambda: goal.publish(goal_msg(node.get_clock().now().nanoseconds,
                                                          (0.0, 0.01, -0.12))))
-    live = {n: procs.start(n) for n in NODES}
+    env = ros_env(RCUTILS_LOGGING_BUFFERED_STREAM='0')     # log lines time the start-up
+    live = {n: procs.start(n, env=env) for n in NODES}
     assert spin_for(node, 60.0, until=lambda: len(est) > 100 and len(cmds) > 100), \
         (len(est), len(cmds))
     times: dict[str, list[float]] = {n: [] for n in NODES}
+    #: spawn -> the node's first log line (the end of its constructor), where it logs one
+    startup: dict[str, list[float]] = {n: [] for n in NODES}
     for _ in range(ROUNDS):
         for name in NODES:
             procs.stop(live[name], signal.SIGKILL)
             spin_for(node, 0.3)
             t0 = time.monotonic()
             t0_ns = time.time_ns()
-            live[name] = procs.start(name)
+            live[name] = procs.start(name, env=env)
             if name != 'umd_controller':
                 # an estimate of a sample taken after the restart: nothing queued before it
                 done = lambda: any(s > t0_ns for _, s in est[-50:])  # noqa: E731
@@ -76,10 +80,16 @@ def test_every_node_restart_resumes_within_2_s(procs: Procs, rclpy_node: Any) ->
                 done = lambda: sum(t > t0 for t in cmds[-20:]) >= 10  # noqa: E731
             ok = spin_for(node, 15.0, until=done)
             times[name].append(time.monotonic() - t0 if ok else float('inf'))
+            first = re.search(r'\[(?:INFO|WARN)\] \[(\d+\.\d+)\]', procs.log(name))
+            if first:
+                startup[name].append(float(first.group(1)) - t0_ns * 1e-9)
             spin_for(node, 0.3)
     print('\nrestart -> peers resumed [s]:')
     for name, ts in times.items():
         print(f'  {name:15s} max {max(ts):.2f}  ' + ' '.join(f'{t:.2f}' for t in ts))
+        if startup[name]:
+            ups = ' '.join(f'{t:.2f}' for t in startup[name])
+            print(f'  {"  start-up":15s}           {ups}')
     for name, ts in times.items():
         assert all(t <= RESUME_BOUND for t in ts), (name, ts)
         assert len(ts) == ROUNDS

@@ -7,7 +7,8 @@ rig 2 to -10 mm, so a controller fed by the other rig would go the wrong way. Ch
 
 * every contract topic of a rig has publishers from that rig's namespace only, and nothing is
   published on the un-namespaced topics;
-* each roller ends within 1 mm of its own goal;
+* each roller ends within :data:`GOAL_BOUND` of its own goal (the graph tests' definition of
+  reaching the goal; a rig driven by the other's estimates would end about 20 mm off);
 * ``/diagnostics`` is shared by every rig on the domain: a step-out reported for
   ``/rig1/umd_localizer`` stops rig 1's controller and not rig 2's.
 """
@@ -26,6 +27,8 @@ from conftest import REPO, Procs, spin_for
 PLAYER = str(REPO / 'test' / 'fakes' / 'station_player.py')
 NODES = ('rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller')
 GOALS = {'rig1': 0.01, 'rig2': -0.01}
+#: The roller must end this close to its goal, m (as in test_graph).
+GOAL_BOUND = 5e-3
 TOPICS = ('rpm/joint_states', 'rpm/disturbance_torque', 'umd/pose_estimate', 'umd/pose_true',
           'rpm/velocity_command', 'umd/goal')
 
@@ -97,7 +100,7 @@ def test_two_rigs_one_domain_no_cross_talk(procs: Procs, rclpy_node: Any,
             assert mine == {f'/{rig}'}, (rig, topic, owners[f'/{rig}/{topic}'])
     assert all(n == 0 for n in stray.values()), stray
     for rig, s in summaries.items():
-        assert abs(s['final_error']) <= 1e-3, (rig, s['final_error'])
+        assert abs(s['final_error']) <= GOAL_BOUND, (rig, s['final_error'])
         assert s['nan_published'] == 0
         assert s['goal_y'] == pytest.approx(GOALS[rig])
     assert ok, ctl_diag
