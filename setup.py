@@ -15,10 +15,12 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', glob('config/*.yaml')),
+        ('share/' + package_name + '/config', glob('config/*.yaml') + glob('config/*.xml')),
     ],
     install_requires=['setuptools', 'numpy', 'scipy', 'mcap', 'rosbags', 'matplotlib', 'numba',
                       'foxglove-sdk'],
+    # umd_experiment --scheduler (Dask distributed); local --jobs needs nothing extra
+    extras_require={'cluster': ['dask[distributed]']},
     maintainer='umd_rpm maintainers',
     maintainer_email='maintainers@umd-rpm.invalid',
     description='Sensorless localization and control of a magnetic milli-roller driven by a '

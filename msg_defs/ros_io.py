@@ -18,6 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 
 from msg_defs.convert import diagnostic_array
+from msg_defs.dds import use_dds_profile
 from msg_defs.errors import ParameterError
 from msg_defs.params import ArraySpec, ParamSpec
 from msg_defs.topics import DIAGNOSTICS, QOS_DEPTH
@@ -177,6 +178,7 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     the first node's ``executor`` parameter (:class:`NodeHelper` declares it).
     Returns a process exit code: 0 on a normal stop (Ctrl-C, SIGTERM), 2 on a parameter error.
     """
+    use_dds_profile()
     rclpy.init(args=args)
     nodes: list[Node] = []
     code = 0

@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from msg_defs.command import CommandTimeout, CommandTimeoutConfig
 from msg_defs.params import PhysicalParams
 from rpm_sim.model import Sample, SimOptions, Simulator
 from rpm_sim.pacing import Pacer
@@ -46,7 +47,8 @@ class SimDriver:
     """
 
     def __init__(self, params: PhysicalParams, options: SimOptions, *, t0_ns: int,
-                 drop_backlog: bool, now: float) -> None:
+                 drop_backlog: bool, now: float,
+                 timeout: CommandTimeoutConfig | None = None) -> None:
         self.params, self.options = params, options
         self.sim = Simulator(params, options, n=1)
         self.pacer = Pacer(self.sim.h, now=now, drop_backlog=drop_backlog)
@@ -55,11 +57,32 @@ class SimDriver:
         self.commands = 0
         self.coupled: bool | None = None
         self.last: Sample | None = None
+        self.rule = CommandTimeout(timeout)
+        self.timed_out = False
+        self.timeouts = 0
 
-    def command(self, omega_des: float) -> None:
-        """A new velocity set point (rad/s), held until the next one."""
+    def command(self, omega_des: float, now: float) -> None:
+        """A new velocity set point (rad/s) at ``now`` (s), held until the next one or until
+        the command timeout (:mod:`msg_defs.command`) ramps it to zero."""
+        self.rule.feed(omega_des, now)
         self.omega_des = omega_des
         self.commands += 1
+
+    def apply_timeout(self, now: float) -> tuple[bool, bool]:
+        """The command to apply now: the last one, or the timeout's stop ramp.
+
+        Returns (the timeout has just started, the state changed or the ramp just reached 0):
+        when to log and to report. Only a non-zero command that went silent is overridden.
+        """
+        timed_out = self.rule.timed_out(now) and self.rule.command != 0.0
+        before = self.omega_des
+        self.omega_des = self.rule.value(now)
+        started = timed_out and not self.timed_out
+        self.timeouts += started
+        report = timed_out != self.timed_out or (timed_out and before != 0.0
+                                                 and self.omega_des == 0.0)
+        self.timed_out = timed_out
+        return started, report
 
     def reconfigure(self, params: PhysicalParams, options: SimOptions) -> bool:
         """New truth or options; the run continues. Returns whether anything changed."""
@@ -89,15 +112,27 @@ class SimDriver:
                             finite=all(math.isfinite(x) for x in (th, w, eff, *p)),
                             coupled_changed=was is not None and coupled != was)
 
-    def status(self, rate_hz: float) -> tuple[int, str, dict[str, Any]]:
+    def start_when(self, matched: int, wanted: int, now: float) -> bool:
+        """Before the first sample: hold (the clock restarts) until ``matched`` >= ``wanted``
+        subscribers; returns whether to step now."""
+        if self.pacer.k or matched >= wanted:
+            return True
+        self.pacer.restart(now)
+        return False
+
+    def status(self, rate_hz: float, now: float) -> tuple[int, str, dict[str, Any]]:
         """(level, message, values) for ``/diagnostics``."""
         pc = self.pacer
         coupled = True if self.coupled is None else self.coupled
         msg = ('coupled' if coupled else 'stepped out') + (
             f', fell behind real time {pc.backlog_resets} time(s)' if pc.backlog_resets else '')
+        if self.timed_out:
+            msg += ', command timed out: stopping' if self.omega_des else ', command timed out'
         return 0 if coupled and not pc.backlog_resets else 1, msg, {
             'rate_hz': f'{rate_hz:.1f}', 'sample_rate_hz': self.params.sample_rate,
             'samples': pc.k, 'skipped_samples': pc.skipped,
             'sim_time_s': f'{self.sim.state.t:.3f}', 'coupled': coupled,
             'slips': int(self.last.slips[0]) if self.last is not None else 0,
-            'omega_des': f'{self.omega_des:.4f}', 'commands': self.commands}
+            'omega_des': f'{self.omega_des:.4f}', 'commands': self.commands,
+            'command_timed_out': self.timed_out, 'command_timeouts': self.timeouts,
+            'command_age_s': f'{min(self.rule.age(now), 1e9):.3f}'}

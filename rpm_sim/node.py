@@ -1,7 +1,6 @@
-"""``rpm_sim``: the simulated driver, wiring around :class:`rpm_sim.model.Simulator` paced by
-:class:`rpm_sim.pacing.Pacer`. Publishes ``rpm/joint_states`` and ``umd/pose_true`` at
-``sample_rate`` (``/clock`` first with ``publish_clock``: stamps then start at 0), and obeys
-``rpm/velocity_command``, holding the last command.
+"""``rpm_sim``: the simulated driver, wiring around :class:`rpm_sim.driver.SimDriver`. Publishes
+``rpm/joint_states`` and ``umd/pose_true`` at ``sample_rate`` (``/clock`` first with
+``publish_clock``), obeys ``rpm/velocity_command`` until ``command_timeout`` ramps it to zero.
 """
 from __future__ import annotations
 
@@ -16,6 +15,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from msg_defs import convert
+from msg_defs.command import COMMAND_SPECS, CommandTimeoutConfig
 from msg_defs.liveness import Liveness
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, arrays_of, specs_of
 from msg_defs.ros_io import (PUB_QOS, SUB_QOS, NodeHelper, declare_array_specs, declare_specs,
@@ -34,9 +34,9 @@ SIM_SPECS: tuple[ParamSpec, ...] = (
               'of the node clock'),
     ParamSpec('start_subscribers', 0, '', 'hold the first sample until rpm/joint_states has '
               'this many matched subscribers (0: start at once)', 0, 1000),
+    *COMMAND_SPECS,
 )
-#: Changing these needs a restart (they fix the time base and the discretisation).
-_RESTART_ONLY = ('sample_rate', 'substeps', 'seed', 'publish_clock')
+_RESTART_ONLY = ('sample_rate', 'substeps', 'seed', 'publish_clock')  # fix the time base
 
 
 class SimNode(Node):
@@ -49,7 +49,8 @@ class SimNode(Node):
         self.drv = SimDriver(PhysicalParams.from_mapping(v),
                              SimOptions(**{k: v[k] for k in _OPTIONS}),
                              t0_ns=0 if v['publish_clock'] else self.get_clock().now().nanoseconds,
-                             drop_backlog=not v['publish_clock'], now=time.monotonic())
+                             drop_backlog=not v['publish_clock'], now=time.monotonic(),
+                             timeout=CommandTimeoutConfig.from_mapping(v))
         self.helper.add_validator(self._on_params)
         self._pub_js = self.create_publisher(JointState, JOINT_STATES, PUB_QOS)
         self._pub_true = self.create_publisher(PoseStamped, POSE_TRUE, PUB_QOS)
@@ -59,10 +60,8 @@ class SimNode(Node):
         self.live = Liveness(math.inf, time.monotonic())            # the output rate
         self.create_timer(self.drv.sim.h, self._on_timer)
         self.create_timer(1.0, self._report)
-        self.get_logger().info(
-            f"simulating at {v['sample_rate']:g} Hz, gap {v['gap']:g} m, start p_y "
-            f"{v['umd_initial_position']:g} m, clock "
-            f"{'sim (/clock)' if v['publish_clock'] else 'node'}")
+        self.get_logger().info(f"simulating at {v['sample_rate']:g} Hz, gap {v['gap']:g} m, clock "
+                               f"{'sim (/clock)' if v['publish_clock'] else 'node'}")
 
     def _on_params(self, changes: dict[str, Any]) -> str | None:
         for name in _RESTART_ONLY:
@@ -70,6 +69,7 @@ class SimNode(Node):
                 return f'parameter {name!r} cannot change while running; restart the node'
         vals = {**self.vals, **{s.name: s.check(changes[s.name]) for s in (*SIM_SPECS, *_ARRAYS)
                                 if s.name in changes}}
+        self.drv.rule.set_config(CommandTimeoutConfig.from_mapping(vals))
         if self.drv.reconfigure(PhysicalParams.from_mapping(vals),
                                 SimOptions(**{k: vals[k] for k in _OPTIONS})):
             self.get_logger().info('simulator parameters changed; state carried over')
@@ -77,20 +77,24 @@ class SimNode(Node):
         return None
 
     def _on_command(self, msg: Float64MultiArray) -> None:
-        v = convert.velocity_command_of(msg)
-        if isinstance(v, str):
-            self.helper.reject(v)
-        else:
-            self.drv.command(v)
+        if isinstance(v := convert.velocity_command_of(msg), str):
+            return self.helper.reject(v)
+        self.drv.command(v, time.monotonic())
 
     def _on_timer(self) -> None:
         now = time.monotonic()
-        if self.drv.pacer.k == 0 and self.vals['start_subscribers']:
-            if self._pub_js.get_subscription_count() < self.vals['start_subscribers']:
-                self.drv.pacer.restart(now)
+        if self.vals['start_subscribers']:
+            if not self.drv.start_when(self._pub_js.get_subscription_count(),
+                                       self.vals['start_subscribers'], now):
                 return
             self.vals['start_subscribers'] = 0
             self.get_logger().info('subscribers matched: starting')
+        started, report = self.drv.apply_timeout(now)
+        if started:
+            self.get_logger().warning('no rpm/velocity_command for '
+                                      f"{self.vals['command_timeout']:g} s: ramping to zero")
+        if report:           # the stamps of these reports time the stop
+            self._report()
         steps, dropped = self.drv.due(now)
         if dropped:
             self.get_logger().warning(
@@ -100,22 +104,22 @@ class SimNode(Node):
             s = self.drv.step()
             if self._pub_clock is not None:
                 self._pub_clock.publish(convert.clock_msg(s.stamp_ns))
-            if s.finite:
-                self._pub_js.publish(convert.joint_state(s.stamp_ns, s.theta, s.omega, s.effort,
-                                                         JOINT_NAME))
-                self._pub_true.publish(convert.pose_true_msg(s.stamp_ns, s.p, s.psi))
-            else:  # pragma: no cover - the integrator is stable; never publish NaN anyway
+            if not s.finite:  # pragma: no cover - the integrator is stable; never publish NaN
                 self.helper.reject('non-finite simulator state')
+                continue
+            self._pub_js.publish(convert.joint_state(s.stamp_ns, s.theta, s.omega, s.effort,
+                                                     JOINT_NAME))
+            self._pub_true.publish(convert.pose_true_msg(s.stamp_ns, s.p, s.psi))
             if s.coupled_changed:
                 self.get_logger().warning('roller ' + ('re-coupled' if self.drv.coupled else
                                                        'stepped out (pole slip)'))
                 self._report()
 
     def _report(self) -> None:
-        level, msg, vals = self.drv.status(self.live.update_rate(time.monotonic(),
-                                                                 self.drv.pacer.k))
-        self.helper.publish_diagnostics(level, msg, {
-            **vals, 'rejected_commands': self.helper.rejections.total})
+        now = time.monotonic()
+        level, msg, vals = self.drv.status(self.live.update_rate(now, self.drv.pacer.k), now)
+        self.helper.publish_diagnostics(level, msg, {**vals, 'rejected_commands':
+                                                     self.helper.rejections.total})
 
 
 main = main_for(SimNode)
