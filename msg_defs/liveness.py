@@ -35,6 +35,10 @@ class Liveness:
         resumed, self.stalled = self.stalled, False
         return resumed
 
+    def age(self, now: float) -> float:
+        """s since the last valid input (or since the start)."""
+        return now - self._last
+
     def check(self, now: float) -> bool:
         """Returns True when the stream has just become stalled."""
         if not self.stalled and now - self._last > self.stall_timeout:

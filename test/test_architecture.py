@@ -44,7 +44,8 @@ def test_every_package_is_layered() -> None:
 
 
 def test_nodes_are_wiring() -> None:
-    nodes = [*REPO.glob('*/node.py'), *REPO.glob('*/*_node.py')]
+    nodes = [*REPO.glob('*/node.py'), *REPO.glob('*/*_node.py'),
+             REPO / 'rpm_driver' / 'adapter.py']
     assert len(nodes) >= 4
     long = {p.relative_to(REPO).as_posix(): n for p in nodes
             if (n := len(p.read_text().splitlines())) > NODE_MAX_LINES}
