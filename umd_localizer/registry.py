@@ -11,6 +11,7 @@ from typing import Any, Callable
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
 from umd_localizer.base import Localizer
+from umd_localizer.deadreckoning import DeadReckoning, DeadReckoningOptions
 from umd_localizer.ekf import EkfLocalizer, EkfOptions
 from umd_localizer.thesis import ThesisEstimator, ThesisOptions
 
@@ -21,7 +22,8 @@ Factory = Callable[..., Localizer]
 
 #: The estimator the localizer node and the offline tools use unless told otherwise.
 DEFAULT_ESTIMATOR = 'ekf'
-ESTIMATORS: dict[str, Factory] = {'ekf': EkfLocalizer, 'thesis': ThesisEstimator}
+ESTIMATORS: dict[str, Factory] = {'ekf': EkfLocalizer, 'thesis': ThesisEstimator,
+                                  'deadreckoning': DeadReckoning}
 
 
 def register(name: str, options: type | None = None) -> Callable[[Factory], Factory]:
@@ -53,4 +55,5 @@ def default_estimator() -> str:
 
 #: estimator name -> the frozen dataclass of its options (declared as ROS parameters
 #: ``<name>.<option>`` by the node; an estimator without one takes no options).
-OPTIONS: dict[str, type] = {'ekf': EkfOptions, 'thesis': ThesisOptions}
+OPTIONS: dict[str, type] = {'ekf': EkfOptions, 'thesis': ThesisOptions,
+                            'deadreckoning': DeadReckoningOptions}
