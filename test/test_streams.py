@@ -170,3 +170,36 @@ def test_liveness() -> None:
     for k in range(100):
         lv.mark(0.4 + k * 0.01)
     assert lv.update_rate(1.4) == pytest.approx(102 / 1.4, rel=1e-9)
+
+
+def test_control_stream_stops_on_staleness_stall_and_stepout() -> None:
+    from umd_controller.registry import make_controller
+    from umd_controller.stream import ControlStream, StreamConfig
+    from msg_defs.topics import EstimateState
+
+    def stream() -> ControlStream:
+        ctl = make_controller('safe', 1, params=PhysicalParams())
+        return ControlStream(ctl, StreamConfig(max_accel=50.0), sample_rate=500.0, now=0.0)
+
+    cov = np.diag([1e-12, 1e-8, 1e-12])
+    p = np.array([0.0, 0.0, -0.12])
+    for fault in ('stale', 'stall', 'stepout'):
+        s = stream()
+        assert s.set_goal(np.array([0.0, 0.05, -0.12])) == (True, None)
+        assert 'outside the workspace' in s.set_goal(np.array([0.0, 0.5, -0.12]))[1]
+        t, u = 0.0, None
+        for k in range(1, 400):
+            t = k * 0.01
+            u, reason, _ = s.on_estimate(1_000_000 * k, p, cov, t)
+            assert reason is None
+        assert u is not None and u > 1.0
+        if fault == 'stall':
+            assert s.set_state(int(EstimateState.STALLED), t)
+        elif fault == 'stepout':
+            assert s.set_state(int(EstimateState.STEPPED_OUT), t)
+        cmds = [s.tick(t + 0.3 + 0.02 * i)[0] for i in range(200)]
+        assert cmds[-1] == 0.0 and all(c is not None for c in cmds)
+        assert all(abs(b) <= abs(a) for a, b in zip(cmds, cmds[1:]))     # a ramp down
+        assert s.stale == (fault != 'stepout')
+        lvl, msg, vals = s.status()
+        assert lvl == 1 and vals['localizer_coupled'] is (fault == 'stale')

@@ -145,13 +145,14 @@ class ControlStream:
         if self.goal is None:
             return None, None
         why = None
-        if not self.usable:
+        stalled = self.state == EstimateState.STALLED      # no estimate will come: stale now
+        if not self.usable and not stalled:
             self.stepped_out = True
-        elif now - self._last_rx <= self.cfg.stale_timeout:
+        elif not stalled and now - self._last_rx <= self.cfg.stale_timeout:
             return None, None
         elif not self.stale:
             self.stale = True
-            why = ('localizer reports a stall' if self._stall_pending else
+            why = ('localizer reports a stall' if stalled or self._stall_pending else
                    f'stale estimate (> {self.cfg.stale_timeout:g} s)')
             self._stall_pending = False
         step = self.cfg.max_accel * dt
