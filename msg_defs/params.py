@@ -20,7 +20,8 @@ from typing import Any, Mapping
 from msg_defs.errors import ParameterError
 
 __all__ = ['ParamSpec', 'ArraySpec', 'PhysicalParams', 'PHYSICAL_SPECS', 'ARRAY_SPECS',
-           'load_params_file', 'check_range', 'param', 'specs_of', 'arrays_of', 'check_fields']
+           'load_params_file', 'check_range', 'param', 'specs_of', 'arrays_of', 'check_fields',
+           'known_fields']
 
 
 @dataclass(frozen=True)
@@ -99,6 +100,12 @@ def specs_of(cls: Any, prefix: str = '') -> tuple[ParamSpec, ...]:
 def arrays_of(cls: Any) -> tuple[ArraySpec, ...]:
     """The :class:`ArraySpec` of every array field of ``cls`` (``metadata={'array': ...}``)."""
     return tuple(f.metadata['array'] for f in dataclasses.fields(cls) if 'array' in f.metadata)
+
+
+def known_fields(cls: Any, values: Mapping[str, Any]) -> dict[str, Any]:
+    """The items of ``values`` that are fields of the dataclass ``cls`` (others are ignored)."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in values.items() if k in names}
 
 
 def check_fields(obj: Any) -> None:

@@ -28,14 +28,15 @@ Every step leaves its diagnostics in ``last_*`` attributes
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
-from msg_defs.params import ParamSpec, PhysicalParams, check_fields, param, specs_of
+from msg_defs.params import (ParamSpec, PhysicalParams, check_fields, known_fields, param,
+                             specs_of)
 from umd_physics.stepout import EPS_C, StepoutModel
 
 __all__ = ['SafeConfig', 'SafeController', 'STATES', 'SAFE_SPECS', 'SAFE_PHYSICAL', 'make_safe']
@@ -82,8 +83,7 @@ class SafeConfig:
     @classmethod
     def from_mapping(cls, values: dict[str, Any]) -> SafeConfig:
         """Build from a mapping; keys that are not fields are ignored."""
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in values.items() if k in names})
+        return cls(**known_fields(cls, values))
 
 
 #: the node's parameter declarations for 'safe' (defaults, units, descriptions, ranges)

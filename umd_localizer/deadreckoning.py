@@ -13,13 +13,13 @@ estimator, on the same data, it is what the torque measurement has to beat.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from msg_defs.params import PhysicalParams, check_fields, param
+from msg_defs.params import PhysicalParams, check_fields, known_fields, param
 from umd_localizer.base import LocalizerOutput
 
 __all__ = ['DeadReckoning', 'DeadReckoningOptions']
@@ -44,8 +44,7 @@ class DeadReckoningOptions:
     @classmethod
     def from_options(cls, options: dict[str, Any]) -> DeadReckoningOptions:
         """From estimator options; keys that are not options of this estimator are ignored."""
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in options.items() if k in names})
+        return cls(**known_fields(cls, options))
 
 
 class DeadReckoning:

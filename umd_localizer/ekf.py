@@ -35,14 +35,14 @@ returns.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
-from msg_defs.params import PhysicalParams, check_fields, param
+from msg_defs.params import PhysicalParams, check_fields, known_fields, param
 from umd_physics.dipole import MU0_4PI, field_yz, inverse_powers
 from umd_physics.drag import rotational_drag
 from umd_physics.qfilter import q_coefficient
@@ -111,8 +111,7 @@ class EkfOptions:
     @classmethod
     def from_options(cls, options: dict[str, Any]) -> EkfOptions:
         """From estimator options; keys that are not EKF options are ignored."""
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in options.items() if k in names})
+        return cls(**known_fields(cls, options))
 
 
 def _unit_fields(th: Array, ry: Array, rz: Array) -> tuple[Array, ...]:

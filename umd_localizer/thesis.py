@@ -15,13 +15,13 @@ computed from the jitter of the per-sample solutions (not a calibrated uncertain
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from msg_defs.params import PhysicalParams, check_fields, param
+from msg_defs.params import PhysicalParams, check_fields, known_fields, param
 from umd_localizer.base import LocalizerOutput
 from umd_localizer.model import load_torque, roller_angle
 
@@ -44,8 +44,7 @@ class ThesisOptions:
     @classmethod
     def from_options(cls, options: dict[str, Any]) -> ThesisOptions:
         """From estimator options; keys that are not options of this estimator are ignored."""
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in options.items() if k in names})
+        return cls(**known_fields(cls, options))
 
 
 class ThesisEstimator:
