@@ -32,7 +32,8 @@ from numpy.typing import NDArray
 from msg_defs.errors import CalibrationRefused, UmdError
 from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import JOINT_NAME, JOINT_STATES, POSE_TRUE
-from msg_defs.validate import MAX_ABS_EFFORT, MAX_ABS_VELOCITY
+from rpm_observer.dob import DobConfig
+from rpm_observer.stream import ObserverStream
 from rpm_calib.core import CalibConfig, Calibration, MotionConfig, calibration_motion, identify, \
     summary_lines
 from rpm_calib.report import params_yaml, summary_dict, write_figure
@@ -108,15 +109,11 @@ def read_run(path: str | Path, *, joint_name: str = JOINT_NAME,
         _, st, th, w, ef, names = read_joint_states(bag, js.name)
     st_a = np.asarray(st, dtype=np.int64)
     th_a, w_a, ef_a = (np.asarray(v, dtype=float) for v in (th, w, ef))
-    with np.errstate(invalid='ignore'):
-        ok = np.fromiter((list(n) == [joint_name] for n in names), bool, count=st_a.size) \
-            & np.isfinite(th_a) & np.isfinite(w_a) & np.isfinite(ef_a) \
-            & (np.abs(w_a) <= MAX_ABS_VELOCITY) & (np.abs(ef_a) <= MAX_ABS_EFFORT)
-    run_max = np.maximum.accumulate(np.where(ok, st_a, np.iinfo(np.int64).min))
-    prev = np.concatenate(([np.iinfo(np.int64).min], run_max[:-1]))
-    ok &= st_a > prev
+    # the observer's own rule (one definition), not a copy of it
+    stream = ObserverStream(DobConfig.from_params(PhysicalParams()), joint_name=joint_name)
+    ok, rejected = stream.validate(st_a, th_a, w_a, ef_a, names)
     return Run(stamps=st_a[ok], theta=th_a[ok], omega=w_a[ok], effort=ef_a[ok]), int(
-        np.count_nonzero(~ok))
+        sum(rejected.values()))
 
 
 def _template(data: bytes, values: Sequence[bytes]) -> list[int]:

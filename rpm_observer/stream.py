@@ -117,11 +117,31 @@ class ObserverStream:
         refused samples come from :func:`check_joint_state` itself. The stream's own state is
         not changed.
         """
+        st = np.asarray(stamps, dtype=np.int64)
+        if st.size == 0:
+            return ObserverRun(np.zeros(0, np.intp), np.zeros(0), [], {})
+        accepted, rejected = self.validate(stamps, theta, omega, effort, names, start_ns=start_ns)
+        w, ef, th = (np.asarray(v, dtype=float) for v in (omega, effort, theta))
+        step = np.diff(st[accepted]).astype(float) * 1e-9
+        h = 1.0 / self.cfg.sample_rate
+        restarts = [0, *(np.flatnonzero(missing_time(step, h) > 0.0) + 1).tolist()] \
+            if accepted.size else []
+        tq = np.zeros(accepted.size)
+        ef_a, w_a, th_a = ef[accepted], w[accepted], th[accepted]
+        bounds = [*restarts, accepted.size]
+        for a, b in zip(bounds[:-1], bounds[1:]):
+            tq[a:b] = self._dob_segment(ef_a[a:b], w_a[a:b], th_a[a:b])
+        return ObserverRun(accepted=accepted, torque=tq, restarts=restarts, rejected=rejected)
+
+    def validate(self, stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
+                 effort: Sequence[float], names: Sequence[Sequence[str]] | None = None, *,
+                 start_ns: int | None = None) -> tuple[NDArray[np.intp], dict[str, int]]:
+        """The validation of :meth:`run` alone: (accepted indices, refusals by reason)."""
         jn = self.joint_name
         st = np.asarray(stamps, dtype=np.int64)
         k = st.size
         if k == 0:
-            return ObserverRun(np.zeros(0, np.intp), np.zeros(0), [], {})
+            return np.zeros(0, np.intp), {}
         th, w, ef = (np.asarray(v, dtype=float) for v in (theta, omega, effort))
         want = [jn]
         names_ok = np.ones(k, bool) if names is None else np.fromiter(
@@ -147,16 +167,7 @@ class ObserverStream:
                                        last_stamp_ns=int(last[i]) if has_last[i] else None)
             key = reason_key(reason) if isinstance(reason, str) else 'unknown'
             rejected[key] = rejected.get(key, 0) + 1
-        step = np.diff(st[accepted]).astype(float) * 1e-9
-        h = 1.0 / self.cfg.sample_rate
-        restarts = [0, *(np.flatnonzero(missing_time(step, h) > 0.0) + 1).tolist()] \
-            if accepted.size else []
-        tq = np.zeros(accepted.size)
-        ef_a, w_a, th_a = ef[accepted], w[accepted], th[accepted]
-        bounds = [*restarts, accepted.size]
-        for a, b in zip(bounds[:-1], bounds[1:]):
-            tq[a:b] = self._dob_segment(ef_a[a:b], w_a[a:b], th_a[a:b])
-        return ObserverRun(accepted=accepted, torque=tq, restarts=restarts, rejected=rejected)
+        return accepted, rejected
 
     def _dob_segment(self, tau: Array, w: Array, theta: Array) -> Array:
         """:meth:`DisturbanceObserver.update` over one restart-free segment, vectorised
