@@ -217,10 +217,9 @@ def sim_options_from_args(a: argparse.Namespace) -> SimOptions:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from rclpy.utilities import remove_ros_args
-
     full = list(sys.argv if argv is None else argv)
-    args = parse_args(remove_ros_args(full)[1:])
+    cut = full.index('--ros-args') if '--ros-args' in full else len(full)
+    args = parse_args(full[1:cut])            # ours before --ros-args; ROS's are for the node
     out = Path(args.out)
     if out.exists() and not args.overwrite:          # before the motor moves
         print(f'error: {out} exists (use --overwrite)', file=sys.stderr)

@@ -45,6 +45,15 @@ os.environ.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
 use_dds_profile()      # the project's Fast DDS profile, as every entry point uses it
 
 
+def skip_unless_ci(reason: str) -> None:
+    """Skip a test whose tool is missing on this machine, with the reason; but under CI
+    (``CI`` set, as ``.ci/run`` is run), where ``make test`` installs every tool a test needs,
+    a missing tool is a failure, so the test cannot silently stop running."""
+    if os.environ.get('CI', '').lower() not in ('', '0', 'false', 'no'):
+        pytest.fail(f'{reason} (under CI every tool the suite needs must be there)')
+    pytest.skip(reason)
+
+
 def ros_env(**extra: str) -> dict[str, str]:
     env = dict(os.environ)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

@@ -20,6 +20,8 @@ from typing import Any, Iterator
 
 import pytest
 
+from conftest import skip_unless_ci
+
 from fakes.hosts import BIN, Hosts, netns_unavailable
 
 EXP = ['thesis-grid', '--quick', '--no-figures', '--no-crlb']
@@ -45,8 +47,11 @@ def _local(out: Path, *extra: str, check: bool = True) -> subprocess.CompletedPr
 def dask_host(tmp_path: Path) -> Iterator[Hosts]:
     why = netns_unavailable()
     if why:
-        pytest.skip(why)
-    pytest.importorskip('distributed')
+        skip_unless_ci(why)
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        skip_unless_ci('dask[distributed] is not installed (requirements-dev.txt)')
     h = Hosts(['dask'], tmp_path)
     try:
         h.up()

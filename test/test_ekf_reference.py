@@ -12,7 +12,7 @@ from msg_defs.params import PhysicalParams
 from umd_localizer.ekf import EkfLocalizer
 
 pytestmark = pytest.mark.unit
-filterpy_kf = pytest.importorskip('filterpy.kalman')
+import filterpy.kalman as filterpy_kf  # noqa: E402  (requirements-dev.txt)
 
 
 def _running_filter(blocks: int = 40) -> EkfLocalizer:

@@ -27,7 +27,7 @@ pytestmark = pytest.mark.physics
 
 RTOL = 1e-9
 
-magpy = pytest.importorskip('magpylib')
+import magpylib as magpy  # noqa: E402  (requirements-dev.txt)
 MU0_RATIO = 4e-7 * math.pi / magpy.mu_0
 
 
@@ -213,11 +213,11 @@ class TestDrag:
         t_r = 0.4 * ln - 0.3817
         ref = 8.0 * math.pi * eta * rad**3 * abs(t_r - t_t * a / rad)
         got = drag.rotational_drag(viscosity=eta, radius=rad, film_thickness=delta,
-                                      slip_factor=a)
+                                   slip_factor=a)
         assert got == pytest.approx(ref, rel=RTOL)
 
     def test_wall_increases_drag_over_bulk(self) -> None:
         # near a wall the rotational drag exceeds the bulk value 8 pi eta R^3
         c = drag.rotational_drag(viscosity=1.0, radius=6e-3, film_thickness=10e-6,
-                                    slip_factor=1.76e-4)
+                                 slip_factor=1.76e-4)
         assert c > 8.0 * math.pi * 6e-3**3
