@@ -56,3 +56,5 @@ class EstimateState(IntEnum):
     STEPPED_OUT = 1    #: the localizer saw a step-out; the position is uncertain
     STALLED = 2        #: the localizer's inputs stopped
     NO_ESTIMATE = 3    #: no valid estimate yet (warm-up)
+    ACQUIRING = 4      #: the localizer searches: its hypotheses have not converged to one
+    LOST = 5           #: the model stopped explaining the torque; re-acquiring

@@ -87,6 +87,16 @@ class SimOptions:
     ripple_harmonics: tuple[float, ...] = field(default=(), metadata={'array': ArraySpec(
         'ripple_harmonics', '-', 'true torque ripple, relative [c1, d1, ...]: K_t I (1 + r)',
         1.0, 256, 2)})
+    # what a real tube adds (issue 14; all off by default, all on under --mismatch)
+    slip_variation: float = param(0.0, '-', 'the slip factor varies along the tube by up to '
+                                  '+- this (relative; a smooth random field)', 0.0, 0.5)
+    slip_wavelength: float = param(0.06, 'm', 'shortest wavelength of the slip field', 1e-3,
+                                   10.0)
+    slip_speed: float = param(0.0, 's/rad', 'the slip factor falls by this, relative, per rad/s '
+                              'of roller rotation speed', 0.0, 0.1)
+    tube_tilt: float = param(0.0, 'm', 'the gap grows by this from the tube centre to its +y end '
+                             '(and falls by it to the -y end): a tube that is not level', -0.1,
+                             0.1)
     current_sampling: str = param('point', '', "current reading: 'point' (at the sample) or "
                                   "'mean' (over the sample period, as a filtering drive reports "
                                   'it)', choices=('point', 'mean'))
@@ -243,6 +253,14 @@ class Simulator:
                             self._phi[:, 1:2].copy(), self._gam[:, 0:1].copy(),
                             self._gam[:, 1:2].copy())
         self._a = col('slip_factor')
+        self._gap0 = col('gap')
+        #: the slip field's phases, (n, 3) per cell (experiments set them per cell's index)
+        self.slip_phase = np.random.default_rng([options.seed, 7]).uniform(
+            0.0, 2.0 * math.pi, (n, 3))
+        self._tube_extra = (options.slip_variation != 0.0 or options.slip_speed != 0.0
+                            or options.tube_tilt != 0.0)
+        if self._tube_extra:
+            self._scalar_ok = False
         self._cr = np.array([rotational_drag(
             viscosity=p.fluid_viscosity, radius=p.umd_radius, film_thickness=p.film_thickness,
             slip_factor=p.slip_factor) for p in plist])
@@ -262,7 +280,7 @@ class Simulator:
         self._cnt = 2.0 * math.pi / options.encoder_counts
         p_rob = np.zeros((n, 3))
         p_rob[:, 1] = col('umd_initial_position')
-        p_rob[:, 2] = -col('gap')
+        p_rob[:, 2] = -(col('gap') + options.tube_tilt * p_rob[:, 1] / options.tube_half_length)
         z = np.zeros(n)
         self.state = SimState(
             t=0.0, current=z.copy(), omega=z.copy(), theta=z.copy(), integ=z.copy(),
@@ -277,6 +295,20 @@ class Simulator:
         if self._magnet_path is None:
             return self._origin
         return np.broadcast_to(np.asarray(self._magnet_path(t), dtype=float), (self.n, 3))
+
+    def slip_at(self, py: Array, omega_r: Array) -> Array:
+        """The true slip factor (m/rad) at p_y and roller speed omega_r (rad/s): a smooth random
+        field of relative amplitude ``slip_variation`` along the tube (three sinusoids of
+        wavelengths l, 1.9 l and 3.7 l with this cell's phases), falling with speed."""
+        o = self.options
+        a = self._a
+        if o.slip_variation != 0.0:
+            k = 2.0 * math.pi / (o.slip_wavelength * np.array([1.0, 1.9, 3.7]))
+            f = np.sin(py[:, None] * k[None, :] + self.slip_phase).sum(axis=1) / 3.0
+            a = a * (1.0 + o.slip_variation * f)
+        if o.slip_speed != 0.0:
+            a = a * (1.0 - o.slip_speed * np.abs(omega_r))
+        return a
 
     def _rel(self, t: float) -> Array:
         return self.state.p_rob - self._p_act(t)
@@ -403,7 +435,11 @@ class Simulator:
                 lag = new_lag
             psi = psi + dpsi
             if not held:
-                py = np.minimum(np.maximum(py - a * dpsi, -half), half)
+                a_eff = a if not self._tube_extra else self.slip_at(py, dpsi / dt)
+                py = np.minimum(np.maximum(py - a_eff * dpsi, -half), half)
+                if self._tube_extra and o.tube_tilt != 0.0:
+                    rz = -(self._gap0 + o.tube_tilt * py / half)
+                    p_rob[:, 2] = rz
             t += dt
         if not inertial:
             s.omega_r = dpsi / dt

@@ -1,7 +1,8 @@
 """``umd_controller``: umd/pose_estimate + umd/goal -> ``rpm/velocity_command``; wiring around
 :class:`umd_controller.stream.ControlStream`, where the node's rules live (it drives only while
-``umd/estimate_state`` says COUPLED), and the controller named by ``controller`` (default
-``safe``: below the step-out frequency at the pessimistic end of the estimate's uncertainty).
+``umd/estimate_state`` says COUPLED, and runs the search motion while it says ACQUIRING or LOST),
+and the controller named by ``controller`` (default ``safe``: below the step-out frequency at the
+pessimistic end of the estimate's uncertainty).
 """
 from __future__ import annotations
 
@@ -13,13 +14,12 @@ from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
 from std_msgs.msg import Float64MultiArray, UInt8
 
 from msg_defs import convert
-from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, specs_of
+from msg_defs.params import PHYSICAL_SPECS, ParamSpec, specs_of
 from msg_defs.ros_io import LATCHED_QOS, PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for
 from msg_defs.topics import ESTIMATE_STATE, GOAL, POSE_ESTIMATE, VELOCITY_COMMAND
-from umd_controller.pid import PositionController
-from umd_controller.registry import CONTROLLERS, make_controller
+from umd_controller.registry import CONTROLLERS
 from umd_controller.safe import SAFE_PHYSICAL, SAFE_SPECS
-from umd_controller.stream import ControlStream, StreamConfig
+from umd_controller.stream import ControlStream, StreamConfig, stream_parts
 
 __all__ = ['ControllerNode', 'main', 'CONTROLLER_SPECS']
 
@@ -33,17 +33,6 @@ CONTROLLER_SPECS: tuple[ParamSpec, ...] = (
 )
 
 
-def _controller(vals: dict[str, Any]) -> PositionController:
-    belief = PhysicalParams.from_mapping({k: vals[k] for k in _PHYS})
-    core = {s.name: vals[s.name] for s in SAFE_SPECS}
-    return make_controller(vals['controller'], 1, params=belief,
-                           slip_factor=belief.slip_factor, **core)
-
-
-def _config(vals: dict[str, Any]) -> StreamConfig:
-    return StreamConfig(**{k: vals[k] for k in _STREAM})
-
-
 class ControllerNode(Node):
     """umd/pose_estimate + umd/goal (+ umd/estimate_state) -> controller -> velocity command."""
 
@@ -51,8 +40,9 @@ class ControllerNode(Node):
         super().__init__('umd_controller', **kwargs)
         self.helper = NodeHelper(self, hardware_id='umd_controller')
         self.vals = declare_specs(self, CONTROLLER_SPECS)
-        self.stream = ControlStream(_controller(self.vals), _config(self.vals),
-                                    sample_rate=self.vals['sample_rate'], now=time.monotonic())
+        ctl, cfg, belief = stream_parts(self.vals)
+        self.stream = ControlStream(ctl, cfg, sample_rate=self.vals['sample_rate'],
+                                    now=time.monotonic(), belief=belief)
         self.helper.add_validator(self._on_params)
         self._pub = self.create_publisher(Float64MultiArray, VELOCITY_COMMAND, PUB_QOS)
         self.create_subscription(PoseWithCovarianceStamped, POSE_ESTIMATE, self._on_estimate,
@@ -65,10 +55,11 @@ class ControllerNode(Node):
     def _on_params(self, changes: dict[str, Any]) -> str | None:
         new = {s.name: s.check(changes[s.name]) for s in CONTROLLER_SPECS if s.name in changes}
         vals = {**self.vals, **new}
-        cfg = _config(vals)                             # refuses bad values (ParameterError)
+        ctl, cfg, belief = stream_parts(vals)           # refuses bad values (ParameterError)
         if any(k not in _STREAM for k in new):
-            self.stream.ctl = _controller(vals)
+            self.stream.ctl = ctl
         self.stream.cfg, self.stream.sample_rate, self.vals = cfg, vals['sample_rate'], vals
+        self.stream.configure_search(belief)
         return None
 
     def _on_state(self, msg: UInt8) -> None:
@@ -77,7 +68,8 @@ class ControllerNode(Node):
             if self.stream.usable:   # one severity per call site (rclpy caches it there)
                 self.get_logger().info(f'localizer state: {name}')
             else:
-                self.get_logger().warning(f'localizer state: {name}: ramping the command to zero')
+                self.get_logger().warning(f'localizer state: {name}: ' + (
+                    'searching' if self.stream.wants_search else 'ramping the command to zero'))
             self._report()
 
     def _on_goal(self, msg: PointStamped) -> None:

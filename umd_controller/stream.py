@@ -4,6 +4,9 @@ localizer's state, staleness and the safety stop around one :class:`PositionCont
 * A goal outside the workspace (|p_y| > ``workspace_half_length``) or not finite is refused.
 * An estimate must be finite and newer than the last one; each one gives one command, unless
   there is no goal or the localizer's state (``umd/estimate_state``) is not ``COUPLED``.
+* While the localizer is ``ACQUIRING`` or ``LOST`` and a goal is set, each estimate gives one
+  command of the search motion (:mod:`umd_controller.search`) instead; once it is ``COUPLED``
+  again the controller starts afresh toward the goal.
 * The watchdog (:meth:`ControlStream.tick`) ramps the command to zero at ``max_accel`` when the
   newest estimate is older than ``stale_timeout``, or the localizer reports a step-out or a
   stall, and holds it there until a fresh estimate of a coupled roller arrives.
@@ -17,11 +20,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from msg_defs.params import check_fields, param
+from msg_defs.params import PhysicalParams, check_fields, param
 from msg_defs.topics import EstimateState
 from umd_controller.pid import PositionController
+from umd_controller.search import SearchMotion, search_speed
 
-__all__ = ['StreamConfig', 'ControlStream']
+__all__ = ['StreamConfig', 'ControlStream', 'stream_parts']
 
 Array = NDArray[np.float64]
 
@@ -36,6 +40,18 @@ class StreamConfig:
                                          0.0, 10.0, lo_open=True)
     max_accel: float = param(50.0, 'rad/s^2', 'ramp rate of the safety stop (stale estimate or '
                              'step-out)', 0.0, 1e6, lo_open=True)
+    search: bool = param(True, '', 'while the localizer is ACQUIRING or LOST and a goal is set, '
+                         'run the search motion instead of holding')
+    search_period: float = param(2.0, 's', 'the search motion reverses every this', 0.0, 600.0,
+                                 lo_open=True)
+    search_speed: float = param(0.0, 'rad/s', 'search speed; 0: search_margin times the step-out '
+                                'frequency at the far edge of the prior', 0.0, 1e4)
+    search_margin: float = param(0.3, '-', 'automatic search speed, fraction of that step-out '
+                                 'frequency', 0.0, 1.0, lo_open=True)
+    search_range: float = param(0.08, 'm', "the prior's half-width about umd_initial_position, "
+                                'for the automatic search speed', 0.0, 10.0)
+    search_speed_max: float = param(12.6, 'rad/s', 'the automatic search speed is at most this',
+                                    0.0, 1e4, lo_open=True)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -53,12 +69,16 @@ class ControlStream:
         The nominal estimate rate (the first estimate's time step).
     now : float, s
         The caller's clock (monotonic, for a node).
+    belief : PhysicalParams, optional
+        The believed physics, for the automatic search speed.
     """
 
     def __init__(self, controller: PositionController, cfg: StreamConfig, *,
-                 sample_rate: float, now: float) -> None:
+                 sample_rate: float, now: float, belief: PhysicalParams | None = None) -> None:
         self.ctl = controller
         self.cfg = cfg
+        self.searching = False
+        self.configure_search(belief)
         self.sample_rate = sample_rate
         self.goal: Array | None = None
         self.command = 0.0
@@ -73,10 +93,28 @@ class ControlStream:
         self._last_tick = now
         self._stall_pending = False
 
+    def configure_search(self, belief: PhysicalParams | None) -> None:
+        """The search motion from ``cfg`` and the believed physics (for the automatic speed:
+        ``search_margin`` times the step-out frequency at the prior's far edge; without a
+        belief and ``search_speed`` = 0 there is no search)."""
+        c = self.cfg
+        speed = c.search_speed
+        if speed == 0.0 and belief is not None:
+            speed = search_speed(belief, search_range=c.search_range, margin=c.search_margin,
+                                 cap=c.search_speed_max)
+        self.search = SearchMotion(1, speed=speed, period=c.search_period)
+
     @property
     def usable(self) -> bool:
         """The localizer's state allows driving (no state received counts as usable)."""
         return self.state in (None, EstimateState.COUPLED)
+
+    @property
+    def wants_search(self) -> bool:
+        """The localizer looks for the roller (ACQUIRING or LOST) and a goal waits."""
+        return (self.cfg.search and self.goal is not None
+                and self.state in (EstimateState.ACQUIRING, EstimateState.LOST)
+                and self.search.speed[0] > 0.0)
 
     def set_goal(self, goal: Array) -> tuple[bool, str | None]:
         """A new goal (m, rpm_base): (changed, refusal reason or None)."""
@@ -122,6 +160,15 @@ class ControlStream:
         if resumed:
             self.stale = False
             self.ctl.reset()           # no derivative kick or stale integral after the pause
+        if self.wants_search:
+            u = float(self.search.update([True], min(max(dt, 0.1 * h), 0.1))[0])
+            self.searching = True
+            self._set(u)
+            return u, None, resumed
+        if self.searching:              # acquired: from the search to the goal
+            self.searching = False
+            self.search.update([False], 0.0)
+            self.ctl.reset()
         if self.goal is None or not self.usable:
             return None, None, resumed  # stepped out: the watchdog ramps to zero and holds
         if self.stepped_out:
@@ -146,9 +193,12 @@ class ControlStream:
             return None, None
         why = None
         stalled = self.state == EstimateState.STALLED      # no estimate will come: stale now
+        fresh = now - self._last_rx <= self.cfg.stale_timeout
+        if self.wants_search and fresh:
+            return None, None              # the search motion is commanded per estimate
         if not self.usable and not stalled:
             self.stepped_out = True
-        elif not stalled and now - self._last_rx <= self.cfg.stale_timeout:
+        elif not stalled and fresh:
             return None, None
         elif not self.stale:
             self.stale = True
@@ -166,12 +216,14 @@ class ControlStream:
         level, msg = ((0, 'idle: no goal') if self.goal is None else
                       (1, 'stale estimate: stopping (upstream stall)')
                       if self.state == EstimateState.STALLED else
+                      (1, 'stale estimate: stopping') if self.stale else
+                      (1, f'localizer state {name}: searching') if self.wants_search else
                       (1, f'localizer state {name}: stopping') if not self.usable else
-                      (1, 'stale estimate: stopping') if self.stale else (0, 'tracking'))
+                      (0, 'tracking'))
         diag = getattr(self.ctl, 'diagnostics', None)
         return level, msg, {
             **(dict(diag(0)) if callable(diag) else {}),
-            'stale': self.stale, 'localizer_state': name or 'none',
+            'stale': self.stale, 'localizer_state': name or 'none', 'searching': self.searching,
             'localizer_coupled': self.usable,
             'goal_y': 'none' if self.goal is None else f'{self.goal[1]:.5f}',
             'command': f'{self.command:.4f}', 'commands': self.commands, 'goals': self.goals,
@@ -180,3 +232,15 @@ class ControlStream:
     def _set(self, u: float) -> None:
         self.command = u
         self.commands += 1
+
+
+def stream_parts(vals: dict[str, Any]) -> tuple[PositionController, StreamConfig, PhysicalParams]:
+    """From the controller node's validated parameter values: the controller named by
+    ``controller``, the stream's settings and the believed physics."""
+    from umd_controller.registry import make_controller
+    from umd_controller.safe import SAFE_PHYSICAL, SAFE_SPECS
+    belief = PhysicalParams.from_mapping({k: vals[k] for k in ('sample_rate', *SAFE_PHYSICAL)})
+    ctl = make_controller(vals['controller'], 1, params=belief, slip_factor=belief.slip_factor,
+                          **{s.name: vals[s.name] for s in SAFE_SPECS})
+    cfg = StreamConfig(**{f: vals[f] for f in StreamConfig.__dataclass_fields__})
+    return ctl, cfg, belief

@@ -27,12 +27,22 @@ class LocalizerOutput:
         beyond tiny floors)
     coupled : ndarray of bool, shape (n,), the estimator believes the roller is coupled
     valid : ndarray of bool, shape (n,), an estimate is available (False during warm-up)
+    acquired, lost : ndarray of bool, shape (n,), or None
+        Estimators that acquire globally (:mod:`umd_localizer.acquire`): the estimate has
+        locked on; the model stopped explaining the torque. None: the estimator does not
+        acquire (it is given its start), so it counts as acquired and never lost.
+    hypotheses : ndarray of int, shape (n,), or None: live hypotheses
+    nis : ndarray, shape (n,), or None: the windowed normalised innovation squared
     """
 
     p: Array
     cov: Array
     coupled: NDArray[np.bool_]
     valid: NDArray[np.bool_]
+    acquired: NDArray[np.bool_] | None = None
+    lost: NDArray[np.bool_] | None = None
+    hypotheses: NDArray[np.int64] | None = None
+    nis: Array | None = None
 
 
 class Localizer(Protocol):

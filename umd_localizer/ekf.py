@@ -188,6 +188,13 @@ class EkfLocalizer:
         qd[IDX['j']] = o.q_j
         self._Qc = qd                                    # per second
         self._sigma_p0, self._sigma_gap0 = float(o.sigma_p0), float(o.sigma_gap0)
+        #: per-cell starting sigmas (a bank of filters seeds its hypotheses with its own)
+        sp0 = options.get('cell_sigma_p0')
+        if sp0 is not None:
+            self._sigma_p0 = np.broadcast_to(np.asarray(sp0, dtype=float), (n,)).copy()
+        sg0 = options.get('cell_sigma_gap0')
+        if sg0 is not None:
+            self._sigma_gap0 = np.broadcast_to(np.asarray(sg0, dtype=float), (n,)).copy()
         self._sigma_b0 = float(o.sigma_b0)
         self._sigma_j0 = float(o.sigma_j0)
         # j's regressor: d/dt of the block velocity low-passed with accel_tau; its quantisation
@@ -227,6 +234,14 @@ class EkfLocalizer:
         self.y = np.zeros(n)
         self.S = np.ones(n)
         self.K = np.zeros((n, _D))
+        #: the normalised innovation squared y^2/S of the updates, averaged over ``nis_window``
+        #: s (1 when the model explains the torque)
+        self.nis = np.ones(n)
+        self._nis_beta = math.exp(-self.h * self.block / float(options.get('nis_window', 3.0)))
+        #: the cells whose measurement update ran in the last completed block
+        self.updated = np.zeros(n, dtype=bool)
+        #: True right after a sample that completed a block (the update ran)
+        self.block_done = False
 
     @property
     def coupled(self) -> NDArray[np.bool_]:
@@ -253,17 +268,18 @@ class EkfLocalizer:
         x[:, IDX['A']] = 0.0
         x[:, IDX['y']] = np.where(np.isfinite(torque), torque, 0.0)
         self._have_y = np.isfinite(torque)
-        sd = np.zeros(_D)
-        sd[IDX['py']] = self._sigma_p0
-        sd[IDX['pz']] = self._sigma_gap0 if self.mode == '2d' else 0.0
-        sd[IDX['psi']] = 0.3
-        sd[IDX['y']] = 1e-4
-        sd[IDX['ls']] = 0.15
-        sd[IDX['lc']] = 0.3
-        sd[IDX['a']] = 0.1 * float(np.mean(self._a0))
-        sd[IDX['b']] = self._sigma_b0
-        sd[IDX['j']] = self._sigma_j0
-        self.P[:] = np.diag(sd**2)
+        sd = np.zeros((self.n, _D))
+        sd[:, IDX['py']] = self._sigma_p0
+        sd[:, IDX['pz']] = self._sigma_gap0 if self.mode == '2d' else 0.0
+        sd[:, IDX['psi']] = 0.3
+        sd[:, IDX['y']] = 1e-4
+        sd[:, IDX['ls']] = 0.15
+        sd[:, IDX['lc']] = 0.3
+        sd[:, IDX['a']] = 0.1 * float(np.mean(self._a0))
+        sd[:, IDX['b']] = self._sigma_b0
+        sd[:, IDX['j']] = self._sigma_j0
+        self.P[:] = 0.0
+        self.P[:, range(_D), range(_D)] = sd**2
 
     def _nonlinear(self, xs: Array, th0: Array, th1: Array) -> tuple[Array, Array, Array, Array]:
         """Propagate (p_y, p_z, psi) over one sample and return the new load torque.
@@ -330,7 +346,8 @@ class EkfLocalizer:
         self._zlast = np.where(have, tau, self._zlast)
         self._wsum += np.broadcast_to(np.asarray(omega, dtype=float), (n,))
         self._count += 1
-        if self._count % self.block == 0:
+        self.block_done = self._count % self.block == 0
+        if self.block_done:
             self.predict()
             self._correct()
             self._begin_block()
@@ -494,6 +511,9 @@ class EkfLocalizer:
         n = self.n
         gain = pht / s[:, None]
         self.y, self.S, self.K = y, s, gain
+        self.updated = np.asarray(mask, dtype=bool).copy()
+        b = self._nis_beta
+        self.nis = np.where(self.updated, b * self.nis + (1.0 - b) * y * y / s, self.nis)
         dx = gain * np.where(mask, y, 0.0)[:, None]
         self.x += dx
         ikh = np.broadcast_to(np.eye(_D), (n, _D, _D)).copy()
@@ -501,6 +521,50 @@ class EkfLocalizer:
         pj = ikh @ self.P @ ikh.transpose(0, 2, 1) + R[:, None, None] * (
             gain[:, :, None] * gain[:, None, :])
         self.P = np.where(mask[:, None, None], pj, self.P)
+
+    #: per-cell arrays whose first axis is not the cell axis
+    _NOT_CELLS = frozenset({'_Qc'})
+
+    def select(self, idx: ArrayLike) -> None:
+        """Keep the cells ``idx`` (indices; repeats copy a cell): every per-cell array of the
+        filter and of its coupling monitor is indexed, so the filter continues as if it had
+        been built with those cells. Call it after a completed block (``block_done``)."""
+        idx = np.asarray(idx, dtype=int)
+        n = self.n
+        for obj in (self, self.monitor):
+            for name, v in list(vars(obj).items()):
+                if (isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n
+                        and name not in self._NOT_CELLS):
+                    setattr(obj, name, v[idx].copy())
+        self.n = int(idx.size)
+
+    def reseed(self, mask: ArrayLike, p_y: ArrayLike, sigma_py: ArrayLike,
+               gap: ArrayLike | None = None, sigma_gap: ArrayLike | None = None) -> None:
+        """Restart the position of the cells in ``mask`` at ``p_y`` (and, in 2-D, the gap) with
+        the given standard deviations, keeping their nuisance states (coupling and lag scales,
+        slip, bias) and those states' variances; the position's correlations are dropped.
+        Call it between samples, after a completed block (``block_done``)."""
+        m = np.broadcast_to(np.asarray(mask, dtype=bool), (self.n,))
+        if not m.any() or self._th_prev is None:
+            return
+        x, P = self.x, self.P
+        x[m, IDX['py']] = np.broadcast_to(np.asarray(p_y, dtype=float), (self.n,))[m]
+        sp = np.broadcast_to(np.asarray(sigma_py, dtype=float), (self.n,))[m]
+        idx = [IDX['py'], IDX['psi']]
+        if self.mode == '2d' and gap is not None:
+            x[m, IDX['pz']] = -np.broadcast_to(np.asarray(gap, dtype=float), (self.n,))[m]
+            idx.append(IDX['pz'])
+        for i in idx:
+            P[m, i, :] = 0.0
+            P[m, :, i] = 0.0
+        P[m, IDX['py'], IDX['py']] = sp ** 2
+        if self.mode == '2d' and sigma_gap is not None:
+            P[m, IDX['pz'], IDX['pz']] = np.broadcast_to(
+                np.asarray(sigma_gap, dtype=float), (self.n,))[m] ** 2
+        x[m, IDX['psi']] = self._roller_eq_angle(self._th_prev, x[:, IDX['py']],
+                                                 x[:, IDX['pz']])[m]
+        P[m, IDX['psi'], IDX['psi']] = 0.3
+        self._begin_block()
 
     # ------------------------------------------------------- whole sequences
     def run_sequence(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike,
@@ -525,9 +589,9 @@ class EkfLocalizer:
             return self._run_loop(th, w, tq, gaps)
         c, s, X = self._kernel_pack()
         x, P = self.x[0].copy(), self.P[0].copy()
-        p, cov, coupled, valid = kern.run_kernel(c, s, x, P, X, th, w, tq, gaps)
+        p, cov, coupled, valid, nis = kern.run_kernel(c, s, x, P, X, th, w, tq, gaps)
         self._kernel_unpack(s, x, P, X)
-        return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid)
+        return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid, nis=nis)
 
     def _run_loop(self, th: Array, w: Array, tq: Array, gaps: Array) -> LocalizerOutput:
         k, n = th.size, self.n
@@ -549,15 +613,17 @@ class EkfLocalizer:
         c[[K.C_KAPPA0, K.C_MM, K.C_GAP, K.C_A0, K.C_PY0]] = (
             self._kappa0[0], self._Mm[0], self._gap[0], self._a0[0], self._py0[0])
         c[[K.C_RNOISE, K.C_MODEL_ERR, K.C_SIG_P0, K.C_SIG_GAP0, K.C_SIG_B0, K.C_SIG_J0]] = (
-            self._r_noise, self._model_error, self._sigma_p0, self._sigma_gap0,
+            self._r_noise, self._model_error, float(np.ravel(self._sigma_p0)[0]),
+            float(np.ravel(self._sigma_gap0)[0]),
             self._sigma_b0, self._sigma_j0)
         mon = self.monitor
         c[[K.C_ACC_BETA, K.C_SIG_ACC, K.C_COH_BB, K.C_COH_LO, K.C_COH_HI, K.C_MEAN_BB,
            K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, mon.blk_beta, mon.low, mon.high,
                              mon.mean_blk_beta, mon.HOLDOFF)
-        c[[K.C_ACC_GATE, K.C_OMEGA_MIN, K.C_TUBE, K.C_MAX_STEP, K.C_HOLDOFF, K.C_STEPOUT]] = (
+        c[[K.C_ACC_GATE, K.C_OMEGA_MIN, K.C_TUBE, K.C_MAX_STEP, K.C_HOLDOFF, K.C_STEPOUT,
+           K.C_NIS_BETA]] = (
             self._accel_gate, self._omega_min, self._tube, self._max_step, self._holdoff,
-            float(mon.enabled))
+            float(mon.enabled), self._nis_beta)
         c[K.C_QC:K.C_QC + _D] = self._Qc
         s = np.zeros(K.S_LEN)
         started = self._th_prev is not None
@@ -580,7 +646,8 @@ class EkfLocalizer:
                 K.S_COH: mon.coherence, K.S_WABS: self._wabs, K.S_T_OUT: self._t_out,
                 K.S_WSUM: self._wsum, K.S_WPREV: self._wprev, K.S_GATE: self._gate,
                 K.S_ZSUM: self._zsum, K.S_ZCNT: self._zcnt, K.S_ZLAST: self._zlast,
-                K.S_HAVE_Y: self._have_y, K.S_COUPLED: self.coupled, K.S_AMP: self.amp}
+                K.S_HAVE_Y: self._have_y, K.S_COUPLED: self.coupled, K.S_AMP: self.amp,
+                K.S_NIS: self.nis}
 
     def _kernel_unpack(self, s: Array, x: Array, P: Array, X: Array) -> None:
         from umd_localizer import ekf_kernel as K

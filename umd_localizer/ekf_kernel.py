@@ -31,13 +31,13 @@ _field_yz = field_yz          # compiled by _compile() where numba is there
 (C_H, C_ALPHA, C_SUB, C_BLOCK, C_2D, C_KAPPA0, C_MM, C_GAP, C_RNOISE, C_MODEL_ERR,
  C_SIG_P0, C_SIG_GAP0, C_SIG_B0, C_SIG_J0, C_ACC_BETA, C_SIG_ACC, C_COH_BB, C_COH_LO,
  C_COH_HI, C_MEAN_BB, C_COH_HOLD, C_ACC_GATE, C_OMEGA_MIN, C_TUBE, C_MAX_STEP, C_HOLDOFF,
- C_STEPOUT, C_A0, C_PY0, C_QC) = range(30)
+ C_STEPOUT, C_A0, C_PY0, C_NIS_BETA, C_QC) = range(31)
 C_LEN = C_QC + 10
 # scalar state vector s
 (S_STARTED, S_TH_PREV, S_W_LP, S_SINCE_GATE, S_C2R, S_C2I, S_DSR, S_DSI, S_ESR, S_ESI,
  S_TMEAN, S_TVAR, S_COH_N, S_COH, S_WABS, S_T_OUT, S_WSUM, S_WPREV, S_GATE, S_ZSUM, S_ZCNT,
- S_ZLAST, S_HAVE_Y, S_COUNT, S_COUPLED, S_AMP, S_RESYNC) = range(27)
-S_LEN = 27
+ S_ZLAST, S_HAVE_Y, S_COUNT, S_COUPLED, S_AMP, S_RESYNC, S_NIS) = range(28)
+S_LEN = 28
 
 # state indices (as umd_localizer.ekf.IDX)
 PY, PZ, PSI, Y, A, LS, LC, AA, B, J = range(10)
@@ -305,6 +305,8 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
     for i in range(_D):
         gain[i] = pa[i] / sv
     if use:
+        nb_ = c[C_NIS_BETA]
+        s[S_NIS] = nb_ * s[S_NIS] + (1.0 - nb_) * innov * innov / sv
         for i in range(_D):
             x[i] += gain[i] * innov
         ikh = np.zeros((_D, _D))
@@ -369,7 +371,8 @@ def _output(c: Any, P: Any, X: Any, j: int, out_p: Any, out_cov: Any, out_valid:
 
 
 def _run(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque: Any,
-         gap_s: Any, out_p: Any, out_cov: Any, out_coupled: Any, out_valid: Any) -> None:
+         gap_s: Any, out_p: Any, out_cov: Any, out_coupled: Any, out_valid: Any,
+         out_nis: Any) -> None:
     """EkfLocalizer.notify_gap (where gap_s[j] > 0) then .update for every sample j."""
     for j in range(theta.shape[0]):
         if gap_s[j] > 0.0 and s[S_STARTED] > 0.5:
@@ -415,6 +418,7 @@ def _run(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque:
                 _begin_block(s, x, X)
         _output(c, P, X, j, out_p, out_cov, out_valid)
         out_coupled[j] = s[S_COUPLED] > 0.5
+        out_nis[j] = s[S_NIS]
 
 
 def _compile() -> tuple[bool, Callable[..., None]]:
@@ -439,18 +443,19 @@ AVAILABLE, _RUN = _compile()
 
 
 def run_kernel(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque: Any,
-               gap_s: Any) -> tuple[Any, Any, Any, Any]:
+               gap_s: Any) -> tuple[Any, Any, Any, Any, Any]:
     """Run the filter over k samples; the state arrays are updated in place.
 
-    Returns (p (k, 3), cov (k, 3, 3), coupled (k,), valid (k,)).
+    Returns (p (k, 3), cov (k, 3, 3), coupled (k,), valid (k,), nis (k,)).
     """
     k = int(theta.shape[0])
     out_p = np.zeros((k, 3))
     out_cov = np.zeros((k, 3, 3))
     out_c = np.zeros(k, dtype=np.bool_)
     out_v = np.zeros(k, dtype=np.bool_)
+    out_n = np.zeros(k)
     _RUN(c, s, x, P, X, np.ascontiguousarray(theta, dtype=np.float64),
          np.ascontiguousarray(omega, dtype=np.float64),
          np.ascontiguousarray(torque, dtype=np.float64),
-         np.ascontiguousarray(gap_s, dtype=np.float64), out_p, out_cov, out_c, out_v)
-    return out_p, out_cov, out_c, out_v
+         np.ascontiguousarray(gap_s, dtype=np.float64), out_p, out_cov, out_c, out_v, out_n)
+    return out_p, out_cov, out_c, out_v, out_n

@@ -92,9 +92,8 @@ class LocalizerNode(Node):
             return
         self._pub.publish(convert.pose_estimate_msg(out.stamp_ns, out.p, out.cov))
         self._publish_state()
-        if out.coupled_changed:
-            self.get_logger().warning('estimator: ' + ('coupled' if out.coupled
-                                                       else 'stepped out'))
+        if out.event is not None:
+            self.get_logger().warning('estimator: ' + out.event)
             self._report()
 
     def _watchdog(self) -> None:

@@ -11,19 +11,20 @@ from typing import Any, Callable
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
 from umd_localizer.base import Localizer
+from umd_localizer.acquire import AcquireOptions, AcquiringLocalizer
 from umd_localizer.deadreckoning import DeadReckoning, DeadReckoningOptions
 from umd_localizer.ekf import EkfLocalizer, EkfOptions
 from umd_localizer.thesis import ThesisEstimator, ThesisOptions
 
-__all__ = ['ESTIMATORS', 'OPTIONS', 'DEFAULT_ESTIMATOR', 'register', 'make_estimator',
+__all__ = ['ESTIMATORS', 'OPTIONS', 'BASES', 'DEFAULT_ESTIMATOR', 'register', 'make_estimator',
            'default_estimator']
 
 Factory = Callable[..., Localizer]
 
 #: The estimator the localizer node and the offline tools use unless told otherwise.
-DEFAULT_ESTIMATOR = 'ekf'
+DEFAULT_ESTIMATOR = 'acquire'
 ESTIMATORS: dict[str, Factory] = {'ekf': EkfLocalizer, 'thesis': ThesisEstimator,
-                                  'deadreckoning': DeadReckoning}
+                                  'deadreckoning': DeadReckoning, 'acquire': AcquiringLocalizer}
 
 
 def register(name: str, options: type | None = None) -> Callable[[Factory], Factory]:
@@ -53,7 +54,11 @@ def default_estimator() -> str:
     return DEFAULT_ESTIMATOR
 
 
+#: estimator name -> the estimator whose options it also takes (the bank's hypotheses are
+#: EKFs: ``acquire`` takes the ``ekf.*`` options as well as its own ``acquire.*``)
+BASES: dict[str, str] = {'acquire': 'ekf'}
+
 #: estimator name -> the frozen dataclass of its options (declared as ROS parameters
 #: ``<name>.<option>`` by the node; an estimator without one takes no options).
 OPTIONS: dict[str, type] = {'ekf': EkfOptions, 'thesis': ThesisOptions,
-                            'deadreckoning': DeadReckoningOptions}
+                            'deadreckoning': DeadReckoningOptions, 'acquire': AcquireOptions}

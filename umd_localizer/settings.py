@@ -16,7 +16,7 @@ from msg_defs.errors import ParameterError
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, specs_of
 from msg_defs.topics import JOINT_NAME
 from umd_localizer.base import Localizer
-from umd_localizer.registry import ESTIMATORS, OPTIONS, default_estimator, make_estimator
+from umd_localizer.registry import BASES, ESTIMATORS, OPTIONS, default_estimator, make_estimator
 
 __all__ = ['LOCALIZER_SPECS', 'LocalizerSettings', 'localizer_specs', 'flatten']
 
@@ -89,9 +89,13 @@ class LocalizerSettings:
     def estimator_options(self) -> dict[str, Any]:
         """The keyword options for :func:`make_estimator`: the mode and this estimator's
         namespaced options."""
-        pre = self.estimator + '.'
-        return {'mode': self.mode, **{k[len(pre):]: v for k, v in self.values.items()
-                                      if k.startswith(pre)}}
+        out: dict[str, Any] = {'mode': self.mode}
+        for name in (BASES.get(self.estimator), self.estimator):
+            if name is None:
+                continue
+            pre = name + '.'
+            out.update({k[len(pre):]: v for k, v in self.values.items() if k.startswith(pre)})
+        return out
 
     def rebuilds(self, old: LocalizerSettings) -> bool:
         """Whether going from ``old`` to these settings needs a new estimator."""

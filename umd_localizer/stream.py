@@ -48,6 +48,8 @@ class Estimate:
     coupled: bool | None = None     #: the estimator's coupling state after this pair
     coupled_changed: bool = False   #: it differs from the previous pair's (not at the first)
     gap_s: float = 0.0              #: s of data missing before this pair (0: none)
+    #: what changed with this pair, to log: 'coupled', 'stepped out', 'acquired', 'lost'
+    event: str | None = None
     reason: str | None = None       #: why the pair was refused, if it was
 
 
@@ -79,6 +81,13 @@ class LocalizerStream:
         self.gaps = 0
         self.invalid = 0
         self.coupled: bool | None = None
+        #: an acquiring estimator's flags (None: the estimator is given its start)
+        self.acquired: bool | None = None
+        self.lost = False
+        self.hypotheses: int | None = None
+        self.nis: float | None = None
+        self.acquisitions = 0
+        self.losses = 0
         self.last_p: Array | None = None
 
     def state(self, *, stalled: bool) -> EstimateState:
@@ -87,7 +96,13 @@ class LocalizerStream:
             return EstimateState.STALLED
         if self.coupled is None:
             return EstimateState.NO_ESTIMATE
-        return EstimateState.COUPLED if self.coupled else EstimateState.STEPPED_OUT
+        if not self.coupled:
+            return EstimateState.STEPPED_OUT
+        if self.lost:
+            return EstimateState.LOST
+        if self.acquired is False:
+            return EstimateState.ACQUIRING
+        return EstimateState.COUPLED
 
     def status(self, *, stalled: bool, rate_hz: float, p0: Array
                ) -> tuple[int, str, dict[str, Any]]:
@@ -95,7 +110,9 @@ class LocalizerStream:
         first estimate."""
         coupled = True if self.coupled is None else self.coupled
         level, msg = ((1, 'stall: no inputs') if stalled else
-                      (1, 'stepped out') if not coupled else (0, 'coupled'))
+                      (1, 'stepped out') if not coupled else
+                      (1, 'lost: re-acquiring') if self.lost else
+                      (1, 'acquiring') if self.acquired is False else (0, 'coupled'))
         if self.gaps:
             msg += f', {self.gaps} data gap(s)'
         p = self.last_p if self.last_p is not None else p0
@@ -103,7 +120,11 @@ class LocalizerStream:
             'estimate_rate_hz': f'{rate_hz:.1f}', 'estimates': self.estimates,
             'coupled': coupled, 'gaps': self.gaps, 'unmatched': self.unmatched,
             'invalid_estimates': self.invalid, 'stalled': stalled, 'p_y': f'{p[1]:.5f}',
-            'p_z': f'{p[2]:.5f}'}
+            'p_z': f'{p[2]:.5f}',
+            'acquired': True if self.acquired is None else self.acquired, 'lost': self.lost,
+            'hypotheses': 1 if self.hypotheses is None else self.hypotheses,
+            'nis': 'none' if self.nis is None else f'{self.nis:.2f}',
+            'acquisitions': self.acquisitions, 'losses': self.losses}
 
     # ------------------------------------------------------------------ one message at a time
     def push_joint(self, *, stamp_ns: int, names: Sequence[str], position: Sequence[float],
@@ -172,8 +193,20 @@ class LocalizerStream:
         coupled = bool(out.coupled[0])
         changed = self.coupled is not None and coupled != self.coupled
         self.coupled = coupled
+        event = ('coupled' if coupled else 'stepped out') if changed else None
+        if out.acquired is not None:
+            acq, lost = bool(out.acquired[0]), bool(out.lost[0])
+            if acq and self.acquired is not True:
+                self.acquisitions += 1
+                event = 'acquired'
+            if lost and not self.lost:
+                self.losses += 1
+                event = 'lost: the model no longer explains the torque'
+            self.acquired, self.lost = acq, lost
+            self.hypotheses = int(out.hypotheses[0])
+            self.nis = float(out.nis[0])
         return Estimate(s.stamp_ns, p=p, cov=cov, coupled=coupled, coupled_changed=changed,
-                        gap_s=gap_s)
+                        gap_s=gap_s, event=event)
 
     # ------------------------------------------------------------------ a whole recording
     def run(self, stamps: Sequence[int], theta: Array, omega: Array, torque: Array, *,

@@ -16,7 +16,7 @@ from rpm_sim.model import SimOptions, Simulator
 from umd_localizer.ekf import _D, _NL, IDX, EkfLocalizer
 from umd_run.scenarios import triangle_command
 
-__all__ = ['BOUNDS', 'ekf_crlb']
+__all__ = ['BOUNDS', 'ekf_crlb', 'ekf_crlb_series']
 
 Array = NDArray[np.float64]
 
@@ -24,9 +24,27 @@ Array = NDArray[np.float64]
 def ekf_crlb(params: PhysicalParams, *, omega: float, duration: float = 32.0,
              sim_options: Any = None, mode: str = '1d', flips: tuple[float, float] = (8.0, 24.0),
              **options: Any) -> Array:
-    """Cramer-Rao bound of the position for one thesis-grid cell, at the configured noise.
+    """The bound of :func:`ekf_crlb_series` for the Fig. 7 triangle, as its RMS over the run.
 
-    The roller is driven by the Fig. 7 triangle at ``omega`` (rad/s). The parameters are the
+    Returns
+    -------
+    ndarray, shape (2,)
+        RMS over the run of the bound on sigma(p_y(t)) and on sigma(p_z) (0 in 1-D), m.
+    """
+    _, sd = ekf_crlb_series(params, command=lambda t: triangle_command(t, omega, flips),
+                            duration=duration, sim_options=sim_options, mode=mode, **options)
+    out = np.sqrt(np.mean(sd ** 2, axis=0))
+    if mode == '1d':
+        out[1] = 0.0
+    return out
+
+
+def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float],
+                    duration: float, sim_options: Any = None, mode: str = '1d',
+                    causal: bool = False, **options: Any) -> tuple[Array, Array]:
+    """Cramer-Rao bound of the position over time, at the configured noise.
+
+    The roller is driven open loop by ``command`` (t -> Omega_des, rad/s). The parameters are the
     filter's static unknowns: p_y(0), (p_z in 2-D), ls, lc, a and b, with the filter's own
     priors as prior information (a Bayesian bound: in 2-D the coupling scale and the gap are
     not separable without a prior, ``docs/physics.md`` §2). The measurements are the same block
@@ -38,8 +56,10 @@ def ekf_crlb(params: PhysicalParams, *, omega: float, duration: float = 32.0,
 
     Returns
     -------
-    ndarray, shape (2,)
-        RMS over the run of the bound on sigma(p_y(t)) and on sigma(p_z) (0 in 1-D), m.
+    t : ndarray, shape (blocks,), s, the end of each block
+    sd : ndarray, shape (blocks, 2), m, the bound on sigma(p_y(t)) and on sigma(p_z)
+        given every block of the whole run (a smoother's bound), or with ``causal`` given the
+        blocks up to each one only (the bound for a filter at that time).
     """
     opts = {k: v for k, v in options.items() if k in (
         'block', 'current_noise', 'encoder_counts', 'substeps', 'sigma_p0', 'sigma_gap0',
@@ -57,7 +77,7 @@ def ekf_crlb(params: PhysicalParams, *, omega: float, duration: float = 32.0,
     s = sim.step(0.0)
     th[0], w[0] = s.theta_true[0], s.omega_true[0]
     for k in range(1, k_total + 1):
-        s = sim.step(triangle_command(k * h, omega, flips))
+        s = sim.step(float(command(k * h)))
         th[k], w[k] = s.theta_true[0], s.omega_true[0]
     names = [0, 1, 5, 6, 7, 8] if mode == '2d' else [0, 5, 6, 7, 8]   # x indices
     eps = {0: 1e-6, 1: 1e-6, 5: 1e-5, 6: 1e-5, 7: 1e-8, 8: 1e-8}
@@ -76,6 +96,7 @@ def ekf_crlb(params: PhysicalParams, *, omega: float, duration: float = 32.0,
     acc = np.zeros(kk)
     sens: list[Array] = []
     grads: list[Array] = []
+    used_flags: list[bool] = []
     wprev = np.nan
     gate = est._holdoff
     wsum = 0.0
@@ -95,22 +116,27 @@ def ekf_crlb(params: PhysicalParams, *, omega: float, duration: float = 32.0,
             if gate < 0:
                 d = (acc[1:] - acc[0]) / nb
                 sens.append(d / np.array([eps[i] for i in names]))
+            used_flags.append(gate < 0)
             acc[:] = 0.0
             gp = (X[0, 1:, IDX['py']] - X[0, 0, IDX['py']]) / np.array([eps[i] for i in names])
             gz = (X[0, 1:, IDX['pz']] - X[0, 0, IDX['pz']]) / np.array([eps[i] for i in names])
             grads.append(np.stack([gp, gz]))
     jac = np.array(sens)
-    info = jac.T @ jac / est._r_noise
     prior_sd = {0: est._sigma_p0, 1: est._sigma_gap0, 5: 0.15, 6: 0.3,
                 7: 0.1 * params.slip_factor, 8: est._sigma_b0}
-    info += np.diag([1.0 / prior_sd[i] ** 2 for i in names])
-    cov = np.linalg.inv(info)
+    prior = np.diag([1.0 / prior_sd[i] ** 2 for i in names])
     g = np.array(grads)                                  # (blocks, 2, params)
-    var = np.einsum('bip,pq,biq->bi', g, cov, g)
-    out = np.sqrt(np.mean(np.maximum(var, 0.0), axis=0))
-    if mode == '1d':
-        out[1] = 0.0
-    return out
+    if not causal:
+        cov = np.linalg.inv(jac.T @ jac / est._r_noise + prior)
+        var = np.einsum('bip,pq,biq->bi', g, cov, g)
+    else:   # the information of the blocks up to each block only (a filter's bound)
+        used = np.cumsum(np.array(used_flags))           # measurements up to each block
+        cum = np.concatenate([np.zeros((1, len(names), len(names))),
+                              np.cumsum(jac[:, :, None] * jac[:, None, :], axis=0)])
+        cov = np.linalg.inv(cum[used] / est._r_noise + prior[None])
+        var = np.einsum('bip,bpq,biq->bi', g, cov, g)
+    t_b = h * nb * np.arange(1, len(grads) + 1)
+    return t_b, np.sqrt(np.maximum(var, 0.0))
 
 
 #: estimator name -> bound function ``f(params, *, omega, duration, sim_options, flips, **opts)``

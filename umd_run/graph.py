@@ -41,7 +41,7 @@ from std_msgs.msg import Float64MultiArray
 from msg_defs import convert
 from msg_defs.dds import use_dds_profile
 from msg_defs.errors import ParameterError
-from msg_defs.params import load_params_file
+from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.ros_io import DEFAULT_EXECUTOR, EXECUTORS, PUB_QOS, SUB_QOS, make_executor
 from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
                              POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
@@ -246,6 +246,12 @@ class MonitorNode(Node):
         self.err_open = _Stats()
         self.err_all = _Stats()
         self.err_z = _Stats()
+        # dead reckoning from the localizer's prior centre, on the same samples: the baseline
+        self.dr_open = _Stats()
+        self.dr_all = _Stats()
+        self._slip = float(scenario.params.get('slip_factor', PhysicalParams().slip_factor))
+        self._theta0: float | None = None
+        self._dr: OrderedDict[int, float] = OrderedDict()
         self.nan_published = 0
         self.final_true: tuple[float, float] | None = None
         self.goal_y: float | None = None
@@ -311,6 +317,12 @@ class MonitorNode(Node):
             fn(t)
         if not all(math.isfinite(v) for v in values):
             self.nan_published += 1
+        elif values:
+            if self._theta0 is None:
+                self._theta0 = values[0]
+            self._dr[ns] = self.scenario.prior_centre + self._slip * (values[0] - self._theta0)
+            while len(self._dr) > 2000:
+                self._dr.popitem(last=False)
         self._js_wall[ns] = now
         while len(self._js_wall) > 2000:
             self._js_wall.popitem(last=False)
@@ -351,8 +363,13 @@ class MonitorNode(Node):
         e = float(p[1] - truth[0])
         self.err_all.add(e)
         self.err_z.add(float(p[2] - truth[1]))
+        dr = self._dr.get(ns)
+        if dr is not None:
+            self.dr_all.add(dr - truth[0])
         if self._t(ns) < self.scenario.open_loop:
             self.err_open.add(e)
+            if dr is not None:
+                self.dr_open.add(dr - truth[0])
 
     def _on_goal(self, msg: PointStamped) -> None:
         self.counts[GOAL] += 1
@@ -393,6 +410,9 @@ def summarise(mon: MonitorNode, *, mode: str, wall_s: float, sample_rate: float
         'rate_ratio': None if rate is None else rate / sample_rate,
         'error_open_loop': mon.err_open.as_dict(), 'error_all': mon.err_all.as_dict(),
         'error_z_all': mon.err_z.as_dict(),
+        'deadreckoning_open_loop': mon.dr_open.as_dict(),
+        'deadreckoning_all': mon.dr_all.as_dict(),
+        'prior_centre': mon.scenario.prior_centre, 'true_start': mon.scenario.start,
         'goal_y': mon.scenario.goal,
         'final_true_y': None if mon.final_true is None else mon.final_true[0],
         'final_error': final,
@@ -421,10 +441,17 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append(f"  joint-state rate     {rate or 0:8.1f} Hz from stamps "
                  f"({100 * (s['rate_ratio'] or 0):.1f} % of {s['sample_rate']:g} Hz), "
                  f"{rw or 0:.1f} Hz wall")
+    if s.get('prior_centre') is not None:
+        lines.append(f"  start: true p_y {s['true_start'] * 1e3:.1f} mm, the localizer's prior "
+                     f"centred at {s['prior_centre'] * 1e3:.1f} mm")
     lines.append('  |p_y error| [mm]        mean     std     max       n')
     for key, label in (('error_open_loop', 'open loop'), ('error_all', 'whole run'),
-                       ('error_z_all', '|p_z error| all')):
-        e = s[key]
+                       ('error_z_all', '|p_z error| all'),
+                       ('deadreckoning_open_loop', 'dead reckoning, open'),
+                       ('deadreckoning_all', 'dead reckoning, all')):
+        e = s.get(key)
+        if e is None:
+            continue
         lines.append(f"    {label:18s} {_mm(e['mean'])} {_mm(e['std'])} {_mm(e['max'])} "
                      f"{e['n']:7d}")
     if s['goal_y'] is not None:
@@ -499,7 +526,9 @@ def _param_files(args: argparse.Namespace, scen: Scenario, tmp: Path) -> list[Pa
     """Scenario defaults < the user's --params-file < --estimator/--mode."""
     base = tmp / 'scenario.yaml'
     _write_yaml(base, {'/**': {'gap': scen.gap, 'umd_initial_position': scen.start,
-                               **scen.params}})
+                               **scen.params},
+                       # the truth is the simulator's; the localizer gets only its prior's centre
+                       'umd_localizer': {'umd_initial_position': scen.prior_centre}})
     files = [base]
     if args.params_file:
         files.append(Path(args.params_file))

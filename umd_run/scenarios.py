@@ -21,11 +21,17 @@ def triangle_command(t: float, omega: float, flips: tuple[float, float] = (8.0, 
 
 @dataclass(frozen=True)
 class Scenario:
-    """Open-loop triangle for ``open_loop`` s, then closed loop to ``goal_offset`` from start."""
+    """Open-loop triangle for ``open_loop`` s, then closed loop to ``goal_offset`` from start.
+
+    ``start`` is where the roller truly is (the simulator's); ``belief_start`` is what the
+    localizer is told, the centre of its prior (``umd_initial_position``; None: the truth,
+    which no scenario should claim to know).
+    """
 
     name: str
     gap: float = 0.12
     start: float = 0.0
+    belief_start: float | None = None
     omega_hz: float = 2.0
     open_loop: float = 32.0
     flips: tuple[float, float] = (8.0, 24.0)
@@ -33,6 +39,10 @@ class Scenario:
     hold: float = 23.0
     description: str = ''
     params: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def prior_centre(self) -> float:
+        return self.start if self.belief_start is None else self.belief_start
 
     @property
     def duration(self) -> float:
@@ -50,12 +60,19 @@ class Scenario:
 
 
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
-    Scenario('default', description='thesis Fig. 7 triangle at 120 mm, 2 Hz, for 32 s; then '
-             'closed loop to a goal 20 mm away, held'),
-    Scenario('short', open_loop=8.0, flips=(2.0, 6.0), hold=17.0,
-             description='8 s triangle (flips at 2 s and 6 s), then closed loop to +20 mm; the '
-             'graph tests use it'),
-    Scenario('triangle', hold=0.0, description='open-loop triangle only (thesis Fig. 7)'),
+    Scenario('default', start=0.03, belief_start=0.0,
+             description='the roller 30 mm from where the localizer is told (its prior is '
+             '+-80 mm); thesis Fig. 7 triangle at 120 mm, 2 Hz, for 32 s; then closed loop to a '
+             'goal 20 mm further, held'),
+    Scenario('short', start=0.02, belief_start=0.0, open_loop=8.0, flips=(2.0, 6.0), hold=17.0,
+             description='the roller 20 mm off the prior centre; 8 s triangle (flips at 2 s and '
+             '6 s), then closed loop to +20 mm from it; the graph tests use it'),
+    Scenario('search', start=-0.04, belief_start=0.0, open_loop=0.0, goal_offset=0.06,
+             hold=30.0, description='no open loop: a goal at once, the roller 40 mm off the '
+             'prior centre; the controller searches until the localizer has acquired, then '
+             'drives to p_y = +20 mm'),
+    Scenario('triangle', start=0.0, belief_start=0.0, hold=0.0,
+             description='open-loop triangle only (thesis Fig. 7), the roller at the prior centre'),
 )}
 
 

@@ -33,13 +33,15 @@ __all__ = ['EXPERIMENTS', 'main', 'run_experiment']
 
 
 def _modules() -> dict[str, ModuleType]:
-    from umd_run.experiments import calibration, pid_steps, thesis_grid, torque_estimation, tuning
-    return {m.NAME: m for m in (torque_estimation, thesis_grid, tuning, pid_steps, calibration)}
+    from umd_run.experiments import (acquisition, calibration, pid_steps, thesis_grid,
+                                     torque_estimation, tuning)
+    return {m.NAME: m for m in (torque_estimation, thesis_grid, tuning, pid_steps, calibration,
+                                acquisition)}
 
 
 #: experiment name -> module (``NAME``, ``HELP``, ``COLUMNS``, ``configure``, ``run``, ``plot``)
 EXPERIMENTS: tuple[str, ...] = ('torque-estimation', 'thesis-grid', 'tuning', 'pid-steps',
-                                'calibrated-localization')
+                                'calibrated-localization', 'acquisition')
 
 _COMMON = ('out', 'params_file', 'estimator', 'jobs', 'seed', 'quick', 'no_progress',
            'no_figures', 'experiment', 'scheduler', 'resume', 'chunk_cells')

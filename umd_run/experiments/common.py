@@ -261,7 +261,8 @@ class _CellSimulator(Simulator):
     """Simulator with a per-cell cogging amplitude (N*m)."""
 
     def __init__(self, truth: list[PhysicalParams], options: SimOptions, *, cogging: Array,
-                 magnet_path: Callable[[float], Array] | None) -> None:
+                 magnet_path: Callable[[float], Array] | None,
+                 slip_phase: Array | None = None) -> None:
         self._cog = None
         if np.any(cogging != cogging[0]):
             self._cog = np.asarray(cogging, dtype=float)
@@ -269,6 +270,8 @@ class _CellSimulator(Simulator):
         else:
             options = replace(options, cogging_torque=float(cogging[0]))
         super().__init__(truth, options, magnet_path=magnet_path)
+        if slip_phase is not None:
+            self.slip_phase = np.asarray(slip_phase, dtype=float)
         # always the vectorised path: the plain-float path of a one-cell chunk rounds
         # differently, and a cell's numbers must not depend on the chunk it runs in
         self._scalar_ok = False
@@ -295,6 +298,8 @@ class CellRun:
     var: dict[str, Array] = field(default_factory=dict)        #: label -> (n, k, 3) diag cov
     valid: dict[str, NDArray[np.bool_]] = field(default_factory=dict)
     coupled_est: dict[str, NDArray[np.bool_]] = field(default_factory=dict)
+    #: label -> (n, k) acquired flags, for estimators that acquire (absent otherwise)
+    acquired: dict[str, NDArray[np.bool_]] = field(default_factory=dict)
     raw: dict[str, Array] = field(default_factory=dict)   #: measured theta, omega, effort
     cpu_s: float = 0.0
 
@@ -353,7 +358,9 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
     truth = [c.truth for c in cells]
     belief = [c.belief for c in cells]
     sim = _CellSimulator(truth, replace(opts, current_noise=0.0),
-                         cogging=np.array([c.cogging for c in cells]), magnet_path=magnet_path)
+                         cogging=np.array([c.cogging for c in cells]), magnet_path=magnet_path,
+                         slip_phase=np.stack([np.random.default_rng([seed, 7, c.index]).uniform(
+                             0.0, 2.0 * math.pi, 3) for c in cells]))
     noise = _Noise(seed, [c.index for c in cells])
     sigma = opts.current_noise
     kt = truth[0].torque_constant
@@ -410,6 +417,10 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
                 run.var[lab][:, j] = out.cov[:, diag, diag]
                 run.valid[lab][:, j] = out.valid
                 run.coupled_est[lab][:, j] = out.coupled
+                if out.acquired is not None:
+                    if lab not in run.acquired:
+                        run.acquired[lab] = np.zeros((n, m), bool)
+                    run.acquired[lab][:, j] = out.acquired
         if progress is not None and (k % tick == 0 or k == k_total - 1):
             progress((k + 1) / k_total)
     run.slips = sim.state.slips.copy()

@@ -19,7 +19,6 @@ import numpy as np
 from umd_run.experiments import common
 from umd_run.experiments.common import CellSpec, Context, EstimatorSpec
 from rpm_sim.model import SimOptions
-from umd_run.scenarios import triangle_command
 
 NAME = 'thesis-grid'
 HELP = 'thesis Fig. 7/8/11: 32 s triangle at gaps 100:20:200 mm x 0.5/1/2/4 Hz'

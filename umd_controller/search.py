@@ -1,0 +1,61 @@
+"""The search motion: what the magnet does while the localizer has not acquired the roller.
+
+A slow spin at |Omega| = ``speed``, reversing every ``period`` seconds; the first leg is half a
+period, so the roller (which rolls once per magnet turn) swings about its unknown start instead
+of walking away from it: it stays within +- a * speed * period / 2 of where it was. The
+reversals are what separates the roller's lag from its bearing (the lag flips with the sign of
+Omega, the bearing does not). The speed is kept below the step-out limit over the whole prior
+by :func:`search_speed`.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from msg_defs.params import PhysicalParams
+from umd_physics.stepout import StepoutModel
+
+__all__ = ['SearchMotion', 'search_command', 'search_speed']
+
+
+def search_command(t: float, speed: ArrayLike, period: float) -> NDArray[np.float64]:
+    """Omega_des (rad/s) of the search motion at time ``t`` s since the search began."""
+    leg = int(math.floor(t / period + 0.5))      # 0 for the first half period, then 1, 2, ...
+    sign = 1.0 if leg % 2 == 0 else -1.0
+    return sign * np.asarray(speed, dtype=float)
+
+
+def search_speed(prm: PhysicalParams, *, search_range: float, margin: float, cap: float
+                 ) -> float:
+    """The search speed (rad/s): ``margin`` times the step-out frequency at the far edge of the
+    prior, |p_y| = |umd_initial_position| + ``search_range`` at the believed gap (the lowest
+    step-out frequency over the prior), at most ``cap``."""
+    far = math.hypot(prm.gap, abs(prm.umd_initial_position) + search_range)
+    omega_c = float(StepoutModel.from_params(prm).omega_c(far))
+    return float(min(margin * omega_c, cap))
+
+
+class SearchMotion:
+    """The search motion for ``n`` cells, each with its own clock that starts when its search
+    begins (a cell that stops searching and starts again begins a new first half-leg)."""
+
+    def __init__(self, n: int, *, speed: ArrayLike, period: float) -> None:
+        if not period > 0.0:
+            msg = f'parameter search_period = {period} must be > 0'
+            raise ValueError(msg)
+        self.n = n
+        self.speed = np.broadcast_to(np.asarray(speed, dtype=float), (n,)).copy()
+        self.period = float(period)
+        self.elapsed = np.zeros(n)
+        self.active = np.zeros(n, dtype=bool)
+
+    def update(self, searching: ArrayLike, dt: float) -> NDArray[np.float64]:
+        """Omega_des (rad/s) of the searching cells after ``dt`` s; NaN for the others."""
+        m = np.broadcast_to(np.asarray(searching, dtype=bool), (self.n,))
+        self.elapsed = np.where(m & self.active, self.elapsed + dt, 0.0)
+        self.active = m.copy()
+        leg = np.floor(self.elapsed / self.period + 0.5)
+        sign = np.where(leg % 2 == 0, 1.0, -1.0)
+        return np.where(m, sign * self.speed, np.nan)

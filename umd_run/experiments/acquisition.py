@@ -1,0 +1,314 @@
+"""acquisition: find the roller from an unknown start, on a truth that is not the model.
+
+A Monte-Carlo run over the thesis grid's gaps and speeds. Each run draws
+
+* the roller's true start uniformly over +-``--prior-half`` (default 80 mm) around the prior's
+  centre, p_y = 0, which is all the estimator is told (``umd_initial_position = 0``);
+* the user's belief: |M|, |m|, eta, a, J, B and K_t each off by a normal 5 % (``--belief-sigma``),
+  the gap measured to +-2 mm (uniform, ``--gap-error``), the drive's friction as ``umd_calibrate``
+  identified it;
+
+and the truth has what the estimator does not model: the real drive (Coulomb friction with a
+Stribeck rise, cogging, ripple), a slip factor that varies +-5 % along the tube and falls with
+speed, and a tube that is not level (the gap changes +-2 mm over its length).
+
+The magnet runs the search motion (:func:`umd_controller.search.search_command`): |Omega| of
+the cell, reversing every ``--reverse`` seconds. The estimators see only the belief. One row per
+run and estimator; a lock is when |error| <= 2 mm from then on, a false lock is ``acquired``
+while |error| > 5 mm, the settled MAE is from 10 s after the lock. Dead reckoning runs on the
+same data from the same prior, and always stands beside.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import dataclass, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from msg_defs.params import PhysicalParams
+from rpm_sim.model import SimOptions
+from umd_run.experiments import common
+from umd_run.experiments.common import CellSpec, Context, EstimatorSpec
+
+NAME = 'acquisition'
+HELP = 'Monte-Carlo acquisition from an unknown start, mismatch on (issue 14)'
+DEFAULT_ESTIMATOR = 'acquire:mode=2d,gap_sigma=0.002+deadreckoning:sigma_p0=0.046'
+
+GAPS = (0.10, 0.12, 0.14, 0.16, 0.18, 0.20)
+OMEGAS_HZ = (0.5, 1.0, 2.0, 4.0)
+QUICK = ((0.12, 2.0), (0.18, 1.0))
+LOCK, FALSE_LOCK, SETTLE = 2e-3, 5e-3, 10.0
+#: the truth's tube (SimOptions fields), on in every acquisition run
+TUBE_TRUTH: dict[str, Any] = {'slip_variation': 0.05, 'slip_speed': 0.002, 'tube_tilt': 0.002}
+BELIEF_FIELDS = ('rpm_moment', 'umd_moment', 'fluid_viscosity', 'slip_factor', 'rotor_inertia',
+                 'viscous_friction', 'torque_constant')
+
+COLUMNS = [('estimator', 'estimator', 1), ('gap', 'gap mm', 1e3), ('omega_hz', 'Hz', 1),
+           ('start_error', 'start err mm', 1e3), ('lock_time', 'lock s', 1),
+           ('acquired_time', 'acq s', 1), ('false_lock', 'false', 1),
+           ('settled_mae', 'settled MAE mm', 1e3), ('max_after_lock', 'max mm', 1e3),
+           ('mae', 'MAE mm', 1e3), ('coverage_2sigma', 'in 2sigma', 1),
+           ('crlb_10s', 'CRLB10 mm', 1e3), ('slips', 'slips', 1)]
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.add_argument('--runs', type=int, default=400, help='runs in all (spread over the cells)')
+    p.add_argument('--duration', type=float, default=25.0, help='seconds per run')
+    p.add_argument('--reverse', type=float, default=2.0, help='search reversal period, s')
+    p.add_argument('--prior-half', type=float, default=0.08, help='start drawn over +- this, m')
+    p.add_argument('--gap-error', type=float, default=0.002, help='gap belief off by U(+-this)')
+    p.add_argument('--belief-sigma', type=float, default=0.05, help='relative belief errors')
+    p.add_argument('--no-crlb', action='store_true', help='skip the Cramer-Rao bounds')
+
+
+def draw_run(base: PhysicalParams, gap: float, index: int, seed: int, *, prior_half: float,
+             gap_error: float, belief_sigma: float) -> CellSpec:
+    """One run's truth and belief, from its own seed (independent of chunking)."""
+    rng = np.random.default_rng([seed, 14, index])
+    start = float(rng.uniform(-prior_half, prior_half))
+    truth = base.replace(gap=gap, umd_initial_position=start)
+    errs = {k: getattr(truth, k) * (1.0 + belief_sigma * float(rng.standard_normal()))
+            for k in BELIEF_FIELDS}
+    drive = {k: v for k, v in common.drive_calibration(truth).items() if k not in errs}
+    belief = truth.replace(**errs, **drive, umd_initial_position=base.umd_initial_position,
+                           gap=gap + float(rng.uniform(-gap_error, gap_error)))
+    return CellSpec(truth, belief, common.MISMATCH_COGGING * common.coupling_amplitude(truth),
+                    index)
+
+
+@dataclass(frozen=True)
+class _Task:
+    cells: list[CellSpec]
+    omegas: list[float]
+    duration: float
+    reverse: float
+    estimators: list[EstimatorSpec]
+    sim_options: SimOptions
+    seed: int
+
+
+def lock_time(t: np.ndarray, err: np.ndarray, bound: float = LOCK) -> float:
+    """The first time from which |err| stays <= bound to the end (NaN: never)."""
+    bad = np.nonzero(np.abs(err) > bound)[0]
+    if bad.size == 0:
+        return float(t[0])
+    if bad[-1] == err.size - 1:
+        return math.nan
+    return float(t[bad[-1] + 1])
+
+
+def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
+    from umd_controller.search import search_command
+    w = np.array(task.omegas)
+    cmd = lambda t: search_command(t, w, task.reverse)  # noqa: E731
+    run = common.run_cells(task.cells, duration=task.duration, command=cmd,
+                           estimators=task.estimators, sim_options=task.sim_options,
+                           seed=task.seed, progress=report)
+    rows = []
+    t = run.t
+    for i, c in enumerate(task.cells):
+        py = run.p_true[i, :, 1]
+        for spec in task.estimators:
+            lab = spec.label
+            pe = run.p_est[lab][i]
+            valid = run.valid[lab][i]
+            err = pe[:, 1] - py
+            sig = np.sqrt(np.maximum(run.var[lab][i, :, 1], 0.0))
+            acq = run.acquired.get(lab)
+            lk = lock_time(t[valid], err[valid])
+            if acq is not None:
+                a = acq[i]
+                t_acq = float(t[np.argmax(a)]) if a.any() else math.nan
+                false = bool(np.any(a & (np.abs(err) > FALSE_LOCK)))
+            else:
+                t_acq, false = math.nan, False
+            settled = valid & (t >= lk + SETTLE) if math.isfinite(lk) else np.zeros_like(valid)
+            after = valid & (t >= lk) if math.isfinite(lk) else np.zeros_like(valid)
+            gap_err = pe[valid, 2] + run.p_true[i, valid, 2]
+            rows.append({
+                'estimator': lab, 'gap': c.truth.gap, 'omega_hz': task.omegas[i] / (2 * math.pi),
+                'run': c.index, 'start': c.truth.umd_initial_position,
+                'start_error': c.belief.umd_initial_position - c.truth.umd_initial_position,
+                'gap_belief_error': c.belief.gap - c.truth.gap,
+                'lock_time': lk, 'acquired_time': t_acq, 'false_lock': false,
+                'settled_mae': float(np.abs(err[settled]).mean()) if settled.any() else None,
+                'max_after_lock': float(np.abs(err[after]).max()) if after.any() else None,
+                'mae': float(np.abs(err[valid]).mean()) if valid.any() else None,
+                'gap_mae': float(np.abs(gap_err).mean()) if gap_err.size else None,
+                'coverage_2sigma': float(np.mean(np.abs(err[valid]) <= 2 * sig[valid]))
+                if valid.any() else None,
+                'slips': int(run.slips[i])})
+    env = {}
+    k = max(1, t.size // 300)
+    for spec in task.estimators:
+        env[spec.label] = np.abs(run.p_est[spec.label][:, ::k, 1] - run.p_true[:, ::k, 1])
+    return {'rows': rows, 'cpu_s': run.cpu_s, 'sim_seconds': task.duration * len(task.cells),
+            'envelope': env, 't': t[::k]}
+
+
+def cells_for(ctx: Context) -> tuple[list[CellSpec], list[float]]:
+    ex = ctx.extra
+    pairs = list(QUICK) if ctx.quick else [(g, f) for g in GAPS for f in OMEGAS_HZ]
+    runs = int(ex.get('runs') or 400)
+    if ctx.quick:
+        runs = min(runs, 2 * len(pairs))
+    per = max(1, -(-runs // len(pairs)))
+    cells, omegas = [], []
+    for j in range(per):
+        for g, f in pairs:
+            idx = len(cells)
+            if idx >= runs:
+                break
+            cells.append(draw_run(ctx.params, g, idx, ctx.seed,
+                                  prior_half=float(ex.get('prior_half', 0.08)),
+                                  gap_error=float(ex.get('gap_error', 0.002)),
+                                  belief_sigma=float(ex.get('belief_sigma', 0.05))))
+            omegas.append(2 * math.pi * f)
+    return cells, omegas
+
+
+def run(ctx: Context) -> dict[str, Any]:
+    cells, omegas = cells_for(ctx)
+    dur = float(ctx.extra.get('duration') or 25.0)
+    if ctx.quick:
+        dur = min(dur, 12.0)
+    opts = replace(common.mismatch_drive(ctx.sim_options), **TUBE_TRUTH)
+    chunks = common.split(list(range(len(cells))), max(ctx.jobs, -(-len(cells) // 40)))
+    tasks = [_Task([cells[i] for i in ch], [omegas[i] for i in ch], dur,
+                   float(ctx.extra.get('reverse') or 2.0), ctx.estimators, opts, ctx.seed)
+             for ch in chunks]
+    bar = common.Progress(NAME, enabled=ctx.progress)
+    parts = common.run_chunks(_work, tasks, jobs=ctx.jobs, progress=bar)
+    bar.close()
+    rows = [r for p in parts for r in p['rows']]
+    rows.sort(key=lambda r: ([s.label for s in ctx.estimators].index(r['estimator']), r['run']))
+    bounds = {} if ctx.extra.get('no_crlb') else cell_bounds(
+        ctx, sorted({(r['gap'], r['omega_hz']) for r in rows}), dur)
+    for r in rows:
+        b = bounds.get((r['gap'], r['omega_hz']))
+        r['crlb_5s'], r['crlb_10s'], r['crlb_end'] = b if b else (None, None, None)
+    summary = summarise(rows, ctx.estimators, dur)
+    env = {s.label: np.concatenate([p['envelope'][s.label] for p in parts])
+           for s in ctx.estimators}
+    return {'rows': rows, 'summary': summary, 'duration': dur, 'tube_truth': TUBE_TRUTH,
+            'mismatch_drive': True, '_env': env, '_t': parts[0]['t'],
+            'cpu_s': sum(p['cpu_s'] for p in parts),
+            'sim_seconds': sum(p['sim_seconds'] for p in parts)}
+
+
+def cell_bounds(ctx: Context, cells: list[tuple[float, float]], duration: float
+                ) -> dict[tuple[float, float], tuple[float, float, float]]:
+    """The Cramer-Rao bound of p_y (m) at 5 s, 10 s and the run's end for a filter that knows
+    the model exactly, from the prior (uniform over +-prior_half: sigma = prior_half / sqrt 3;
+    the gap's sigma gap_error / sqrt 3), under the search motion, the roller starting at the
+    prior's centre (2-D: p_y, gap and the nuisance scales unknown)."""
+    from umd_controller.search import search_command
+    from umd_run.crlb import ekf_crlb_series
+    half = float(ctx.extra.get('prior_half', 0.08))
+    gerr = float(ctx.extra.get('gap_error', 0.002))
+    rev = float(ctx.extra.get('reverse') or 2.0)
+    out = {}
+    for gap, hz in cells:
+        w = 2.0 * math.pi * hz
+        t, sd = ekf_crlb_series(ctx.params.replace(gap=gap), duration=duration, mode='2d',
+                                command=lambda tt, w=w: float(search_command(tt, w, rev)),
+                                causal=True, sigma_p0=half / math.sqrt(3.0),
+                                sigma_gap0=max(gerr, 1e-4) / math.sqrt(3.0),
+                                current_noise=ctx.sim_options.current_noise)
+        at = lambda x: float(sd[min(np.searchsorted(t, x), t.size - 1), 0])  # noqa: E731
+        out[(gap, hz)] = (at(5.0), at(10.0), float(sd[-1, 0]))
+    return out
+
+
+def _pct(v: list[float], q: float) -> float | None:
+    """Percentile where a run that never locked counts as infinitely late."""
+    if not v:
+        return None
+    a = np.array([x if math.isfinite(x) else np.inf for x in v])
+    r = float(np.percentile(a, q, method='higher'))
+    return r if math.isfinite(r) else None
+
+
+def summarise(rows: list[dict[str, Any]], estimators: list[EstimatorSpec], duration: float
+              ) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    gaps = sorted({r['gap'] for r in rows})
+    for spec in estimators:
+        per: dict[str, Any] = {}
+        for g in gaps + [None]:
+            every = [r for r in rows if r['estimator'] == spec.label
+                     and (g is None or r['gap'] == g)]
+            # a run whose roller stepped out (the truth's pole slips) has nothing to acquire
+            sel = [r for r in every if r['slips'] == 0]
+            if not sel:
+                continue
+            b10 = [r['crlb_10s'] for r in sel if r.get('crlb_10s') is not None]
+            locks = [r['lock_time'] for r in sel]
+            settled = [r['settled_mae'] for r in sel if r['settled_mae'] is not None]
+            lim = 5.0 if (g is None or g <= 0.16) else 10.0
+            per['all' if g is None else f'{g * 1e3:.0f}'] = {
+                'runs': len(sel), 'stepped_out_runs': len(every) - len(sel),
+                'p50_lock_s': _pct(locks, 50), 'p95_lock_s': _pct(locks, 95),
+                'crlb_10s_median': float(np.median(b10)) if b10 else None,
+                'max_cell_settled_mae': max(settled) if settled else None,
+                'locked_in_limit': float(np.mean([math.isfinite(x) and x <= lim for x in locks])),
+                'lock_limit_s': lim,
+                'never_locked': int(sum(not math.isfinite(x) for x in locks)),
+                'false_locks': int(sum(r['false_lock'] for r in sel)),
+                'settled_mae': float(np.mean(settled)) if settled else None,
+                'mae': float(np.mean([r['mae'] for r in sel if r['mae'] is not None])),
+                'coverage_2sigma': float(np.mean([r['coverage_2sigma'] for r in sel
+                                                  if r['coverage_2sigma'] is not None]))}
+        out[spec.label] = per
+    return out
+
+
+def plot(res: dict[str, Any], ctx: Context) -> list[str]:
+    plt = common.plt()
+    files = []
+    fig, ax = plt.subplots(figsize=(5.0, 3.4), dpi=90)
+    lab0 = ctx.estimators[0].label
+    gaps = sorted({r['gap'] for r in res['rows']})
+    for g in gaps:
+        lk = [r['lock_time'] for r in res['rows'] if r['estimator'] == lab0 and r['gap'] == g]
+        lk = np.sort([x if math.isfinite(x) else np.inf for x in lk])
+        ax.step(lk, np.arange(1, lk.size + 1) / lk.size, where='post', label=f'{g * 1e3:.0f} mm')
+    ax.set_xlabel('lock time (s)')
+    ax.set_ylabel('fraction of runs locked')
+    ax.set_title(f'{lab0}: lock time (|error| <= 2 mm from then on)', fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(ctx.out / 'acquisition_lock_time.png')
+    plt.close(fig)
+    files.append('acquisition_lock_time.png')
+    fig, ax = plt.subplots(figsize=(5.0, 3.4), dpi=90)
+    t = res['_t']
+    for lab, e in res['_env'].items():
+        ax.semilogy(t, np.percentile(e, 50, axis=0) * 1e3, label=f'{lab} p50')
+        ax.semilogy(t, np.percentile(e, 95, axis=0) * 1e3, '--', label=f'{lab} p95')
+    ax.set_xlabel('t (s)')
+    ax.set_ylabel('|error| (mm)')
+    ax.set_title('error envelope over all runs', fontsize=9)
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(ctx.out / 'acquisition_envelope.png')
+    plt.close(fig)
+    files.append('acquisition_envelope.png')
+    return files
+
+
+def summary_text(payload: dict[str, Any]) -> str:
+    lines = []
+    for lab, per in payload['summary'].items():
+        for g, s in per.items():
+            f = lambda v, k=1.0: '-' if v is None else f'{v * k:.2f}'  # noqa: E731
+            lines.append(f"{lab} gap {g}: runs {s['runs']} (+{s['stepped_out_runs']} stepped "
+                         f"out), CRLB(10 s) {f(s['crlb_10s_median'], 1e3)} mm, lock p50 {f(s['p50_lock_s'])} s "
+                         f"p95 {f(s['p95_lock_s'])} s, within {s['lock_limit_s']:.0f} s "
+                         f"{s['locked_in_limit'] * 100:.1f} %, never {s['never_locked']}, "
+                         f"false locks {s['false_locks']}, settled MAE "
+                         f"{f(s['settled_mae'], 1e3)} mm, MAE {f(s['mae'], 1e3)} mm, "
+                         f"2sigma {s['coverage_2sigma'] * 100:.1f} %")
+    return '\n'.join(lines)
