@@ -36,6 +36,7 @@ from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
 from rpm_observer.dob import DobConfig
 from rpm_observer.stream import ObserverStream
+from umd_localizer.registry import make_estimator
 from umd_localizer.settings import LocalizerSettings, flatten
 from umd_localizer.stream import LocalizerStream, publishable
 from msg_defs.validate import select_joint
@@ -110,6 +111,8 @@ class Estimates:
     rejected: dict[str, int]           #: reason (first word) -> count
     gaps: int
     compute_s: float
+    #: (k,) m, dead reckoning's p_y from the same prior on the same samples (the baseline)
+    p_deadreckoning: Array | None = None
 
 
 def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[float],
@@ -167,9 +170,14 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
         coupled[fed[done]] = out.coupled[done]
         pub[fed] = publishable(out)
         gaps = stream.gaps
+    dr = None
+    if k:
+        base = make_estimator('deadreckoning', loc.params, 1,
+                              sigma_p0=loc.values.get('deadreckoning.sigma_p0', 1e-3))
+        dr = base.run_sequence(th, om, np.zeros(k)).p[:, 1]
     return Estimates(stamps=out_stamp, log_ns=out_log, torque=obs.torque, p=pp, cov=cc,
                      coupled=coupled, published=pub, rejected=rejected, gaps=gaps,
-                     compute_s=time.perf_counter() - t0)
+                     compute_s=time.perf_counter() - t0, p_deadreckoning=dr)
 
 
 def _first(seq: Any) -> float:
@@ -397,6 +405,10 @@ def _summary(bag: Bag, found: dict[str, Any], est: Estimates, settings: Settings
         ia, ib = _match(ps, ts)
         if ia.size:
             s['error_vs_true'] = {'matched': int(ia.size), **_errors(pv[ia] - tv[ib])}
+            if est.p_deadreckoning is not None:   # the baseline, same prior, same samples
+                d = np.zeros((ia.size, 3))
+                d[:, 1] = est.p_deadreckoning[pub][ia] - tv[ib, 1]
+                s['deadreckoning_vs_true'] = {'matched': int(ia.size), **_errors(d)}
         else:
             s['warnings'].append('umd/pose_true has no stamps in common with the samples')
     cmp: dict[str, Any] = {}
@@ -705,7 +717,10 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(s, indent=2, default=_json_default))
     else:
         err = s.get('error_vs_true')
+        dre = s.get('deadreckoning_vs_true')
         tail = f', RMS error vs pose_true {err["rms_m"] * 1e3:.3f} mm' if err else ''
+        if dre:
+            tail += f' (dead reckoning from the same prior {dre["rms_m"] * 1e3:.3f} mm)'
         print(f'umd_reestimate: {s["accepted"]} samples ({s["duration_s"]:.2f} s) -> '
               f'{s["estimates"]} estimates in {args.out} at '
               f'{s["timing"]["speed_x_total"]:.0f}x real time{tail}', file=sys.stderr)

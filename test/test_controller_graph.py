@@ -132,15 +132,19 @@ def test_stale_estimates_stop_the_command(procs: object, rclpy_node: object) -> 
     assert zero_t - t_stop < bound, (zero_t - t_stop, bound)
 
 
-def test_live_localizer_flags_a_real_stepout(procs: object, rclpy_node: object) -> None:
-    """200 mm / 4 Hz steps out (the thesis's missing cell): the live localizer says so."""
+def test_live_localizer_flags_a_real_stepout_known_start(procs: object, rclpy_node: object
+                                                          ) -> None:
+    """200 mm / 4 Hz steps out (the thesis's missing cell): the live localizer says so, and its
+    uncertainty grows. It starts from a point prior at the true start (the name says so), so
+    that the growth is the step-out's, not the end of an acquisition."""
     from std_msgs.msg import Float64MultiArray
 
     probe = Probe(rclpy_node)
     gap = ['-p', 'gap:=0.2']
     procs.start('rpm_sim', '--ros-args', *gap)  # type: ignore[attr-defined]
     procs.start('rpm_observer', '--ros-args', *gap)  # type: ignore[attr-defined]
-    loc = procs.start('umd_localizer', '--ros-args', *gap)  # type: ignore[attr-defined]
+    loc = procs.start('umd_localizer', '--ros-args', *gap,  # type: ignore[attr-defined]
+                      '-p', 'acquire.initial_position_sigma:=0.001')
     cmd_pub = rclpy_node.create_publisher(Float64MultiArray, VELOCITY_COMMAND,  # type: ignore
                                           PUB_QOS)
     assert spin_for(rclpy_node, 60.0, lambda: cmd_pub.get_subscription_count() >= 1

@@ -143,7 +143,9 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
     # own listener included (a once-seen CI failure: the observer missed the first 1.1 s)
     n_js, n_tq = s['counts'][JOINT_STATES], s['counts'][DISTURBANCE_TORQUE]
     assert n_tq >= 0.99 * n_js, (n_tq, n_js)
-    e = s['error_open_loop']
+    # the roller starts 20 mm off the prior's centre: acquired within 5 s, then accurate
+    assert s['acquired_after_s'] is not None and s['acquired_after_s'] < 5.0, s['acquired_after_s']
+    e = s['error_open_loop_after_acquired']
     assert e['n'] > 1000
     assert e['mean'] < ERROR_MEAN_BOUND, e
     assert e['max'] < ERROR_MAX_BOUND, e

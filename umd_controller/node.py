@@ -69,7 +69,8 @@ class ControllerNode(Node):
                 self.get_logger().info(f'localizer state: {name}')
             else:
                 self.get_logger().warning(f'localizer state: {name}: ' + (
-                    'searching' if self.stream.wants_search else 'ramping the command to zero'))
+                    'searching' if self.stream.wants_search else 'holding (no goal)'
+                    if self.stream.goal is None else 'ramping the command to zero'))
             self._report()
 
     def _on_goal(self, msg: PointStamped) -> None:

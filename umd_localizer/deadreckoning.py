@@ -67,6 +67,32 @@ class DeadReckoning:
     def notify_gap(self, mask: ArrayLike, seconds: float) -> None:
         """Nothing is lost: the angle is absolute (the encoder counts through a gap)."""
 
+    def run_sequence(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike,
+                     gap_s: ArrayLike | None = None) -> LocalizerOutput:
+        """:meth:`update` for every sample of one cell, vectorised; the outputs stacked."""
+        th = np.asarray(theta, dtype=float).reshape(-1)
+        if self.n != 1 or th.size == 0:
+            msg = 'run_sequence: one cell and at least one sample'
+            raise ValueError(msg)
+        d = np.diff(th, prepend=th[0] if self._th is None else self._th[0])
+        lim = self.options.tube_half_length
+        p = self._p[0] + self._a[0] * np.cumsum(d)
+        if np.any(np.abs(p) > lim):               # the tube's ends clip: step by step
+            outs = [self.update(t, 0.0, 0.0) for t in th]
+            return LocalizerOutput(p=np.concatenate([o.p for o in outs]),
+                                   cov=np.concatenate([o.cov for o in outs]),
+                                   coupled=np.ones(th.size, bool), valid=np.ones(th.size, bool))
+        travel = self._travel[0] + np.cumsum(np.abs(d))
+        self._p[0], self._travel[0], self._th = p[-1], travel[-1], th[-1:].copy()
+        k = th.size
+        out = np.zeros((k, 3))
+        out[:, 1], out[:, 2] = p, -self._gap[0]
+        cov = np.zeros((k, 3, 3))
+        cov[:, 0, 0] = cov[:, 2, 2] = 1e-12
+        cov[:, 1, 1] = self._var0 + (self.options.slip_sigma * self._a[0] * travel) ** 2
+        return LocalizerOutput(p=out, cov=cov, coupled=np.ones(k, bool),
+                               valid=np.isfinite(p))
+
     def update(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike) -> LocalizerOutput:
         th = np.broadcast_to(np.asarray(theta, dtype=float), (self.n,)).copy()
         if self._th is not None:

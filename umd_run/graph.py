@@ -36,15 +36,17 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, UInt8
 
 from msg_defs import convert
 from msg_defs.dds import use_dds_profile
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams, load_params_file
-from msg_defs.ros_io import DEFAULT_EXECUTOR, EXECUTORS, PUB_QOS, SUB_QOS, make_executor
-from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
-                             POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
+from msg_defs.ros_io import (DEFAULT_EXECUTOR, EXECUTORS, LATCHED_QOS, PUB_QOS, SUB_QOS,
+                             make_executor)
+from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, ESTIMATE_STATE, GOAL,
+                             JOINT_STATES, POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND,
+                             EstimateState)
 from rpm_observer.node import ObserverNode
 from rpm_sim.node import SimNode
 from umd_controller.node import ControllerNode
@@ -252,6 +254,10 @@ class MonitorNode(Node):
         self._slip = float(scenario.params.get('slip_factor', PhysicalParams().slip_factor))
         self._theta0: float | None = None
         self._dr: OrderedDict[int, float] = OrderedDict()
+        # after the localizer first says COUPLED (acquired): the figures a controller acts on
+        self.acquired_ns: int | None = None
+        self.err_acq = _Stats()
+        self.err_open_acq = _Stats()
         self.nan_published = 0
         self.final_true: tuple[float, float] | None = None
         self.goal_y: float | None = None
@@ -279,6 +285,7 @@ class MonitorNode(Node):
                           (POSE_TRUE, self._on_true)):
             sub(self._parsers[topic][0], topic, fn, SUB_QOS, raw=True)
         sub(PointStamped, GOAL, self._on_goal, SUB_QOS)
+        sub(UInt8, ESTIMATE_STATE, self._on_state, LATCHED_QOS)
         sub(Clock, CLOCK, self._on_clock, SUB_QOS)
         sub(DiagnosticArray, DIAGNOSTICS, self._on_diag, SUB_QOS)
 
@@ -366,14 +373,24 @@ class MonitorNode(Node):
         dr = self._dr.get(ns)
         if dr is not None:
             self.dr_all.add(dr - truth[0])
+        acq = self.acquired_ns is not None and ns >= self.acquired_ns
+        if acq:
+            self.err_acq.add(e)
         if self._t(ns) < self.scenario.open_loop:
             self.err_open.add(e)
+            if acq:
+                self.err_open_acq.add(e)
             if dr is not None:
                 self.dr_open.add(dr - truth[0])
 
     def _on_goal(self, msg: PointStamped) -> None:
         self.counts[GOAL] += 1
         self.goal_y = float(msg.point.y)
+
+    def _on_state(self, msg: UInt8) -> None:
+        if (self.acquired_ns is None and msg.data == EstimateState.COUPLED
+                and self.last_js is not None):
+            self.acquired_ns = self.last_js
 
     def _on_clock(self, msg: Clock) -> None:
         self.counts[CLOCK] += 1
@@ -410,6 +427,10 @@ def summarise(mon: MonitorNode, *, mode: str, wall_s: float, sample_rate: float
         'rate_ratio': None if rate is None else rate / sample_rate,
         'error_open_loop': mon.err_open.as_dict(), 'error_all': mon.err_all.as_dict(),
         'error_z_all': mon.err_z.as_dict(),
+        'acquired_after_s': None if mon.acquired_ns is None or mon.first_js is None else
+        (mon.acquired_ns - mon.first_js) * 1e-9,
+        'error_after_acquired': mon.err_acq.as_dict(),
+        'error_open_loop_after_acquired': mon.err_open_acq.as_dict(),
         'deadreckoning_open_loop': mon.dr_open.as_dict(),
         'deadreckoning_all': mon.dr_all.as_dict(),
         'prior_centre': mon.scenario.prior_centre, 'true_start': mon.scenario.start,
@@ -445,7 +466,12 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  start: true p_y {s['true_start'] * 1e3:.1f} mm, the localizer's prior "
                      f"centred at {s['prior_centre'] * 1e3:.1f} mm")
     lines.append('  |p_y error| [mm]        mean     std     max       n')
+    if s.get('acquired_after_s') is not None:
+        lines.append(f"  the localizer acquired the roller {s['acquired_after_s']:.2f} s after the "
+                     'first sample')
     for key, label in (('error_open_loop', 'open loop'), ('error_all', 'whole run'),
+                       ('error_open_loop_after_acquired', 'open, acquired'),
+                       ('error_after_acquired', 'all, acquired'),
                        ('error_z_all', '|p_z error| all'),
                        ('deadreckoning_open_loop', 'dead reckoning, open'),
                        ('deadreckoning_all', 'dead reckoning, all')):

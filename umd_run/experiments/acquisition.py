@@ -34,7 +34,8 @@ from umd_run.experiments.common import CellSpec, Context, EstimatorSpec
 
 NAME = 'acquisition'
 HELP = 'Monte-Carlo acquisition from an unknown start, mismatch on (issue 14)'
-DEFAULT_ESTIMATOR = 'acquire:mode=2d,gap_sigma=0.002+deadreckoning:sigma_p0=0.046'
+DEFAULT_ESTIMATOR = ('acquire:mode=2d,gap_sigma=0.002+ekf:mode=2d,sigma_p0=0.046,sigma_gap0=0.002'
+                     '+deadreckoning:sigma_p0=0.046')
 
 GAPS = (0.10, 0.12, 0.14, 0.16, 0.18, 0.20)
 OMEGAS_HZ = (0.5, 1.0, 2.0, 4.0)
