@@ -97,6 +97,9 @@ class SimOptions:
     tube_tilt: float = param(0.0, 'm', 'the gap grows by this from the tube centre to its +y end '
                              '(and falls by it to the -y end): a tube that is not level', -0.1,
                              0.1)
+    fault_friction: float = param(0.0, 'N*m', 'fault injection: Coulomb friction added from '
+                                  'fault_time on (a torque nobody calibrated)', 0.0, 1.0)
+    fault_time: float = param(0.0, 's', 'when fault_friction starts (simulated time)', 0.0, 1e9)
     current_sampling: str = param('point', '', "current reading: 'point' (at the sample) or "
                                   "'mean' (over the sample period, as a filtering drive reports "
                                   'it)', choices=('point', 'mean'))
@@ -367,6 +370,7 @@ class Simulator:
         held = o.umd_held
         cogging = o.cogging_torque != 0.0
         extra = self._extra
+        fault = o.fault_friction != 0.0
         half = o.tube_half_length
         cr, a = self._cr, self._a
         mean_i = o.current_sampling == 'mean'
@@ -399,6 +403,9 @@ class Simulator:
             if extra:
                 t_load = t_load + _extra_torque(self, w, th, x[0], np.minimum, np.maximum,
                                                 np.abs, np.cos, np.sin)
+            if fault and t >= o.fault_time:
+                t_load = t_load + o.fault_friction * np.minimum(np.maximum(
+                    w / o.friction_smoothing, -1.0), 1.0)
             # PI velocity loop with saturation and conditional integration
             err = wd - w
             v_raw = kp * err + ki * integ
@@ -465,6 +472,7 @@ class Simulator:
         held = o.umd_held
         cog, cog_n = o.cogging_torque, o.cogging_order
         extra = self._extra
+        fault = o.fault_friction != 0.0
         mean_i = o.current_sampling == 'mean'
         i_sum = 0.0
         half = o.tube_half_length
@@ -489,6 +497,8 @@ class Simulator:
                 t_load += cog * sin(cog_n * th)
             if extra:
                 t_load = t_load + _extra_torque(self, w, th, cur, min, max, abs, cos, sin)
+            if fault and t >= o.fault_time:
+                t_load += o.fault_friction * min(max(w / o.friction_smoothing, -1.0), 1.0)
             err = wd - w
             v_raw = kp * err + ki * integ
             v = min(max(v_raw, -vs), vs)

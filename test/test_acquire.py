@@ -89,12 +89,14 @@ def test_finds_the_roller_from_an_unknown_start_on_the_mismatch_truth() -> None:
 
 @pytest.mark.physics
 def test_an_unexplained_torque_is_lost_then_reacquired() -> None:
-    """A friction step of 1 mN*m at 6 s (a torque the model cannot explain): the bank reports
-    `lost` within 2 s, the stream's state says LOST (no controller drives on it), and it
-    re-acquires."""
+    """A step of Coulomb friction of 1 mN*m at 6 s, which the observer does not compensate (a
+    torque the model cannot explain): the bank reports `lost` within 2 s, the stream's state says
+    LOST (no controller drives on it), and it re-acquires, once: the widened direction-dependent
+    bias then explains the new friction."""
     cells, run = _runs([0.03], duration=16.0)
     tq = run.torque_est[0].copy()
-    tq[run.t >= 6.0] += 1e-3
+    late = run.t >= 6.0
+    tq[late] += 1e-3 * np.sign(run.raw['omega'][0, late])     # Coulomb: it opposes the motion
     est = make_estimator('acquire', [cells[0].belief], 1, mode='2d', gap_sigma=0.002)
     stream = LocalizerStream(est, sample_rate=500.0)
     states, lost_t, back_t = [], None, None

@@ -78,6 +78,10 @@ class AcquireOptions:
                              1.0, 1e6)
     reseed_sigma: float = param(0.02, 'm', 'least sigma re-seeded over after lost or a '
                                 're-coupling', 0.0, 10.0)
+    bias_model: str = param('direction', '', "the hypotheses' torque bias (ekf.bias_model): "
+                            "'direction' by default, since an unknown change of Coulomb "
+                            'friction is what a real drive adds', choices=('constant',
+                                                                           'direction'))
     lost_bias_sigma: float = param(2e-3, 'N*m', "when lost, the torque bias's sigma widens to "
                                    'this (a friction change is the likeliest cause)', 0.0, 1.0)
 
@@ -125,7 +129,7 @@ class AcquiringLocalizer:
         inner = [p.replace(umd_initial_position=p.umd_initial_position + dy, gap=p.gap + dg)
                  for p in params for dy, dg in zip(off_y, off_g)]
         ekf_opts.update(cell_sigma_p0=self._sig_y, cell_sigma_gap0=self._sig_g,
-                        nis_window=o.nis_window)
+                        nis_window=o.nis_window, bias_model=o.bias_model)
         self.ekf = EkfLocalizer(inner, mode=mode, **ekf_opts)
         self.block = self.ekf.block
         t_b = self.block / p0.sample_rate

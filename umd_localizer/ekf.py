@@ -104,6 +104,9 @@ class EkfOptions:
                                     10.0, lo_open=True)
     omega_min: float = param(3.0, 'rad/s', 'below this speed the torque carries no position '
                              'update', 0.0, 1e4)
+    bias_model: str = param('constant', '', "the torque bias b: 'constant', or 'direction' "
+                            '(b sign(Omega): a Coulomb friction error, which flips with the '
+                            'direction)', choices=('constant', 'direction'))
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -211,6 +214,8 @@ class EkfLocalizer:
         self._accel_gate = float(o.accel_gate)
         self._omega_min = float(o.omega_min)
         self._tube = float(o.tube_half_length)
+        self._bias_dir = o.bias_model == 'direction'
+        self._sgn = np.ones(n)
         #: a larger angle step between two updates means samples were lost (rad)
         self._max_step = 0.5
         self._wabs = np.zeros(n)
@@ -331,6 +336,8 @@ class EkfLocalizer:
         jump = np.abs(th - self._th_prev) > self._max_step
         if jump.any():
             self._jump(jump, self._th_prev, th)
+        if self._bias_dir:
+            self._sgn = np.sign(np.broadcast_to(np.asarray(omega, dtype=float), (n,)))
         self._propagate(self._th_prev, th)
         self._th_prev = th
         have = np.isfinite(tau)
@@ -401,7 +408,7 @@ class EkfLocalizer:
         py = np.clip(py, -lim, lim)
         X[..., IDX['py']], X[..., IDX['pz']], X[..., IDX['psi']] = py, pz, psi
         self._wabs += np.abs(th1 - th0)
-        y = al * X[..., IDX['y']] + (1.0 - al) * (t + X[..., IDX['b']])
+        y = al * X[..., IDX['y']] + (1.0 - al) * (t + X[..., IDX['b']] * self._sgn[:, None])
         X[..., IDX['y']] = y
         X[..., IDX['A']] += y
         amp = np.abs(t[:, 0])
@@ -621,9 +628,9 @@ class EkfLocalizer:
            K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, mon.blk_beta, mon.low, mon.high,
                              mon.mean_blk_beta, mon.HOLDOFF)
         c[[K.C_ACC_GATE, K.C_OMEGA_MIN, K.C_TUBE, K.C_MAX_STEP, K.C_HOLDOFF, K.C_STEPOUT,
-           K.C_NIS_BETA]] = (
+           K.C_NIS_BETA, K.C_BIAS_DIR]] = (
             self._accel_gate, self._omega_min, self._tube, self._max_step, self._holdoff,
-            float(mon.enabled), self._nis_beta)
+            float(mon.enabled), self._nis_beta, float(self._bias_dir))
         c[K.C_QC:K.C_QC + _D] = self._Qc
         s = np.zeros(K.S_LEN)
         started = self._th_prev is not None

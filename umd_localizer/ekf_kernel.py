@@ -31,7 +31,7 @@ _field_yz = field_yz          # compiled by _compile() where numba is there
 (C_H, C_ALPHA, C_SUB, C_BLOCK, C_2D, C_KAPPA0, C_MM, C_GAP, C_RNOISE, C_MODEL_ERR,
  C_SIG_P0, C_SIG_GAP0, C_SIG_B0, C_SIG_J0, C_ACC_BETA, C_SIG_ACC, C_COH_BB, C_COH_LO,
  C_COH_HI, C_MEAN_BB, C_COH_HOLD, C_ACC_GATE, C_OMEGA_MIN, C_TUBE, C_MAX_STEP, C_HOLDOFF,
- C_STEPOUT, C_A0, C_PY0, C_NIS_BETA, C_QC) = range(31)
+ C_STEPOUT, C_A0, C_PY0, C_NIS_BETA, C_BIAS_DIR, C_QC) = range(32)
 C_LEN = C_QC + 10
 # scalar state vector s
 (S_STARTED, S_TH_PREV, S_W_LP, S_SINCE_GATE, S_C2R, S_C2I, S_DSR, S_DSI, S_ESR, S_ESI,
@@ -81,7 +81,7 @@ def _eq_angle(th: float, py: float, pz: float) -> float:
     return math.atan2(bz, by)
 
 
-def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float) -> None:
+def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float, sgn: float) -> None:
     """EkfLocalizer._propagate (and _nonlinear) for every copy of one cell."""
     h = c[C_H]
     ns = int(c[C_SUB])
@@ -115,7 +115,7 @@ def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float) -> None:
             pz = X[k, PZ]
         py = _clip(py, -lim, lim)
         X[k, PY], X[k, PZ], X[k, PSI] = py, pz, psi
-        y = al * X[k, Y] + (1.0 - al) * (t + X[k, B])
+        y = al * X[k, Y] + (1.0 - al) * (t + X[k, B] * sgn)
         X[k, Y] = y
         X[k, A] += y
         if k == 0:
@@ -392,7 +392,11 @@ def _run(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque:
         else:
             if abs(th - s[S_TH_PREV]) > c[C_MAX_STEP]:
                 _jump(c, s, P, X, s[S_TH_PREV], th)
-            _propagate(c, s, X, s[S_TH_PREV], th)
+            w_j = omega[j]
+            sgn = 1.0
+            if c[C_BIAS_DIR] > 0.5:
+                sgn = 1.0 if w_j > 0.0 else (-1.0 if w_j < 0.0 else 0.0)
+            _propagate(c, s, X, s[S_TH_PREV], th, sgn)
             s[S_TH_PREV] = th
             have = math.isfinite(tau)
             if have and s[S_HAVE_Y] < 0.5:
