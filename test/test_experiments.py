@@ -208,3 +208,33 @@ def test_cli_help_and_errors(tmp_path: Path) -> None:
     rc = experiments.main(['thesis-grid', '--out', str(tmp_path), '--quick', '--no-progress',
                            '--estimator', 'nonexistent'])
     assert rc == 2
+
+
+def test_acquisition_quick(tmp_path: Path) -> None:
+    """The Monte-Carlo from an unknown start: one row per run and estimator with the lock
+    figures, the CRLB beside, dead reckoning from the same prior on the same data."""
+    data = _run('acquisition', tmp_path)
+    rows = data['rows']
+    labels = data['estimators']
+    assert len(labels) == 3 and labels[-1].startswith('deadreckoning')
+    runs = {r['run'] for r in rows}
+    assert len(rows) == 3 * len(runs) >= 6
+    for r in rows:
+        assert {'lock_time', 'false_lock', 'settled_mae', 'mae', 'coverage_2sigma',
+                'start_error', 'crlb_10s'} <= set(r)
+        assert r['crlb_10s'] > 0
+    bank = [r for r in rows if r['estimator'] == labels[0]]
+    dr = [r for r in rows if r['estimator'] == labels[-1]]
+    # starts drawn over +-80 mm: the bank finds them, dead reckoning keeps the start error
+    assert max(abs(r['start_error']) for r in bank) > 0.01
+    assert np.mean([r['mae'] for r in bank]) < np.mean([r['mae'] for r in dr]) / 3
+    assert set(data['summary'][labels[0]]) >= {'all'}
+
+
+def test_long_run_quick(tmp_path: Path) -> None:
+    data = _run('long-run', tmp_path)
+    (bank, dr) = data['rows']
+    assert data['slips'] > 0                        # the forced step-out happened
+    assert bank['first_lock_s'] < 5.0
+    assert bank['max_after_lock'] is not None and bank['max_after_lock'] < 0.01
+    assert abs(dr['final_error']) > abs(bank['final_error'])
