@@ -11,7 +11,8 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=packages,
-    package_data={p: ['py.typed'] for p in packages},
+    package_data={**{p: ['py.typed'] for p in packages},
+                  'umd_physics': ['py.typed', 'data/*.npz']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),

@@ -21,7 +21,7 @@ from rpm_sim.model import SimOptions
 from umd_controller.search import search_command
 from umd_localizer.registry import make_estimator
 from umd_run.experiments import common
-from umd_run.experiments.acquisition import TUBE_TRUTH, draw_run
+from umd_run.experiments.acquisition import TRUTH_EFFECTS, draw_run
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     cell = draw_run(PhysicalParams(), 0.12, 0, 0, prior_half=0.08, gap_error=0.002,
                     belief_sigma=0.05)
     cell = replace(cell, truth=cell.truth.replace(umd_initial_position=0.03))
-    opts = replace(common.mismatch_drive(SimOptions()), **TUBE_TRUTH)
+    opts = replace(common.mismatch_drive(SimOptions()), **TRUTH_EFFECTS)
     w = np.array([4 * np.pi])
     run = common.run_cells([cell], duration=args.seconds, estimators=[], sim_options=opts,
                            command=lambda t: search_command(t, w, 2.0), record_raw=True)

@@ -97,6 +97,14 @@ class SimOptions:
     tube_tilt: float = param(0.0, 'm', 'the gap grows by this from the tube centre to its +y end '
                              '(and falls by it to the -y end): a tube that is not level', -0.1,
                              0.1)
+    magnet_shape: str = param('dipole', '', "the rotating magnet's field: 'dipole', or "
+                              "'cylinder' (the exact field of a diametrically magnetised "
+                              'cylinder turning about its axis, from a magpylib table)',
+                              choices=('dipole', 'cylinder'))
+    magnet_diameter: float = param(0.025, 'm', "the cylinder's diameter (magnet_shape: cylinder)",
+                                   0.0, 1.0, lo_open=True)
+    magnet_length: float = param(0.045, 'm', "the cylinder's length along its rotation axis",
+                                 0.0, 1.0, lo_open=True)
     fault_friction: float = param(0.0, 'N*m', 'fault injection: Coulomb friction added from '
                                   'fault_time on (a torque nobody calibrated)', 0.0, 1.0)
     fault_time: float = param(0.0, 's', 'when fault_friction starts (simulated time)', 0.0, 1e9)
@@ -264,6 +272,11 @@ class Simulator:
                             or options.tube_tilt != 0.0)
         if self._tube_extra:
             self._scalar_ok = False
+        self._finite = None
+        if options.magnet_shape == 'cylinder':
+            from umd_physics.finite_magnet import cylinder_table
+            self._finite = cylinder_table(options.magnet_diameter, options.magnet_length)
+            self._scalar_ok = False
         self._cr = np.array([rotational_drag(
             viscosity=p.fluid_viscosity, radius=p.umd_radius, film_thickness=p.film_thickness,
             slip_factor=p.slip_factor) for p in plist])
@@ -399,6 +412,11 @@ class Simulator:
                 rx2 = rx * rx
             t_umd, t_rpm, mdotb, ab, q3 = coupling_x(ry, rz, rx2, th, psi, kmm,
                                                      cos, sin, atan2, sqrt)
+            if self._finite is not None:     # the cylinder's field beyond the dipole's
+                rho = sqrt(ry * ry + rz * rz)
+                kk = kmm / (rho * rho * rho)
+                du, dr, dm = self._finite.correction(rho, ab[0], ab[1])
+                t_umd, t_rpm, mdotb = t_umd + kk * du, t_rpm + kk * dr, mdotb + kk * dm
             t_load = -t_rpm if not cogging else -t_rpm + self.cogging(th)
             if extra:
                 t_load = t_load + _extra_torque(self, w, th, x[0], np.minimum, np.maximum,

@@ -16,7 +16,7 @@ from umd_localizer.acquire import AcquiringLocalizer, _grid
 from umd_localizer.registry import ESTIMATORS, make_estimator
 from umd_localizer.stream import LocalizerStream
 from umd_run.experiments import common
-from umd_run.experiments.acquisition import TUBE_TRUTH, draw_run, lock_time
+from umd_run.experiments.acquisition import TRUTH_EFFECTS, draw_run, lock_time
 
 
 @pytest.mark.unit
@@ -57,7 +57,7 @@ def _runs(starts: list[float], gap: float = 0.12, hz: float = 2.0, seed: int = 5
                               belief_sigma=0.05), truth=None) for i in range(len(starts))]
     cells = [replace(c, truth=PhysicalParams().replace(gap=gap, umd_initial_position=s))
              for c, s in zip(cells, starts)]
-    opts = replace(common.mismatch_drive(SimOptions()), **TUBE_TRUTH)
+    opts = replace(common.mismatch_drive(SimOptions()), **TRUTH_EFFECTS)
     w = np.full(len(cells), 2 * np.pi * hz)
     run = common.run_cells(
         cells, duration=duration, command=lambda t: search_command(t, w, 2.0),

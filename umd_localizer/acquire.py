@@ -113,7 +113,8 @@ class AcquiringLocalizer:
         o = self.options = AcquireOptions.from_options(options)
         self.n = n = len(params)
         self.mode = mode
-        ekf_opts = {k: v for k, v in options.items() if k not in AcquireOptions.__dataclass_fields__}
+        own = AcquireOptions.__dataclass_fields__
+        ekf_opts = {k: v for k, v in options.items() if k not in own}
         lim = float(ekf_opts.get('tube_half_length', 0.25))
         p0 = params[0]
         ys = _grid(p0.umd_initial_position, o.initial_position_sigma, o.prior_span, o.spacing, lim)
@@ -171,7 +172,9 @@ class AcquiringLocalizer:
 
     def update(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike) -> LocalizerOutput:
         n, H = self.n, self.H
-        rep = lambda v: np.repeat(np.broadcast_to(np.asarray(v, dtype=float), (n,)), H)  # noqa: E731
+
+        def rep(v: ArrayLike) -> Array:
+            return np.repeat(np.broadcast_to(np.asarray(v, dtype=float), (n,)), H)
         out = self.ekf.update(rep(theta), rep(omega), rep(torque))
         if self.ekf.block_done:
             self._after_block()
@@ -325,8 +328,9 @@ class AcquiringLocalizer:
         py, pz = x[:, :, IDX['py']], x[:, :, IDX['pz']]
         close = ((np.abs(py[:, :, None] - py[:, None, :]) < o.merge_distance)
                  & (np.abs(pz[:, :, None] - pz[:, None, :]) < o.merge_distance))
+        order = np.arange(H)
         heavier = (w[:, None, :] > w[:, :, None]) | (
-            (w[:, None, :] == w[:, :, None]) & (np.arange(H)[None, :] < np.arange(H)[:, None])[None])
+            (w[:, None, :] == w[:, :, None]) & (order[None, :] < order[:, None])[None])
         absorbed = (close & heavier & self.alive[:, None, :]).any(axis=2) & self.alive
         if absorbed.any():
             for i, h in zip(*np.nonzero(absorbed)):

@@ -10,7 +10,8 @@ A Monte-Carlo run over the thesis grid's gaps and speeds. Each run draws
 
 and the truth has what the estimator does not model: the real drive (Coulomb friction with a
 Stribeck rise, cogging, ripple), a slip factor that varies +-5 % along the tube and falls with
-speed, and a tube that is not level (the gap changes +-2 mm over its length).
+speed, a tube that is not level (the gap changes +-2 mm over its length) and a finite magnet
+(the exact field of a diametrically magnetised 25 x 45 mm cylinder, not the dipole).
 
 The magnet runs the search motion (:func:`umd_controller.search.search_command`): |Omega| of
 the cell, reversing every ``--reverse`` seconds. The estimators see only the belief. One row per
@@ -41,8 +42,10 @@ GAPS = (0.10, 0.12, 0.14, 0.16, 0.18, 0.20)
 OMEGAS_HZ = (0.5, 1.0, 2.0, 4.0)
 QUICK = ((0.12, 2.0), (0.18, 1.0))
 LOCK, FALSE_LOCK, SETTLE = 2e-3, 5e-3, 10.0
-#: the truth's tube (SimOptions fields), on in every acquisition run
-TUBE_TRUTH: dict[str, Any] = {'slip_variation': 0.05, 'slip_speed': 0.002, 'tube_tilt': 0.002}
+#: what the truth adds beyond the real drive (SimOptions fields), on in every acquisition run:
+#: a slip varying along the tube and with speed, a tube that is not level, a finite magnet
+TRUTH_EFFECTS: dict[str, Any] = {'slip_variation': 0.05, 'slip_speed': 0.002, 'tube_tilt': 0.002,
+                                 'magnet_shape': 'cylinder'}
 BELIEF_FIELDS = ('rpm_moment', 'umd_moment', 'fluid_viscosity', 'slip_factor', 'rotor_inertia',
                  'viscous_friction', 'torque_constant')
 
@@ -175,7 +178,7 @@ def run(ctx: Context) -> dict[str, Any]:
     dur = float(ctx.extra.get('duration') or 25.0)
     if ctx.quick:
         dur = min(dur, 12.0)
-    opts = replace(common.mismatch_drive(ctx.sim_options), **TUBE_TRUTH)
+    opts = replace(common.mismatch_drive(ctx.sim_options), **TRUTH_EFFECTS)
     chunks = common.split(list(range(len(cells))), max(ctx.jobs, -(-len(cells) // 40)))
     tasks = [_Task([cells[i] for i in ch], [omegas[i] for i in ch], dur,
                    float(ctx.extra.get('reverse') or 2.0), ctx.estimators, opts, ctx.seed)
@@ -193,7 +196,7 @@ def run(ctx: Context) -> dict[str, Any]:
     summary = summarise(rows, ctx.estimators, dur)
     env = {s.label: np.concatenate([p['envelope'][s.label] for p in parts])
            for s in ctx.estimators}
-    return {'rows': rows, 'summary': summary, 'duration': dur, 'tube_truth': TUBE_TRUTH,
+    return {'rows': rows, 'summary': summary, 'duration': dur, 'truth_effects': TRUTH_EFFECTS,
             'mismatch_drive': True, '_env': env, '_t': parts[0]['t'],
             'cpu_s': sum(p['cpu_s'] for p in parts),
             'sim_seconds': sum(p['sim_seconds'] for p in parts)}
@@ -306,7 +309,8 @@ def summary_text(payload: dict[str, Any]) -> str:
         for g, s in per.items():
             f = lambda v, k=1.0: '-' if v is None else f'{v * k:.2f}'  # noqa: E731
             lines.append(f"{lab} gap {g}: runs {s['runs']} (+{s['stepped_out_runs']} stepped "
-                         f"out), CRLB(10 s) {f(s['crlb_10s_median'], 1e3)} mm, lock p50 {f(s['p50_lock_s'])} s "
+                         f"out), CRLB(10 s) {f(s['crlb_10s_median'], 1e3)} mm, lock p50 "
+                         f"{f(s['p50_lock_s'])} s "
                          f"p95 {f(s['p95_lock_s'])} s, within {s['lock_limit_s']:.0f} s "
                          f"{s['locked_in_limit'] * 100:.1f} %, never {s['never_locked']}, "
                          f"false locks {s['false_locks']}, settled MAE "

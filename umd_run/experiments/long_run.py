@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from umd_run.experiments import common
-from umd_run.experiments.acquisition import LOCK, TUBE_TRUTH, draw_run, lock_time
+from umd_run.experiments.acquisition import LOCK, TRUTH_EFFECTS, draw_run, lock_time
 from umd_run.experiments.common import Context
 
 NAME = 'long-run'
@@ -76,7 +76,7 @@ def run(ctx: Context) -> dict[str, Any]:
     from umd_physics.stepout import StepoutModel
     burst = 3.0 * float(StepoutModel.from_params(cell.truth).omega_c(gap))
     search = float(ex.get('search') or 10.0)
-    opts = replace(common.mismatch_drive(ctx.sim_options), **TUBE_TRUTH)
+    opts = replace(common.mismatch_drive(ctx.sim_options), **TRUTH_EFFECTS)
     cmd = lambda t: np.array([schedule(t, w=w, leg=leg, search=search,  # noqa: E731
                                        stepouts=stepouts, burst=burst)])
     bar = common.Progress(NAME, enabled=ctx.progress)
