@@ -610,16 +610,24 @@ def _spawn(name: str, ros: list[str], log_dir: Path, executor: str) -> subproces
 
 
 def _stop_children(kids: list[tuple[str, subprocess.Popen[bytes]]]) -> dict[str, int | None]:
+    """SIGINT, then SIGTERM after 10 s (rclpy stops cleanly on either), then SIGKILL after 10 s
+    more; a child that needed more than SIGINT is named on stderr with its log's tail."""
     for _, p in kids:
         if p.poll() is None:
             p.send_signal(signal.SIGINT)
     codes: dict[str, int | None] = {}
     for name, p in kids:
-        try:
-            codes[name] = p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            codes[name] = p.wait(5)
+        for sig in (signal.SIGTERM, signal.SIGKILL, None):
+            try:
+                codes[name] = p.wait(10)
+                break
+            except subprocess.TimeoutExpired:
+                if sig is None:
+                    codes[name] = None
+                    break
+                print(f'umd_graph: {name} did not stop within 10 s; sending {sig.name} '
+                      f'({_log_tail(name)})', file=sys.stderr)
+                p.send_signal(sig)
     return codes
 
 
