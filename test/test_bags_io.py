@@ -372,6 +372,10 @@ def test_reestimate_equals_pipeline_cores(pipeline_bag: tuple[Path, object],
     err = np.linalg.norm(tr.p_est[0] - tr.p_true[0], axis=1)  # type: ignore[attr-defined]
     assert s['error_vs_true']['matched'] == tr.t.size  # type: ignore[attr-defined]
     assert s['error_vs_true']['rms_m'] == pytest.approx(float(np.sqrt(np.mean(err**2))))
+    # the baseline beside it, on the same samples from the same prior (p_y only)
+    dr = s['deadreckoning_vs_true']
+    assert dr['matched'] == tr.t.size and dr['rms_m'] == pytest.approx(dr['rms_y_m'])
+    assert 0.0 < dr['rms_m'] < 5e-3
     assert s['timing']['speed_x_total'] > 0
 
 
