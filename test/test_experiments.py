@@ -228,6 +228,8 @@ def test_acquisition_quick(tmp_path: Path) -> None:
     # starts drawn over +-80 mm: the bank finds them, dead reckoning keeps the start error
     assert max(abs(r['start_error']) for r in bank) > 0.01
     assert np.mean([r['mae'] for r in bank]) < np.mean([r['mae'] for r in dr]) / 3
+    # the gap is known to +-2 mm and estimated (2-D): its error stays of that order
+    assert all(r['gap_mae'] < 0.01 for r in bank), [r['gap_mae'] for r in bank]
     assert set(data['summary'][labels[0]]) >= {'all'}
 
 

@@ -130,7 +130,7 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
                 t_acq, false = math.nan, False
             settled = valid & (t >= lk + SETTLE) if math.isfinite(lk) else np.zeros_like(valid)
             after = valid & (t >= lk) if math.isfinite(lk) else np.zeros_like(valid)
-            gap_err = pe[valid, 2] + run.p_true[i, valid, 2]
+            gap_err = pe[valid, 2] - run.p_true[i, valid, 2]   # p_z = -gap in both
             rows.append({
                 'estimator': lab, 'gap': c.truth.gap, 'omega_hz': task.omegas[i] / (2 * math.pi),
                 'run': c.index, 'start': c.truth.umd_initial_position,
