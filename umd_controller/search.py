@@ -20,11 +20,15 @@ from umd_physics.stepout import StepoutModel
 __all__ = ['SearchMotion', 'search_command', 'search_speed']
 
 
+def _leg_sign(t: ArrayLike, period: float) -> NDArray[np.float64]:
+    """+1 on the first half period and every other period after it, -1 between (the rule)."""
+    leg = np.floor(np.asarray(t, dtype=float) / period + 0.5)    # 0, then 1, 2, ...
+    return np.where(leg % 2 == 0, 1.0, -1.0)
+
+
 def search_command(t: float, speed: ArrayLike, period: float) -> NDArray[np.float64]:
     """Omega_des (rad/s) of the search motion at time ``t`` s since the search began."""
-    leg = int(math.floor(t / period + 0.5))      # 0 for the first half period, then 1, 2, ...
-    sign = 1.0 if leg % 2 == 0 else -1.0
-    return sign * np.asarray(speed, dtype=float)
+    return _leg_sign(t, period) * np.asarray(speed, dtype=float)
 
 
 def search_speed(prm: PhysicalParams, *, search_range: float, margin: float, cap: float
@@ -56,6 +60,4 @@ class SearchMotion:
         m = np.broadcast_to(np.asarray(searching, dtype=bool), (self.n,))
         self.elapsed = np.where(m & self.active, self.elapsed + dt, 0.0)
         self.active = m.copy()
-        leg = np.floor(self.elapsed / self.period + 0.5)
-        sign = np.where(leg % 2 == 0, 1.0, -1.0)
-        return np.where(m, sign * self.speed, np.nan)
+        return np.where(m, _leg_sign(self.elapsed, self.period) * self.speed, np.nan)

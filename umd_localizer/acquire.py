@@ -145,9 +145,6 @@ class AcquiringLocalizer:
         self.nis = np.ones(n)
         self._good = np.zeros(n, dtype=int)
         self._was_coupled = np.ones(n, dtype=bool)
-        self.acquisitions = np.zeros(n, dtype=int)
-        self.losses = np.zeros(n, dtype=int)
-        self._out: LocalizerOutput | None = None
 
     # --------------------------------------------------------------------------- the bank
     @property
@@ -287,7 +284,6 @@ class AcquiringLocalizer:
         recoupled = coupled & ~self._was_coupled
         self._was_coupled = coupled
         lost = self.acquired & (self.nis > o.nis_limit)
-        self.losses += lost
         if self.H0 > 1 and (lost | recoupled).any():
             self._expand()
             self._reseed(lost | recoupled, widen_bias=lost)
@@ -297,7 +293,6 @@ class AcquiringLocalizer:
         narrow = (v <= o.acquire_sigma ** 2) & (v - vw <= vw) & any_upd & coupled
         self._good = np.where(narrow, self._good + 1, np.where(any_upd, 0, self._good))
         newly = ~self.acquired & (self._good >= self._hold_blocks)
-        self.acquisitions += newly
         self.acquired = (self.acquired | newly) & ~(lost | recoupled)
         self.lost = (self.lost | lost) & ~newly
         if n == 1 and self.H > 1 and self.acquired[0] and self.alive.sum() == 1:
@@ -384,7 +379,10 @@ class AcquiringLocalizer:
         return (mean, cov, within) if parts else (mean, cov)
 
     def _mix(self, out: LocalizerOutput) -> LocalizerOutput:
-        mean, cov = self._mixture(out)
+        if self.H == 1:         # one EKF: its estimate is the mixture (weight 1, no spread)
+            mean, cov = out.p, out.cov
+        else:
+            mean, cov = self._mixture(out)
         valid = np.isfinite(mean).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
         return LocalizerOutput(p=mean, cov=cov, coupled=self.coupled, valid=valid,
                                acquired=self.acquired.copy(), lost=self.lost.copy(),
