@@ -235,20 +235,22 @@ def test_anti_windup() -> None:
     assert clamp._i[0] == pytest.approx(1e-4)
 
 
-def test_fine_zone_proportional_part_is_continuous() -> None:
-    ctl = _safe(kp=0.5, kp_fine=0.1, fine_zone=0.004, ki=0.0, accel_limit=1e6, margin=1.0)
+def test_approach_law_is_continuous_linear_at_the_goal_and_braking_far() -> None:
+    ctl = _safe(kp=5.0, ki=0.0, accel_limit=5.0, margin=1.0, omega_max=1e4)
     raws = []
-    for gy in (0.004 - 1e-9, 0.004 + 1e-9, 0.002, 0.010):
+    for gy in (1e-8, 1e-3, 0.03):
         ctl.reset()
         ctl.update(dt=H, p_est=_p(0.0), cov=_cov(1e-5), coupled=[True], goal=_goal(gy))
         raws.append(float(ctl.last_raw[0]) * PRM.slip_factor)
-    assert raws[0] == pytest.approx(raws[1], abs=1e-8)
-    assert raws[2] == pytest.approx(0.1 * 0.002)
-    assert raws[3] == pytest.approx(0.1 * 0.004 + 0.5 * 0.006)
+    dec = 0.8 * 5.0 * PRM.slip_factor
+    assert raws[0] == pytest.approx(5.0 * 1e-8, rel=1e-3)           # slope kp at the goal
+    c = dec / 5.0
+    assert raws[1] == pytest.approx(math.sqrt(2 * dec * 1e-3 + c * c) - c)
+    assert raws[2] / math.sqrt(2 * dec * 0.03) > 0.9                  # the braking curve
 
 
 def test_derivative_on_measurement_not_on_goal() -> None:
-    a = _safe(kp=0.0, kp_fine=0.0, kd=1.0, ki=0.0, accel_limit=1e6)
+    a = _safe(kp=0.0, kd=1.0, ki=0.0, accel_limit=1e6)
     a.update(dt=H, p_est=_p(0.0), cov=_cov(1e-4), coupled=[True], goal=_goal(0.0))
     a.update(dt=H, p_est=_p(0.0), cov=_cov(1e-4), coupled=[True], goal=_goal(0.05))
     assert a.last_raw[0] == 0.0                 # a goal step gives no derivative kick
@@ -277,7 +279,7 @@ def test_stepout_and_invalid_estimate_ramp_to_zero() -> None:
 
 def test_braking_curve_stops_without_overshoot_on_an_integrator() -> None:
     """Ideal integrator plant, slew-limited: the braking curve lands on the goal."""
-    ctl = _safe(kp=5.0, ki=0.0, accel_limit=10.0, margin=1.0, fine_zone=0.0)
+    ctl = _safe(kp=5.0, ki=0.0, accel_limit=10.0, margin=1.0)
     y = 0.0
     peak = 0.0
     for _ in range(int(30.0 / H)):
@@ -286,6 +288,43 @@ def test_braking_curve_stops_without_overshoot_on_an_integrator() -> None:
         y += PRM.slip_factor * u * H
         peak = max(peak, y)
     assert abs(y - 0.05) < 1e-4 and peak - 0.05 < 5e-4
+
+
+@pytest.mark.parametrize('gap,step', [(0.12, 0.01), (0.12, 0.15), (0.18, 0.10),
+                                      (0.10, -0.15)])
+def test_moves_in_near_minimum_time_and_never_needs_the_limit_to_override_the_slew(
+        gap: float, step: float) -> None:
+    """Ideal integrator plant, the estimate exact: the closed loop is within 1.25 t_min.
+
+    t_min (umd_controller.profile) is the two-pass minimum under the same step-out limit along
+    the path and acceleration limit; the controller plans its braking at brake_fraction 0.8
+    (time factor <= 1/sqrt(0.8)) and adds the linear tail at the goal. The look-ahead makes
+    it slow down before the step-out limit drops, so the command never jumps by more than the
+    slew limit, and it never exceeds margin Omega_c at the true position.
+    """
+    from umd_controller.profile import time_optimal
+    prm = PRM.replace(gap=gap)
+    ctl = SafeController(SafeConfig(), prm, 1)
+    c = ctl.cfg
+    model = StepoutModel.from_params(prm)
+    y, u_prev, t, settle = 0.0, 0.0, 0.0, None
+    for _ in range(int(120.0 / H)):
+        u = float(ctl.update(dt=H, p_est=_p(y, gap), cov=_cov(1e-12), coupled=[True],
+                             goal=_goal(step))[0])
+        assert abs(u - u_prev) <= c.accel_limit * H + 1e-9
+        assert abs(u) <= c.margin * float(model.omega_c(math.hypot(y, gap))) + 1e-9
+        u_prev = u
+        y += prm.slip_factor * u * H
+        t += H
+        if abs(y - step) > 1e-3:
+            settle = None
+        elif settle is None:
+            settle = t
+    t_min = time_optimal(0.0, step, gap=gap, coefficient=model.coefficient, margin=c.margin,
+                         omega_max=c.omega_max, slip_factor=prm.slip_factor,
+                         accel_limit=c.accel_limit).t_min
+    assert settle is not None and abs(y - step) < 2e-4
+    assert settle <= 1.25 * t_min
 
 
 # ---------------------------------------------------------------------------- closed loop

@@ -1,18 +1,21 @@
-"""The safe position controller: PID on the estimated p_y that never commands step-out.
+"""The safe position controller: a time-optimal approach on the estimated p_y that never commands
+step-out.
 
-Per control step and cell (all batched, pure numpy):
+Per control step and cell (all batched, pure numpy; the plant is dp_y/dt = a Omega,
+``docs/physics.md``; the profile rules are :mod:`umd_controller.profile`):
 
-1. PID on the estimate (``docs/physics.md``: the plant is dp_y/dt = a Omega): velocity
-   v = P(e) + ki I - kd dy_f, with e = goal_y - p_y_est, the derivative on the *measurement*
-   (first-order filtered, ``derivative_tau``), and the raw command u = v / a (rad/s). P(e) has
-   slope kp, or kp_fine within ``fine_zone`` of the goal (a slower final approach gives the
-   localizer more samples per turn where the final error is decided), and is continuous.
-2. Step-out limit: the pessimistic distance d = |p_est| + k_sigma sigma_d, where
-   sigma_d^2 = p_hat^T Sigma p_hat is the estimate's variance along the line of sight (so in 1-D
-   mode it carries the p_y uncertainty and in 2-D mode also the estimated gap's), and
-   limit = min(omega_max, margin Omega_c(d)) with Omega_c from :mod:`umd_physics.stepout`.
-3. Braking curve |u| <= sqrt(2 brake_fraction accel_limit |e| / a): the command can always be
-   slewed to zero before the goal, so the slew limit does not cause overshoot.
+1. Speed toward the goal, e = goal_y - p_y_est: the approach law
+   v = sqrt(2 D |e| + (D/kp)^2) - D/kp with D = brake_fraction a accel_limit, i.e. the
+   time-optimal braking curve far from the goal and a linear law of slope kp at it (finite gain
+   on a noisy estimate; the deceleration along it never exceeds D).
+2. Step-out limit along the path: v is also at most the backward pass of the time-optimal
+   profile, min over the path ahead of sqrt(v_lim(y')^2 + 2 D |y' - y|), so the command can
+   always slow to the lower step-out limit further from the magnet before it gets there. v_lim
+   is a min(omega_max, margin Omega_c(d)) at the pessimistic distance d = |p| + k_sigma sigma_d,
+   sigma_d^2 = p_hat^T Sigma p_hat the estimate's variance along the line of sight (so in 1-D
+   mode it carries the p_y uncertainty and in 2-D mode also the estimated gap's).
+3. Raw command u = sign(e) v / a + (ki I - kd dy_f) / a, with the derivative on the filtered
+   *measurement* (``derivative_tau``), clipped to the step-out limit at the current position.
 4. Slew (acceleration) limit accel_limit on the command; then the step-out limit again, which
    overrides the slew limit when the limit drops (safety first).
 5. Anti-windup: the integrator runs only within ``integral_zone`` of the goal and not while the
@@ -21,6 +24,10 @@ Per control step and cell (all batched, pure numpy):
 6. The localizer reports step-out (coupled = False), or the estimate is not finite: the command
    ramps to zero at ``stop_decel`` and the integrator is frozen; tracking resumes when the
    localizer reports coupled again.
+
+Rest to rest, steps 1 and 2 are the two passes of the minimum-time profile
+(:func:`umd_controller.profile.time_optimal`) closed around the estimate, so a move takes
+about t_min / sqrt(brake_fraction) at worst, plus the linear tail of time constant 1/kp.
 
 Every step leaves its diagnostics in ``last_*`` attributes
 (see :meth:`SafeController.diagnostics`).
@@ -37,6 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 from msg_defs.errors import ParameterError
 from msg_defs.params import (ParamSpec, PhysicalParams, check_fields, known_fields, param,
                              specs_of)
+from umd_controller.profile import allowed_speed, approach_speed, speed_limit
 from umd_physics.stepout import EPS_C, StepoutModel
 
 __all__ = ['SafeConfig', 'SafeController', 'STATES', 'SAFE_SPECS', 'SAFE_PHYSICAL', 'make_safe']
@@ -44,6 +52,8 @@ __all__ = ['SafeConfig', 'SafeController', 'STATES', 'SAFE_SPECS', 'SAFE_PHYSICA
 Array = NDArray[np.float64]
 
 #: per-cell state codes reported in ``last_state``
+#: tracking: the approach law sets the speed; limited: the step-out limit here; braking: a lower
+#: step-out limit ahead; slewing: the acceleration limit
 STATES = ('tracking', 'limited', 'braking', 'slewing', 'stepped_out', 'invalid')
 
 
@@ -51,10 +61,8 @@ STATES = ('tracking', 'limited', 'braking', 'slewing', 'stepped_out', 'invalid')
 class SafeConfig:
     """Parameters of :class:`SafeController` (SI units), each declared once."""
 
-    kp: float = param(0.5, '1/s', 'proportional gain on p_y (velocity per metre)', 0.0, 1e3)
-    kp_fine: float = param(0.1, '1/s', 'proportional gain within fine_zone of the goal', 0.0,
-                           1e3)
-    fine_zone: float = param(0.008, 'm', 'slow final approach zone (0: off)', 0.0, 10.0)
+    kp: float = param(1.0, '1/s', 'slope of the approach law at the goal (velocity per metre)',
+                      0.0, 1e3)
     ki: float = param(0.05, '1/s^2', 'integral gain', 0.0, 1e3)
     kd: float = param(0.0, '-', 'derivative gain, on the filtered measurement', 0.0, 1e3)
     derivative_tau: float = param(0.05, 's', 'filter of the measured derivative', 0.0, 100.0)
@@ -66,7 +74,7 @@ class SafeConfig:
     k_sigma: float = param(3.0, '-', 'limit at distance |p| + k_sigma * sigma', 0.0, 100.0)
     accel_limit: float = param(5.0, 'rad/s^2', 'slew limit of the command', 0.0, 1e6,
                                lo_open=True)
-    brake_fraction: float = param(0.8, '-', 'braking curve: this fraction of accel_limit', 0.0,
+    brake_fraction: float = param(0.8, '-', 'plan braking at this fraction of accel_limit', 0.0,
                                   1.0, lo_open=True)
     stop_decel: float = param(100.0, 'rad/s^2', 'ramp to zero on step-out or invalid estimate',
                               0.0, 1e6, lo_open=True)
@@ -186,16 +194,19 @@ class SafeController:
         self._dy = np.where(finite, self._dy + alpha * (raw_dy - self._dy), self._dy)
         self._prev_y = np.where(finite, y, self._prev_y)
         a = self._a
-        # proportional part: slope kp_fine within fine_zone, kp outside, continuous
         ae = np.abs(e)
-        prop = np.sign(e) * (c.kp_fine * np.minimum(ae, c.fine_zone)
-                             + c.kp * np.maximum(ae - c.fine_zone, 0.0))
-        u_raw = (prop + c.ki * self._i - c.kd * self._dy) / a
-        # limits
+        dec = c.brake_fraction * c.accel_limit * a
         lim, oc, d, sigma = self.limit_for(p, sv)
-        brake = np.sqrt(2.0 * c.brake_fraction * c.accel_limit * np.abs(e) / a)
-        cap = np.minimum(lim, brake)
-        u1 = np.clip(u_raw, -cap, cap)
+        v_goal = approach_speed(ae, decel=dec, slope=c.kp)
+        off_line = np.hypot(p[:, 0], p[:, 2])
+        extra = c.k_sigma * sigma
+        v_path = allowed_speed(y, gy, decel=dec, limit_at=lambda yy: speed_limit(
+            yy, gap=off_line[:, None], coefficient=self._coef[:, None], margin=c.margin,
+            omega_max=c.omega_max, slip_factor=a[:, None], extra_distance=extra[:, None],
+            min_distance=c.min_distance))
+        speed = np.minimum(v_goal, v_path)
+        u_raw = (np.sign(e) * speed + c.ki * self._i - c.kd * self._dy) / a
+        u1 = np.clip(u_raw, -lim, lim)
         step = c.accel_limit * dt
         cmd = self._cmd + np.clip(u1 - self._cmd, -step, step)
         cmd = np.clip(cmd, -lim, lim)
@@ -211,7 +222,8 @@ class SafeController:
         self._i = np.where(integrate, np.clip(self._i + e * dt, -c.integral_limit,
                                               c.integral_limit), self._i)
         # diagnostics
-        state = np.where(np.abs(u1) < np.abs(u_raw) - 1e-12, np.where(brake < lim, 2, 1), 0)
+        state = np.where(v_path < v_goal, 2, 0)
+        state = np.where(np.abs(u1) < np.abs(u_raw) - 1e-12, 1, state)
         state = np.where(np.abs(cmd) < np.abs(u1) - 1e-12, 3, state)
         state = np.where(stop, 4, state)
         state = np.where(~finite, 5, state)

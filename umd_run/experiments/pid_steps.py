@@ -15,7 +15,11 @@ same steps. The metrics use the TRUE position:
   (``umd_physics.stepout``), so the thesis's failure mode (nothing limits the command below
   step-out) is visible in the row;
 * ``stepout_ratio_max``: the largest |command| / Omega_c(truth, true position) over the run
-  (< 1: never above the TRUE step-out frequency), with ``slips`` the simulator's pole slips.
+  (< 1: never above the TRUE step-out frequency), with ``slips`` the simulator's pole slips;
+* ``t_min``: the minimum time of the step-out-limited, acceleration-limited rest-to-rest move
+  (:func:`umd_controller.profile.time_optimal`) on the TRUE physics (Omega_c, slip, gap), at the
+  ``safe`` controller's configured margin, acceleration limit and omega_max; and
+  ``settle_over_t_min`` = settling_time / t_min.
 """
 from __future__ import annotations
 
@@ -54,7 +58,8 @@ COLUMNS = [('step', 'step cm', 1e2), ('controller', 'controller', 1),
            ('rise_time', 'rise s', 1), ('overshoot', 'overshoot mm', 1e3),
            ('settling_time', 'settle s', 1), ('final_error', 'final err mm', 1e3),
            ('max_command', 'max cmd rad/s', 1), ('stepout_limit', 'step-out rad/s', 1),
-           ('stepout_ratio_max', 'max |cmd|/Wc_true', 1), ('slips', 'slips', 1)]
+           ('stepout_ratio_max', 'max |cmd|/Wc_true', 1), ('slips', 'slips', 1),
+           ('t_min', 't_min s', 1), ('settle_over_t_min', 'settle/t_min', 1)]
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -106,6 +111,18 @@ def step_metrics(t: np.ndarray, p: np.ndarray, start: float, step: float
             'final_error': float(p[-1] - goal)}
 
 
+def minimum_time(truth: Any, start: float, goal: float) -> float:
+    """t_min (s) of the move start -> goal on the true physics, at the safe defaults' limits."""
+    from umd_controller.profile import time_optimal
+    from umd_controller.safe import SafeConfig
+    from umd_physics.stepout import StepoutModel
+    cfg = SafeConfig()
+    coef = StepoutModel.from_params(truth, eps_c=cfg.eps_c).coefficient
+    return time_optimal(start, goal, gap=truth.gap, coefficient=coef, margin=cfg.margin,
+                        omega_max=cfg.omega_max, slip_factor=truth.slip_factor,
+                        accel_limit=cfg.accel_limit, min_distance=cfg.min_distance).t_min
+
+
 def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
     n = len(task.cells)
     start = np.array([c.truth.umd_initial_position for c in task.cells])
@@ -130,11 +147,14 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
         oc_true = StepoutModel.from_params(c.truth).omega_c_at(run.p_true[i])
         ratio = float(np.max(np.abs(run.command[i]) / oc_true))
         settled = met['settling_time'] is not None
+        t_min = minimum_time(c.truth, float(start[i]), float(goals[i]))
         rows.append({
             'step': task.steps[i], 'reached': bool(abs(met['final_error']) <= band
                                                    and settled and coupled_end),
             'overshoot_fraction': float(met['overshoot']) / abs(task.steps[i]),
-            'stepout_ratio_max': ratio,
+            'stepout_ratio_max': ratio, 't_min': t_min,
+            'settle_over_t_min': (float(met['settling_time']) / t_min if settled and t_min > 0
+                                  else None),
             **met, 'max_command': max_cmd, 'stepout_limit': limit,
             'command_above_stepout': (max_cmd > limit) if limit is not None else None,
             'slips': int(run.slips[i]), 'coupled_at_end': coupled_end,
