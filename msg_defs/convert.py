@@ -12,12 +12,13 @@ from numpy.typing import NDArray
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped, WrenchStamped
+from geometry_msgs.msg import (PointStamped, PoseStamped, PoseWithCovarianceStamped,
+                               TwistStamped, WrenchStamped)
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from msg_defs.topics import FRAME_BASE, FRAME_RPM, JOINT_NAME
+from msg_defs.topics import FRAME_BASE, FRAME_RPM, FRAME_WORLD, JOINT_NAME
 from msg_defs.validate import JointSample, check_joint_state
 
 __all__ = [
@@ -25,7 +26,8 @@ __all__ = [
     'torque_of',
     'pose_estimate_msg', 'pose_estimate_of', 'pose_true_msg', 'velocity_command_msg',
     'velocity_command_of', 'goal_msg', 'goal_of', 'clock_msg', 'diagnostic_array',
-    'UNKNOWN_ORIENTATION_VARIANCE',
+    'UNKNOWN_ORIENTATION_VARIANCE', 'magnet_pose_msg', 'magnet_pose_of', 'stage_command_msg',
+    'stage_command_of',
 ]
 
 #: Variance put on the unknown orientation in PoseWithCovariance (rad^2).
@@ -116,6 +118,50 @@ def pose_true_msg(stamp_ns: int, p: Sequence[float], roll_angle: float) -> PoseS
     msg.pose.orientation.w = float(np.cos(roll_angle / 2.0))
     msg.pose.orientation.x = float(np.sin(roll_angle / 2.0))
     return msg
+
+
+def magnet_pose_msg(stamp_ns: int, position: Sequence[float]) -> PoseStamped:
+    """``rpm/pose``: the magnet centre in ``world`` (orientation: identity, the rotation axis
+    stays along world x)."""
+    msg = PoseStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = FRAME_WORLD
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in position)
+    msg.pose.orientation.w = 1.0
+    return msg
+
+
+def magnet_pose_of(msg: Any) -> tuple[int, NDArray[np.float64]] | str:
+    """(stamp_ns, position (3,)) of an ``rpm/pose`` message, or why it is rejected."""
+    if msg.header.frame_id not in (FRAME_WORLD, ''):
+        return f'rpm/pose frame_id {msg.header.frame_id!r} is not {FRAME_WORLD!r}'
+    pos = msg.pose.position
+    p = np.array([pos.x, pos.y, pos.z], dtype=float)
+    if not np.isfinite(p).all():
+        return f'rpm/pose position {p.tolist()} is not finite'
+    return stamp_to_ns(msg.header.stamp), p
+
+
+def stage_command_msg(stamp_ns: int, velocity: Sequence[float]) -> TwistStamped:
+    """``rpm/stage_command``: the carrier's linear velocity set point in ``world`` (m/s)."""
+    msg = TwistStamped()
+    msg.header.stamp = ns_to_stamp(stamp_ns)
+    msg.header.frame_id = FRAME_WORLD
+    msg.twist.linear.x, msg.twist.linear.y, msg.twist.linear.z = (float(v) for v in velocity)
+    return msg
+
+
+def stage_command_of(msg: Any) -> NDArray[np.float64] | str:
+    """The linear velocity (3,) of an ``rpm/stage_command``, or why it is rejected."""
+    if msg.header.frame_id not in (FRAME_WORLD, ''):
+        return f'rpm/stage_command frame_id {msg.header.frame_id!r} is not {FRAME_WORLD!r}'
+    lin, ang = msg.twist.linear, msg.twist.angular
+    v = np.array([lin.x, lin.y, lin.z], dtype=float)
+    if not np.isfinite(v).all():
+        return f'rpm/stage_command velocity {v.tolist()} is not finite'
+    if (ang.x, ang.y, ang.z) != (0.0, 0.0, 0.0):
+        return 'rpm/stage_command asks for a rotation; the carrier only translates'
+    return v
 
 
 def velocity_command_msg(omega_des: float) -> Float64MultiArray:

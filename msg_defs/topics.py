@@ -10,7 +10,8 @@ from enum import IntEnum
 __all__ = [
     'JOINT_STATES', 'VELOCITY_COMMAND', 'DISTURBANCE_TORQUE', 'POSE_ESTIMATE', 'POSE_TRUE',
     'GOAL', 'CLOCK', 'DIAGNOSTICS', 'JOINT_NAME', 'FRAME_BASE', 'FRAME_RPM', 'TOPIC_TYPES',
-    'QOS_DEPTH', 'ESTIMATE_STATE', 'EstimateState',
+    'QOS_DEPTH', 'ESTIMATE_STATE', 'EstimateState', 'MAGNET_POSE', 'STAGE_COMMAND',
+    'POSE_ESTIMATE_WORLD', 'FRAME_WORLD',
 ]
 
 JOINT_STATES = 'rpm/joint_states'
@@ -21,12 +22,22 @@ POSE_TRUE = 'umd/pose_true'
 GOAL = 'umd/goal'
 #: Extension: the localizer's state, std_msgs/UInt8 with an :class:`EstimateState` code.
 ESTIMATE_STATE = 'umd/estimate_state'
+#: Extension (moving magnet): the magnet centre's pose in ``world``, geometry_msgs/PoseStamped,
+#: from whatever carries the magnet (a stage, an arm); absent: the magnet is fixed at the origin.
+MAGNET_POSE = 'rpm/pose'
+#: Extension: the carrier's velocity set point in ``world``, geometry_msgs/TwistStamped.
+STAGE_COMMAND = 'rpm/stage_command'
+#: Extension: ``umd/pose_estimate`` expressed in ``world`` (the magnet's pose added).
+POSE_ESTIMATE_WORLD = 'umd/pose_estimate_world'
 CLOCK = '/clock'
 DIAGNOSTICS = '/diagnostics'
 
 JOINT_NAME = 'rpm_joint'
 FRAME_BASE = 'rpm_base'
 FRAME_RPM = 'rpm'
+#: the fixed frame in which a moving magnet's pose and the stage's commands are given; it
+#: coincides with ``rpm_base`` while the magnet sits at its home (the origin)
+FRAME_WORLD = 'world'
 
 #: Topic name -> ROS type name (``pkg/msg/Type``), as stored in bags.
 TOPIC_TYPES: dict[str, str] = {
@@ -37,6 +48,9 @@ TOPIC_TYPES: dict[str, str] = {
     POSE_TRUE: 'geometry_msgs/msg/PoseStamped',
     GOAL: 'geometry_msgs/msg/PointStamped',
     ESTIMATE_STATE: 'std_msgs/msg/UInt8',
+    MAGNET_POSE: 'geometry_msgs/msg/PoseStamped',
+    STAGE_COMMAND: 'geometry_msgs/msg/TwistStamped',
+    POSE_ESTIMATE_WORLD: 'geometry_msgs/msg/PoseWithCovarianceStamped',
     CLOCK: 'rosgraph_msgs/msg/Clock',
     DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
 }

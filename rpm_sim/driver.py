@@ -1,18 +1,24 @@
 """The simulated driver's rules (pure, clock passed in): the simulator paced against the wall
-clock, the held velocity command, and the samples a real driver would publish.
+clock, the held velocity command, the magnet's carrier (:mod:`rpm_sim.stage`, when one is
+configured) and the samples a real driver would publish.
 
 :class:`SimDriver` is what the ``rpm_sim`` node wires to ROS; it never sees a message.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from msg_defs.command import CommandTimeout, CommandTimeoutConfig
+from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
 from rpm_sim.model import Sample, SimOptions, Simulator
 from rpm_sim.pacing import Pacer
+from rpm_sim.stage import Stage, StageOptions
 
 __all__ = ['DriverSample', 'SimDriver']
 
@@ -29,6 +35,8 @@ class DriverSample:
     psi: float                #: true rolling angle, rad
     finite: bool              #: every number is finite (else nothing is published)
     coupled_changed: bool     #: the roller stepped out or re-coupled at this sample
+    magnet: list[float] | None = None   #: the magnet centre in world (with a stage), m
+    pose_due: bool = False    #: publish rpm/pose with this sample (stage_pose_rate)
 
 
 class SimDriver:
@@ -44,13 +52,31 @@ class SimDriver:
         Drop a large backlog and let the stamps jump (False in sim-time mode).
     now : float, s
         The wall clock (monotonic).
+    stage : StageOptions, optional
+        The magnet's carrier; ``stage='none'`` (the default) keeps the magnet at the origin.
+        With a stage the tube is at least as long as its travel.
     """
 
     def __init__(self, params: PhysicalParams, options: SimOptions, *, t0_ns: int,
                  drop_backlog: bool, now: float,
-                 timeout: CommandTimeoutConfig | None = None) -> None:
+                 timeout: CommandTimeoutConfig | None = None,
+                 stage: StageOptions | None = None) -> None:
+        self.stage_options = stage or StageOptions()
+        self.stage: Stage | None = None
+        if self.stage_options.stage != 'none':
+            self.stage = Stage(self.stage_options)
+            if options.tube_half_length < self.stage_options.stage_travel:
+                options = dataclasses.replace(options,
+                                              tube_half_length=self.stage_options.stage_travel)
         self.params, self.options = params, options
-        self.sim = Simulator(params, options, n=1)
+        self.sim = Simulator(params, options, n=1,
+                             magnet_path=self.stage.path if self.stage is not None else None)
+        self._pose_every = max(1, round(params.sample_rate / self.stage_options.stage_pose_rate))
+        self.stage_commands = 0
+        self.stage_timeouts = 0
+        self.stage_timed_out = False
+        self._stage_cmd_t = -math.inf
+        self._stage_moving = False       #: the last stage command was not zero
         self.pacer = Pacer(self.sim.h, now=now, drop_backlog=drop_backlog)
         self.t0_ns = t0_ns
         self.omega_des = 0.0
@@ -84,8 +110,34 @@ class SimDriver:
         self.timed_out = timed_out
         return started, report
 
+    def stage_command(self, velocity: Any, now: float) -> None:
+        """A new carrier velocity set point (3,) in world (m/s) at ``now``; needs a stage."""
+        if self.stage is None:
+            msg = "rpm/stage_command needs a stage (parameter stage = 'y' or 'yz')"
+            raise ParameterError(msg)
+        self.stage.command(velocity)
+        self._stage_cmd_t = now
+        self._stage_moving = bool(np.any(self.stage.cmd != 0.0))
+        self.stage_commands += 1
+
+    def apply_stage_timeout(self, now: float) -> bool:
+        """Stop the stage when its commands went silent; returns True when that just began."""
+        to = self.stage_options.stage_command_timeout
+        if self.stage is None or to <= 0.0:
+            return False
+        silent = self._stage_moving and now - self._stage_cmd_t > to
+        if silent and bool(np.any(self.stage.cmd != 0.0)):
+            self.stage.command(np.zeros(3))
+        began = silent and not self.stage_timed_out
+        self.stage_timeouts += began
+        self.stage_timed_out = silent
+        return began
+
     def reconfigure(self, params: PhysicalParams, options: SimOptions) -> bool:
         """New truth or options; the run continues. Returns whether anything changed."""
+        if self.stage is not None and options.tube_half_length < self.stage_options.stage_travel:
+            options = dataclasses.replace(options,
+                                          tube_half_length=self.stage_options.stage_travel)
         if params == self.params and options == self.options:
             return False
         self.sim = self.sim.reconfigured(params, options)
@@ -100,7 +152,11 @@ class SimDriver:
         return steps, dropped
 
     def step(self) -> DriverSample:
-        """Advance one sample with the held command."""
+        """Advance one sample with the held command (the stage first: the simulator's
+        sub-steps see the magnet move linearly over the sample)."""
+        magnet = None
+        if self.stage is not None:
+            magnet = self.stage.step(self.sim.h)[0].tolist()
         s = self.last = self.sim.step(self.omega_des)
         stamp = self.pacer.next_stamp_ns(self.t0_ns)
         th, w, eff = float(s.theta[0]), float(s.omega[0]), float(s.effort[0])
@@ -110,7 +166,9 @@ class SimDriver:
         return DriverSample(stamp_ns=stamp, theta=th, omega=w, effort=eff, p=p,
                             psi=float(s.psi[0]),
                             finite=all(math.isfinite(x) for x in (th, w, eff, *p)),
-                            coupled_changed=was is not None and coupled != was)
+                            coupled_changed=was is not None and coupled != was,
+                            magnet=magnet,
+                            pose_due=magnet is not None and self.pacer.k % self._pose_every == 0)
 
     def start_when(self, matched: int, wanted: int, now: float) -> bool:
         """Before the first sample: hold (the clock restarts) until ``matched`` >= ``wanted``
@@ -128,11 +186,29 @@ class SimDriver:
             f', fell behind real time {pc.backlog_resets} time(s)' if pc.backlog_resets else '')
         if self.timed_out:
             msg += ', command timed out: stopping' if self.omega_des else ', command timed out'
-        return 0 if coupled and not pc.backlog_resets else 1, msg, {
+        stage_warn = self.stage is not None and (self.stage_timed_out
+                                                 or bool(self.stage.at_limit.any()))
+        if stage_warn:
+            msg += ', stage ' + ('at its travel limit' if self.stage.at_limit.any()
+                                 else 'command timed out: stopping')
+        return 0 if coupled and not pc.backlog_resets and not stage_warn else 1, msg, {
             'rate_hz': f'{rate_hz:.1f}', 'sample_rate_hz': self.params.sample_rate,
             'samples': pc.k, 'skipped_samples': pc.skipped,
             'sim_time_s': f'{self.sim.state.t:.3f}', 'coupled': coupled,
             'slips': int(self.last.slips[0]) if self.last is not None else 0,
             'omega_des': f'{self.omega_des:.4f}', 'commands': self.commands,
             'command_timed_out': self.timed_out, 'command_timeouts': self.timeouts,
-            'command_age_s': f'{min(self.rule.age(now), 1e9):.3f}'}
+            'command_age_s': f'{min(self.rule.age(now), 1e9):.3f}', **self.stage_status()}
+
+    def stage_status(self) -> dict[str, Any]:
+        """The carrier's key/values for ``/diagnostics`` (empty without a stage)."""
+        st = self.stage
+        if st is None:
+            return {}
+        return {'stage': self.stage_options.stage,
+                'stage_position_m': ' '.join(f'{v:.5f}' for v in st.pos[0]),
+                'stage_velocity_m_s': ' '.join(f'{v:.5f}' for v in st.vel[0]),
+                'stage_at_limit': bool(st.at_limit.any()), 'stage_limit_hits': st.limit_hits,
+                'stage_commands': self.stage_commands,
+                'stage_command_timed_out': self.stage_timed_out,
+                'stage_command_timeouts': self.stage_timeouts}

@@ -1,6 +1,7 @@
 """``rpm_sim``: the simulated driver, wiring around :class:`rpm_sim.driver.SimDriver`. Publishes
 ``rpm/joint_states`` and ``umd/pose_true`` at ``sample_rate`` (``/clock`` first with
-``publish_clock``), obeys ``rpm/velocity_command`` until ``command_timeout`` ramps it to zero.
+``publish_clock``), obeys ``rpm/velocity_command`` until ``command_timeout`` ramps it to zero;
+with a ``stage``, also ``rpm/pose`` and ``rpm/stage_command`` (:mod:`rpm_sim.wiring`).
 """
 from __future__ import annotations
 
@@ -12,17 +13,17 @@ from rclpy.node import Node
 from geometry_msgs.msg import PoseStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64MultiArray
 
 from msg_defs import convert
 from msg_defs.command import COMMAND_SPECS, CommandTimeoutConfig
 from msg_defs.liveness import Liveness
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, arrays_of, specs_of
-from msg_defs.ros_io import (PUB_QOS, SUB_QOS, NodeHelper, declare_array_specs, declare_specs,
-                             main_for)
-from msg_defs.topics import CLOCK, JOINT_NAME, JOINT_STATES, POSE_TRUE, VELOCITY_COMMAND
+from msg_defs.ros_io import PUB_QOS, NodeHelper, declare_array_specs, declare_specs, main_for
+from msg_defs.topics import CLOCK, JOINT_NAME, JOINT_STATES, POSE_TRUE
 from rpm_sim.driver import SimDriver
 from rpm_sim.model import SimOptions
+from rpm_sim.stage import STAGE_SPECS, StageOptions
+from rpm_sim.wiring import Wiring
 
 __all__ = ['SimNode', 'main', 'SIM_SPECS']
 
@@ -34,9 +35,10 @@ SIM_SPECS: tuple[ParamSpec, ...] = (
               'of the node clock'),
     ParamSpec('start_subscribers', 0, '', 'hold the first sample until rpm/joint_states has '
               'this many matched subscribers (0: start at once)', 0, 1000),
-    *COMMAND_SPECS,
+    *COMMAND_SPECS, *STAGE_SPECS,
 )
-_RESTART_ONLY = ('sample_rate', 'substeps', 'seed', 'publish_clock')  # fix the time base
+_RESTART_ONLY = ('sample_rate', 'substeps', 'seed', 'publish_clock',  # fix the time base
+                 *(s.name for s in STAGE_SPECS))
 
 
 class SimNode(Node):
@@ -50,13 +52,14 @@ class SimNode(Node):
                              SimOptions(**{k: v[k] for k in _OPTIONS}),
                              t0_ns=0 if v['publish_clock'] else self.get_clock().now().nanoseconds,
                              drop_backlog=not v['publish_clock'], now=time.monotonic(),
-                             timeout=CommandTimeoutConfig.from_mapping(v))
+                             timeout=CommandTimeoutConfig.from_mapping(v),
+                             stage=StageOptions.from_mapping(v))
         self.helper.add_validator(self._on_params)
         self._pub_js = self.create_publisher(JointState, JOINT_STATES, PUB_QOS)
         self._pub_true = self.create_publisher(PoseStamped, POSE_TRUE, PUB_QOS)
         self._pub_clock = (self.create_publisher(Clock, CLOCK, PUB_QOS)
                            if v['publish_clock'] else None)
-        self.create_subscription(Float64MultiArray, VELOCITY_COMMAND, self._on_command, SUB_QOS)
+        self.wiring = Wiring(self, self.drv)
         self.live = Liveness(math.inf, time.monotonic())            # the output rate
         self.create_timer(self.drv.sim.h, self._on_timer)
         self.create_timer(1.0, self._report)
@@ -76,11 +79,6 @@ class SimNode(Node):
         self.vals = vals
         return None
 
-    def _on_command(self, msg: Float64MultiArray) -> None:
-        if isinstance(v := convert.velocity_command_of(msg), str):
-            return self.helper.reject(v)
-        self.drv.command(v, time.monotonic())
-
     def _on_timer(self) -> None:
         now = time.monotonic()
         if self.vals['start_subscribers']:
@@ -89,11 +87,7 @@ class SimNode(Node):
                 return
             self.vals['start_subscribers'] = 0
             self.get_logger().info('subscribers matched: starting')
-        started, report = self.drv.apply_timeout(now)
-        if started:
-            self.get_logger().warning('no rpm/velocity_command for '
-                                      f"{self.vals['command_timeout']:g} s: ramping to zero")
-        if report:           # the stamps of these reports time the stop
+        if self.wiring.tick(now):    # the stamps of these reports time the stops
             self._report()
         steps, dropped = self.drv.due(now)
         if dropped:
@@ -110,6 +104,7 @@ class SimNode(Node):
             self._pub_js.publish(convert.joint_state(s.stamp_ns, s.theta, s.omega, s.effort,
                                                      JOINT_NAME))
             self._pub_true.publish(convert.pose_true_msg(s.stamp_ns, s.p, s.psi))
+            self.wiring.publish(s)
             if s.coupled_changed:
                 self.get_logger().warning('roller ' + ('re-coupled' if self.drv.coupled else
                                                        'stepped out (pole slip)'))

@@ -1,0 +1,137 @@
+"""A simulated carrier for the magnet: a linear stage along y, optionally also in z (pure numpy).
+
+The thesis carries its magnet on a serial manipulator; a lab more often puts it on a linear
+stage. Either way the graph sees the same two topics (``docs/contract.md``): the carrier
+publishes the magnet centre's pose in ``world`` on ``rpm/pose`` and obeys a velocity set point
+on ``rpm/stage_command``. This module is the carrier's physics, as a stage controller
+implements it:
+
+* a velocity loop of time constant ``stage_tau`` toward the commanded velocity, whose
+  acceleration is capped at ``stage_max_accel`` and whose speed is capped at
+  ``stage_max_speed`` per axis;
+* travel limits (``stage_travel`` along y, +-; ``stage_travel_z`` in z, +-, about the home
+  position): the set point is reduced so that the stage can always stop at a limit (a soft
+  limit, as stage controllers do), and the position is clamped there; a command that pushes
+  against a limit is reported (:attr:`Stage.at_limit`);
+* axes that are not enabled (``stage``: 'none', 'y' or 'yz') do not move.
+
+:meth:`Stage.path` gives the magnet's position at any time within the last step (linear
+between the step's ends), which is the :data:`rpm_sim.model.MagnetPath` the simulator's
+sub-steps evaluate. Batched over n cells, like the simulator.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from msg_defs.errors import ParameterError
+from msg_defs.params import ParamSpec, check_fields, known_fields, param, specs_of
+
+__all__ = ['StageOptions', 'Stage', 'STAGE_SPECS', 'AXES']
+
+Array = NDArray[np.float64]
+
+#: which world axes each ``stage`` setting moves (x is never moved: it is the rotation axis)
+AXES = {'none': (False, False, False), 'y': (False, True, False), 'yz': (False, True, True)}
+
+
+@dataclass(frozen=True)
+class StageOptions:
+    """The simulated carrier's settings, each declared once (``stage_*`` on ``rpm_sim``)."""
+
+    stage: str = param('none', '', "the magnet's carrier: 'none' (fixed at the origin, no "
+                       "rpm/pose), 'y' (a linear stage along the tube) or 'yz' (also the gap)",
+                       choices=tuple(AXES))
+    stage_max_speed: float = param(0.05, 'm/s', 'speed limit per axis', 0.0, 10.0,
+                                   lo_open=True)
+    stage_max_accel: float = param(0.5, 'm/s^2', 'acceleration limit per axis', 0.0, 1e3,
+                                   lo_open=True)
+    stage_tau: float = param(0.02, 's', 'time constant of the velocity loop', 0.0, 10.0,
+                             lo_open=True)
+    stage_travel: float = param(0.5, 'm', 'travel along y: +- this about home', 0.0, 100.0)
+    stage_travel_z: float = param(0.03, 'm', 'travel in z: +- this about home', 0.0, 10.0)
+    stage_pose_rate: float = param(100.0, 'Hz', 'rate of rpm/pose (a divisor of sample_rate '
+                                   'is exact)', 1.0, 1e5)
+    stage_command_timeout: float = param(0.5, 's', 'no rpm/stage_command for this long stops '
+                                         'the stage (0: hold the last command)', 0.0, 60.0)
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+
+    @classmethod
+    def from_mapping(cls, values: dict[str, Any]) -> StageOptions:
+        return cls(**known_fields(cls, values))
+
+    @property
+    def axes(self) -> NDArray[np.bool_]:
+        return np.array(AXES[self.stage])
+
+    @property
+    def travel(self) -> Array:
+        """Half travel per axis (m)."""
+        return np.array([0.0, self.stage_travel, self.stage_travel_z])
+
+
+#: the parameter declarations of the stage (``rpm_sim`` declares them)
+STAGE_SPECS: tuple[ParamSpec, ...] = specs_of(StageOptions)
+
+
+class Stage:
+    """n carriers (one per cell), at rest at ``home`` (n, 3) or (3,) in ``world``."""
+
+    def __init__(self, options: StageOptions, n: int = 1, home: ArrayLike = (0.0, 0.0, 0.0)
+                 ) -> None:
+        self.options = options
+        self.n = n
+        self.home = np.broadcast_to(np.asarray(home, dtype=float), (n, 3)).copy()
+        self.pos = self.home.copy()
+        self.vel = np.zeros((n, 3))
+        self.cmd = np.zeros((n, 3))
+        self.t = 0.0
+        self._t0, self._p0 = 0.0, self.pos.copy()
+        self.at_limit = np.zeros((n, 3), dtype=bool)   #: a command pushes against a limit
+        self.limit_hits = 0                             #: times an axis began pushing a limit
+
+    def command(self, velocity: ArrayLike) -> None:
+        """A new velocity set point (m/s), (n, 3) or (3,); non-finite values are refused."""
+        v = np.broadcast_to(np.asarray(velocity, dtype=float), (self.n, 3))
+        if not np.isfinite(v).all():
+            msg = f'stage command {v.tolist()} is not finite'
+            raise ParameterError(msg)
+        self.cmd = np.where(self.options.axes, v, 0.0)
+
+    def step(self, dt: float) -> Array:
+        """Advance by ``dt`` s; returns the new position (n, 3)."""
+        o = self.options
+        acc, vmax = o.stage_max_accel, o.stage_max_speed
+        lo, hi = self.home - o.travel, self.home + o.travel
+        target = np.clip(self.cmd, -vmax, vmax)
+        # soft limits: never faster than what can still stop at the limit ahead
+        room_hi = np.maximum(hi - self.pos, 0.0)
+        room_lo = np.maximum(self.pos - lo, 0.0)
+        target = np.clip(target, -np.sqrt(2.0 * acc * room_lo), np.sqrt(2.0 * acc * room_hi))
+        dv = np.clip((target - self.vel) * min(1.0, dt / o.stage_tau), -acc * dt, acc * dt)
+        v_new = self.vel + dv
+        self._t0, self._p0 = self.t, self.pos.copy()
+        pos = np.clip(self.pos + 0.5 * (self.vel + v_new) * dt, lo, hi)
+        pinned = (pos <= lo) | (pos >= hi)
+        v_new = np.where(pinned & (np.sign(v_new) == np.sign(np.where(pos >= hi, 1.0, -1.0))),
+                         0.0, v_new)
+        pushing = o.axes & (((pos >= hi - 1e-9) & (self.cmd > 0.0))
+                            | ((pos <= lo + 1e-9) & (self.cmd < 0.0)))
+        self.limit_hits += int((pushing & ~self.at_limit).sum())
+        self.at_limit = pushing
+        self.pos, self.vel = pos, v_new
+        self.t += dt
+        return pos
+
+    def path(self, t: float) -> Array:
+        """The magnet's position (n, 3) at time t within the last step (linear; clamped)."""
+        span = self.t - self._t0
+        if span <= 0.0:
+            return self.pos
+        f = min(max((t - self._t0) / span, 0.0), 1.0)
+        return self._p0 + f * (self.pos - self._p0)
