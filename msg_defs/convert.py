@@ -84,12 +84,12 @@ def torque_of(msg: Any) -> tuple[int, float]:
     return stamp_to_ns(msg.header.stamp), float(msg.wrench.torque.x)
 
 
-def pose_estimate_msg(stamp_ns: int, p: Sequence[float], cov: NDArray[np.float64] | None
-                      ) -> PoseWithCovarianceStamped:
+def pose_estimate_msg(stamp_ns: int, p: Sequence[float], cov: NDArray[np.float64] | None,
+                      frame_id: str = FRAME_BASE) -> PoseWithCovarianceStamped:
     """PoseWithCovarianceStamped with position p (3,) and its 3x3 covariance (m^2)."""
     msg = PoseWithCovarianceStamped()
     msg.header.stamp = ns_to_stamp(stamp_ns)
-    msg.header.frame_id = FRAME_BASE
+    msg.header.frame_id = frame_id
     msg.pose.pose.position.x = float(p[0])
     msg.pose.pose.position.y = float(p[1])
     msg.pose.pose.position.z = float(p[2])

@@ -39,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.params import PhysicalParams, check_fields, known_fields, param
 from umd_localizer.base import LocalizerOutput
-from umd_localizer.ekf import IDX, EkfLocalizer
+from umd_localizer.ekf import IDX, EkfLocalizer, magnet_steps
 
 __all__ = ['AcquiringLocalizer', 'AcquireOptions']
 
@@ -178,13 +178,20 @@ class AcquiringLocalizer:
             out = self.ekf._output()
         return self._mix(out)
 
+    def shift_magnet(self, d: ArrayLike) -> None:
+        """The magnet moved by ``d`` (n, 3) or (3,) in world: every hypothesis moves by -d."""
+        d = np.broadcast_to(np.asarray(d, dtype=float), (self.n, 3))
+        self.ekf.shift_magnet(np.repeat(d, self.H, axis=0))
+
     def run_sequence(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike,
-                     gap_s: ArrayLike | None = None) -> LocalizerOutput:
+                     gap_s: ArrayLike | None = None, magnet: ArrayLike | None = None
+                     ) -> LocalizerOutput:
         """:meth:`notify_gap` (where ``gap_s[j] > 0``, s) then :meth:`update` for every sample
         of one cell; the outputs stacked. Once the bank has become one EKF (acquired, one
         hypothesis), it runs the EKF's compiled kernel over whole chunks and applies the same
         end-of-block rules where they act (:meth:`_kernel_chunk`), so the result is the
-        per-sample path's (to rounding)."""
+        per-sample path's (to rounding). ``magnet`` (k, 3), the magnet's position in world per
+        sample, moves the bank (:meth:`shift_magnet`; the per-sample path)."""
         from umd_localizer import ekf_kernel as kern
         th = np.asarray(theta, dtype=float).reshape(-1)
         w = np.asarray(omega, dtype=float).reshape(-1)
@@ -194,6 +201,7 @@ class AcquiringLocalizer:
             msg = 'run_sequence: one cell only'
             raise ValueError(msg)
         k = th.size
+        steps = magnet_steps(self.ekf.magnet[:1], magnet, k)
         p, cov = np.zeros((k, 3)), np.zeros((k, 3, 3))
         flags = {f: np.zeros(k, bool) for f in ('coupled', 'valid', 'acquired', 'lost')}
         hyp, nis = np.zeros(k, np.int64), np.zeros(k)
@@ -201,11 +209,13 @@ class AcquiringLocalizer:
         j = 0
         while j < k:
             e = self.ekf
-            fast = (self.H == 1 and kern.AVAILABLE and e._th_prev is not None
+            fast = (steps is None and self.H == 1 and kern.AVAILABLE and e._th_prev is not None
                     and e._count % self.block == 0 and k - j >= self.block)
             if not fast:
                 if gaps[j] > 0.0:
                     self.notify_gap(one, float(gaps[j]))
+                if steps is not None:
+                    self.shift_magnet(steps[j])
                 o = self.update(th[j], w[j], tq[j])
                 sl = slice(j, j + 1)
                 j += 1
@@ -350,7 +360,8 @@ class AcquiringLocalizer:
         for i in np.nonzero(mask)[0]:
             s = max(math.sqrt(cov[i, 1, 1]), o.reseed_sigma)
             half = min(2.0 * s, o.prior_span)
-            py[i] = np.clip(mean[i, 1] + np.linspace(-half, half, H), -self._tube, self._tube)
+            lo, hi = (b[i * H] for b in e.tube_bounds())
+            py[i] = np.clip(mean[i, 1] + np.linspace(-half, half, H), lo, hi)
             sig[i] = max(2.0 * half / max(H - 1, 1), o.spacing / 2.0)
         m = np.repeat(mask, H)
         e.reseed(m, py.ravel(), np.repeat(sig, H), gap=np.repeat(gap, H))

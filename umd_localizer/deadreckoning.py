@@ -63,13 +63,24 @@ class DeadReckoning:
         self._travel = np.zeros(n)               #: rad, sum of |d theta|
         self._th: Array | None = None
         self._var0 = o.sigma_p0 ** 2
+        self.magnet = np.zeros((n, 3))          #: the magnet's displacement in world
+
+    def shift_magnet(self, d: ArrayLike) -> None:
+        """The magnet moved by ``d`` (n, 3) or (3,) in world: p relative to it moves by -d."""
+        d = np.broadcast_to(np.asarray(d, dtype=float), (self.n, 3))
+        self.magnet = self.magnet + d
+        self._p = self._p - d[:, 1]
+        self._gap = self._gap + d[:, 2]
 
     def notify_gap(self, mask: ArrayLike, seconds: float) -> None:
         """Nothing is lost: the angle is absolute (the encoder counts through a gap)."""
 
     def run_sequence(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike,
-                     gap_s: ArrayLike | None = None) -> LocalizerOutput:
-        """:meth:`update` for every sample of one cell, vectorised; the outputs stacked."""
+                     gap_s: ArrayLike | None = None, magnet: ArrayLike | None = None
+                     ) -> LocalizerOutput:
+        """:meth:`update` for every sample of one cell, vectorised; the outputs stacked.
+        ``magnet`` (k, 3): the magnet's position in world per sample (step by step)."""
+        from umd_localizer.ekf import magnet_steps
         th = np.asarray(theta, dtype=float).reshape(-1)
         if self.n != 1 or th.size == 0:
             msg = 'run_sequence: one cell and at least one sample'
@@ -77,8 +88,13 @@ class DeadReckoning:
         d = np.diff(th, prepend=th[0] if self._th is None else self._th[0])
         lim = self.options.tube_half_length
         p = self._p[0] + self._a[0] * np.cumsum(d)
-        if np.any(np.abs(p) > lim):               # the tube's ends clip: step by step
-            outs = [self.update(t, 0.0, 0.0) for t in th]
+        steps = magnet_steps(self.magnet, magnet, th.size)
+        if steps is not None or np.any(np.abs(p) > lim):   # tube ends clip, magnet moves
+            outs = []
+            for j, t in enumerate(th):
+                if steps is not None:
+                    self.shift_magnet(steps[j])
+                outs.append(self.update(t, 0.0, 0.0))
             return LocalizerOutput(p=np.concatenate([o.p for o in outs]),
                                    cov=np.concatenate([o.cov for o in outs]),
                                    coupled=np.ones(th.size, bool), valid=np.ones(th.size, bool))
@@ -98,7 +114,8 @@ class DeadReckoning:
         if self._th is not None:
             d = th - self._th
             lim = self.options.tube_half_length
-            self._p = np.clip(self._p + self._a * d, -lim, lim)
+            self._p = np.clip(self._p + self._a * d, -lim - self.magnet[:, 1],
+                              lim - self.magnet[:, 1])
             self._travel += np.abs(d)
         self._th = th
         n = self.n

@@ -49,7 +49,7 @@ from umd_physics.qfilter import q_coefficient
 from umd_localizer.base import LocalizerOutput
 from umd_localizer.coherence import CoherenceMonitor
 
-__all__ = ['EkfLocalizer', 'EkfOptions', 'IDX']
+__all__ = ['EkfLocalizer', 'EkfOptions', 'IDX', 'magnet_steps']
 
 Array = NDArray[np.float64]
 IDX = {'py': 0, 'pz': 1, 'psi': 2, 'y': 3, 'A': 4, 'ls': 5, 'lc': 6, 'a': 7, 'b': 8, 'j': 9}
@@ -115,6 +115,20 @@ class EkfOptions:
     def from_options(cls, options: dict[str, Any]) -> EkfOptions:
         """From estimator options; keys that are not EKF options are ignored."""
         return cls(**known_fields(cls, options))
+
+
+def magnet_steps(current: Array, magnet: ArrayLike | None, k: int) -> Array | None:
+    """The magnet's per-sample steps (k, 3) for ``run_sequence``, from its positions (k, 3) in
+    world and the estimator's current one (1, 3); None when the magnet never leaves home."""
+    if magnet is None:
+        return None if not np.any(current) else np.zeros((k, 3))
+    mag = np.asarray(magnet, dtype=float).reshape(-1, 3)
+    if mag.shape[0] != k:
+        msg = 'run_sequence: magnet must have one position per sample'
+        raise ValueError(msg)
+    if not np.any(mag) and not np.any(current):
+        return None
+    return np.diff(mag, axis=0, prepend=np.asarray(current, dtype=float).reshape(1, 3))
 
 
 def _unit_fields(th: Array, ry: Array, rz: Array) -> tuple[Array, ...]:
@@ -229,6 +243,8 @@ class EkfLocalizer:
         self._zlast = np.zeros(n)
         self._a0 = col(lambda p: p.slip_factor)
         self._py0 = col(lambda p: p.umd_initial_position)
+        #: the magnet's displacement from its home in world (a known input, shift_magnet)
+        self.magnet = np.zeros((n, 3))
         self.x = np.zeros((n, _D))
         self.P = np.zeros((n, _D, _D))
         self._th_prev: Array | None = None
@@ -315,6 +331,24 @@ class EkfLocalizer:
         return py, pz, psi, t
 
     # ----------------------------------------------------------------- API
+    def tube_bounds(self) -> tuple[Array, Array]:
+        """The tube's ends relative to the magnet (its ends are fixed in world), (n,) each."""
+        return -self._tube - self.magnet[:, 1], self._tube - self.magnet[:, 1]
+
+    def shift_magnet(self, d: ArrayLike) -> None:
+        """The magnet moved by ``d`` (n, 3) or (3,) in world (m) since the last sample: the
+        roller's position relative to it moves by -d (a known input of the process model;
+        every finite-difference copy moves alike, so the block's Jacobian is unchanged). Before
+        the first sample it moves the prior's centre, which is given in world."""
+        d = np.broadcast_to(np.asarray(d, dtype=float), (self.n, 3))
+        self.magnet = self.magnet + d
+        if self._th_prev is None:
+            self._py0 = self._py0 - d[:, 1]
+            self._gap = self._gap + d[:, 2]
+            return
+        self._X[:, :, IDX['py']] -= d[:, 1, None]
+        self._X[:, :, IDX['pz']] -= d[:, 2, None]
+
     def notify_gap(self, mask: ArrayLike, seconds: float) -> None:
         """Joint states were missing: inflate the covariance by the elapsed process noise, and
         re-synchronise the model's Q-filter with the next measurement."""
@@ -368,9 +402,10 @@ class EkfLocalizer:
         """
         d = np.where(mask, th1 - th0, 0.0)
         X = self._X
-        lim = self._tube
+        lo, hi = self.tube_bounds()
         X[mask, :, IDX['py']] = np.clip(X[mask, :, IDX['py']]
-                                        + (X[mask, :, IDX['a']] * d[mask, None]), -lim, lim)
+                                        + (X[mask, :, IDX['a']] * d[mask, None]),
+                                        lo[mask, None], hi[mask, None])
         eq = self._roller_eq_angle(th1, X[:, 0, IDX['py']], X[:, 0, IDX['pz']])
         X[mask, :, IDX['psi']] = eq[mask, None]
         self.P[mask, IDX['py'], IDX['py']] += (0.1 * self._a0[mask] * d[mask]) ** 2 + 1e-8
@@ -404,8 +439,8 @@ class EkfLocalizer:
             half = X[..., IDX['py']] + 0.5 * X[..., IDX['a']] * (th1 - th0)[:, None]
             py = np.where(held, half, py)
             pz = np.where(held, X[..., IDX['pz']], pz)
-        lim = self._tube
-        py = np.clip(py, -lim, lim)
+        lo, hi = self.tube_bounds()
+        py = np.clip(py, lo[:, None], hi[:, None])
         X[..., IDX['py']], X[..., IDX['pz']], X[..., IDX['psi']] = py, pz, psi
         self._wabs += np.abs(th1 - th0)
         y = al * X[..., IDX['y']] + (1.0 - al) * (t + X[..., IDX['b']] * self._sgn[:, None])
@@ -575,9 +610,12 @@ class EkfLocalizer:
 
     # ------------------------------------------------------- whole sequences
     def run_sequence(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike,
-                     gap_s: ArrayLike | None = None) -> LocalizerOutput:
+                     gap_s: ArrayLike | None = None, magnet: ArrayLike | None = None
+                     ) -> LocalizerOutput:
         """:meth:`notify_gap` (where ``gap_s[j] > 0``, seconds) then :meth:`update`, for every
         sample j of one cell; returns the k outputs stacked (p (k, 3), cov (k, 3, 3), ...).
+        ``magnet`` (k, 3): the magnet's position in world at each sample (a moving magnet:
+        :meth:`shift_magnet` before each update; the per-sample path).
 
         With ``n == 1`` and numba installed this runs the compiled port
         (:mod:`umd_localizer.ekf_kernel`, ~100x faster than the numpy path, same results to
@@ -592,15 +630,17 @@ class EkfLocalizer:
             msg = 'run_sequence: theta, omega, torque and gap_s must have the same length'
             raise ValueError(msg)
         from umd_localizer import ekf_kernel as kern
-        if self.n != 1 or not kern.AVAILABLE:
-            return self._run_loop(th, w, tq, gaps)
+        steps = magnet_steps(self.magnet, magnet, th.size)
+        if self.n != 1 or not kern.AVAILABLE or steps is not None:
+            return self._run_loop(th, w, tq, gaps, steps)
         c, s, X = self._kernel_pack()
         x, P = self.x[0].copy(), self.P[0].copy()
         p, cov, coupled, valid, nis = kern.run_kernel(c, s, x, P, X, th, w, tq, gaps)
         self._kernel_unpack(s, x, P, X)
         return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid, nis=nis)
 
-    def _run_loop(self, th: Array, w: Array, tq: Array, gaps: Array) -> LocalizerOutput:
+    def _run_loop(self, th: Array, w: Array, tq: Array, gaps: Array,
+                  steps: Array | None = None) -> LocalizerOutput:
         k, n = th.size, self.n
         p, cov = np.zeros((k, 3)), np.zeros((k, 3, 3))
         coupled, valid = np.zeros(k, bool), np.zeros(k, bool)
@@ -608,6 +648,8 @@ class EkfLocalizer:
         for j in range(k):
             if gaps[j] > 0.0:
                 self.notify_gap(everywhere, float(gaps[j]))
+            if steps is not None:
+                self.shift_magnet(steps[j])
             o = self.update(th[j], w[j], tq[j])
             p[j], cov[j], coupled[j], valid[j] = o.p[0], o.cov[0], o.coupled[0], o.valid[0]
         return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid)

@@ -1,24 +1,21 @@
-"""``umd_localizer``: (rpm/joint_states, rpm/disturbance_torque) -> ``umd/pose_estimate`` and
-``umd/estimate_state``; wiring around :class:`umd_localizer.stream.LocalizerStream`, where every
-per-sample rule lives, and the estimator named by the ``estimator`` parameter.
-"""
+"""``umd_localizer``: (rpm/joint_states, rpm/disturbance_torque[, rpm/pose]) -> umd/pose_estimate,
+umd/estimate_state (and umd/pose_estimate_world once a magnet pose arrived); wiring around
+:class:`umd_localizer.stream.LocalizerStream` (every per-sample rule) and the estimator."""
 from __future__ import annotations
 
 import time
 from typing import Any
 
-import numpy as np
-
 from rclpy.node import Node
-from geometry_msgs.msg import PoseWithCovarianceStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8
 
 from msg_defs import convert
 from msg_defs.liveness import Liveness
 from msg_defs.ros_io import LATCHED_QOS, PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for
-from msg_defs.topics import (DISTURBANCE_TORQUE, ESTIMATE_STATE, JOINT_STATES, POSE_ESTIMATE,
-                             EstimateState)
+from msg_defs.topics import (DISTURBANCE_TORQUE, ESTIMATE_STATE, FRAME_WORLD, JOINT_STATES,
+                             MAGNET_POSE, POSE_ESTIMATE, POSE_ESTIMATE_WORLD, EstimateState)
 from umd_localizer.settings import LocalizerSettings, localizer_specs
 from umd_localizer.stream import Estimate, LocalizerStream
 
@@ -35,29 +32,32 @@ class LocalizerNode(Node):
         self.helper = NodeHelper(self, hardware_id='umd_localizer')
         self.settings = LocalizerSettings.from_values(declare_specs(self, localizer_specs()))
         self.stream = LocalizerStream(self.settings.build(), joint_name=self.settings.joint_name,
-                                      sample_rate=self.settings.params.sample_rate)
+                                      sample_rate=self.settings.params.sample_rate,
+                                      pose_timeout=self.settings.pose_timeout)
         self.live = Liveness(self.settings.stall_timeout, time.monotonic())
         self.helper.add_validator(self._on_params)
         self._pub = self.create_publisher(PoseWithCovarianceStamped, POSE_ESTIMATE, PUB_QOS)
+        self._pub_w = self.create_publisher(PoseWithCovarianceStamped, POSE_ESTIMATE_WORLD,
+                                            PUB_QOS)
+        self.create_subscription(PoseStamped, MAGNET_POSE, self._on_pose, SUB_QOS)
         self._state_pub = self.create_publisher(UInt8, ESTIMATE_STATE, LATCHED_QOS)
         self._state: EstimateState | None = None
         self.create_subscription(JointState, JOINT_STATES, self._on_joint_state, SUB_QOS)
         self.create_subscription(WrenchStamped, DISTURBANCE_TORQUE, self._on_torque, SUB_QOS)
         self.create_timer(WATCHDOG_PERIOD, self._watchdog)
         self.create_timer(1.0, self._report)
-        self.get_logger().info(f'estimator {self.settings.estimator!r}, '
-                               f'mode {self.settings.mode}')
+        self.get_logger().info(f'estimator {self.settings.estimator!r}, mode {self.settings.mode}')
 
     def _on_params(self, changes: dict[str, Any]) -> str | None:
         new = self.settings.changed(changes)
-        if new.rebuilds(self.settings):     # restart from the latest estimate, not the start
-            last = self.stream.last_p
-            start = float(last[1]) if last is not None else new.params.umd_initial_position
-            self.stream.estimator = new.build(umd_initial_position=start)
+        if new.rebuilds(self.settings):
+            start = self.stream.restart(lambda y: new.build(umd_initial_position=y),
+                                        new.params.umd_initial_position)
             self.get_logger().info(f'estimator rebuilt: {new.estimator!r}, mode {new.mode}, '
                                    f'from p_y {start:.4f} m')
         self.settings, self.stream.sample_rate = new, new.params.sample_rate
-        self.stream.joint_name, self.live.stall_timeout = new.joint_name, new.stall_timeout
+        self.stream.joint_name, self.stream.magnet.timeout = new.joint_name, new.pose_timeout
+        self.live.stall_timeout = new.stall_timeout
         return None
 
     def _on_joint_state(self, msg: JointState) -> None:
@@ -71,6 +71,10 @@ class LocalizerNode(Node):
             self._report()
         self._handle(out)
 
+    def _on_pose(self, msg: PoseStamped) -> None:
+        if isinstance(r := convert.magnet_pose_of(msg), str) or (r := self.stream.push_pose(*r)):
+            self.helper.reject(r)
+
     def _on_torque(self, msg: WrenchStamped) -> None:
         try:
             out = self.stream.push_torque(*convert.torque_of(msg))
@@ -82,8 +86,7 @@ class LocalizerNode(Node):
         if out is None:
             return
         if isinstance(out, str):
-            self.helper.reject(out)
-            return
+            return self.helper.reject(out)
         if out.gap_s > 0.0:
             step = out.gap_s + 1.0 / self.stream.sample_rate
             self.get_logger().warning(f'data gap of {step:.4f} s ({self.stream.gaps} so far)')
@@ -91,6 +94,9 @@ class LocalizerNode(Node):
         if out.p is None:
             return
         self._pub.publish(convert.pose_estimate_msg(out.stamp_ns, out.p, out.cov))
+        if self.stream.magnet.active:
+            self._pub_w.publish(convert.pose_estimate_msg(out.stamp_ns, out.p_world, out.cov,
+                                                          FRAME_WORLD))
         self._publish_state()
         if out.event is not None:
             self.get_logger().warning('estimator: ' + out.event)
@@ -98,12 +104,10 @@ class LocalizerNode(Node):
 
     def _watchdog(self) -> None:
         if self.live.check(time.monotonic()):
-            self.get_logger().warning(
-                f'stall: no valid input for {self.live.stall_timeout:g} s')
+            self.get_logger().warning(f'stall: no valid input for {self.live.stall_timeout:g} s')
             self._report()
 
-    def _publish_state(self, again: bool = False) -> None:
-        """``umd/estimate_state`` when it changed (``again``: also when it did not)."""
+    def _publish_state(self, again: bool = False) -> None:   # on change (again: always)
         state = self.stream.state(stalled=self.live.stalled)
         if again or state != self._state:
             self._state = state
@@ -113,9 +117,7 @@ class LocalizerNode(Node):
         self._publish_state(again=True)
         s = self.settings
         rate = self.live.update_rate(time.monotonic(), self.stream.estimates)
-        level, msg, vals = self.stream.status(
-            stalled=self.live.stalled, rate_hz=rate,
-            p0=np.array([0.0, s.params.umd_initial_position, -s.params.gap]))
+        level, msg, vals = self.stream.status(stalled=self.live.stalled, rate_hz=rate, p0=s.p0)
         self.helper.publish_diagnostics(level, msg, {'estimator': s.estimator, 'mode': s.mode,
                                                      **vals})
 

@@ -12,10 +12,14 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+import numpy as np
+from numpy.typing import NDArray
+
 from msg_defs.errors import ParameterError
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, specs_of
 from msg_defs.topics import JOINT_NAME
 from umd_localizer.base import Localizer
+from umd_localizer.magnet import POSE_TIMEOUT
 from umd_localizer.registry import BASES, ESTIMATORS, OPTIONS, default_estimator, make_estimator
 
 __all__ = ['LOCALIZER_SPECS', 'LocalizerSettings', 'localizer_specs', 'flatten']
@@ -34,6 +38,8 @@ def localizer_specs() -> tuple[ParamSpec, ...]:
         ParamSpec('joint_name', JOINT_NAME, '', 'joint name expected in rpm/joint_states'),
         ParamSpec('stall_timeout', 0.15, 's', 'no valid input for this long is a stall', 0.0,
                   60.0, True),
+        ParamSpec('pose_timeout', POSE_TIMEOUT, 's', 'a carried magnet: rpm/pose older than this '
+                  'at a sample is stale (estimate_state STALLED)', 0.0, 60.0, True),
         *(s for name, cls in OPTIONS.items() for s in specs_of(cls, name + '.')),
     )
 
@@ -61,6 +67,7 @@ class LocalizerSettings:
     mode: str = '1d'
     joint_name: str = JOINT_NAME
     stall_timeout: float = 0.15
+    pose_timeout: float = POSE_TIMEOUT
     #: every validated value by parameter name, the estimators' options included
     values: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
@@ -80,7 +87,14 @@ class LocalizerSettings:
             raise ParameterError(msg)
         return cls(params=PhysicalParams(**{k: vals[k] for k in _PHYS}),
                    estimator=vals['estimator'], mode=vals['mode'], joint_name=jn,
-                   stall_timeout=vals['stall_timeout'], values=vals)
+                   stall_timeout=vals['stall_timeout'], pose_timeout=vals['pose_timeout'],
+                   values=vals)
+
+    @property
+    def p0(self) -> NDArray[np.float64]:
+        """The prior's centre (0, umd_initial_position, -gap), m: the position reported
+        before the first estimate."""
+        return np.array([0.0, self.params.umd_initial_position, -self.params.gap])
 
     def changed(self, changes: Mapping[str, Any]) -> LocalizerSettings:
         """These settings with ``changes`` applied (validated)."""

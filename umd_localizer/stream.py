@@ -4,7 +4,11 @@ Joint states (validated like the observer does) and observer torques (finite, st
 increasing) are paired by exact stamp, each unpaired side kept in a bounded buffer; a pair whose
 stamp step is a data gap (:func:`msg_defs.validate.missing_time`) first tells the estimator how
 long it was blind; the estimate is published only when the estimator says it is valid (after
-its warm-up) and every number is finite; changes of the coupling state are reported.
+its warm-up) and every number is finite; changes of the coupling state are reported. With a
+carried magnet (``rpm/pose``, :meth:`LocalizerStream.push_pose`), each pair first tells the
+estimator how far the magnet moved since the previous pair (its position interpolated to the
+pair's stamp, :class:`umd_localizer.magnet.MagnetTrack`), and the estimate is also given in
+``world``.
 
 :meth:`LocalizerStream.push_joint` / :meth:`LocalizerStream.push_torque` apply the rules one
 message at a time (the node); :meth:`LocalizerStream.run` applies them to a whole recording in
@@ -23,6 +27,7 @@ from numpy.typing import NDArray
 from msg_defs.topics import JOINT_NAME, EstimateState
 from msg_defs.validate import JointSample, check_joint_state, missing_time
 from umd_localizer.base import Localizer, LocalizerOutput
+from umd_localizer.magnet import MagnetTrack
 
 __all__ = ['PAIR_BUFFER', 'Estimate', 'LocalizerStream', 'publishable']
 
@@ -45,6 +50,7 @@ class Estimate:
     stamp_ns: int
     p: Array | None = None          #: (3,), m, in rpm_base
     cov: Array | None = None        #: (3, 3), m^2
+    p_world: Array | None = None    #: (3,), m, in world (p plus the magnet's position)
     coupled: bool | None = None     #: the estimator's coupling state after this pair
     coupled_changed: bool = False   #: it differs from the previous pair's (not at the first)
     gap_s: float = 0.0              #: s of data missing before this pair (0: none)
@@ -67,8 +73,11 @@ class LocalizerStream:
     """
 
     def __init__(self, estimator: Localizer, *, sample_rate: float,
-                 joint_name: str = JOINT_NAME) -> None:
+                 joint_name: str = JOINT_NAME, pose_timeout: float | None = None) -> None:
         self.estimator = estimator
+        self.magnet = MagnetTrack() if pose_timeout is None else MagnetTrack(pose_timeout)
+        self.magnet_at = np.zeros(3)        #: where the estimator was last told the magnet is
+        self.magnet_unsupported = 0         #: pairs whose magnet motion the estimator cannot use
         self.sample_rate = sample_rate
         self.joint_name = joint_name
         self._joints: OrderedDict[int, JointSample] = OrderedDict()
@@ -92,7 +101,7 @@ class LocalizerStream:
 
     def state(self, *, stalled: bool) -> EstimateState:
         """What ``umd/estimate_state`` says now (``stalled``: the inputs stopped)."""
-        if stalled:
+        if stalled or (self.magnet.active and self.magnet.stale):
             return EstimateState.STALLED
         if self.coupled is None:
             return EstimateState.NO_ESTIMATE
@@ -109,7 +118,9 @@ class LocalizerStream:
         """(level, message, values) for ``/diagnostics``; ``p0``: the position before the
         first estimate."""
         coupled = True if self.coupled is None else self.coupled
+        pose_stale = self.magnet.active and self.magnet.stale
         level, msg = ((1, 'stall: no inputs') if stalled else
+                      (1, 'stall: rpm/pose is stale') if pose_stale else
                       (1, 'stepped out') if not coupled else
                       (1, 'lost: re-acquiring') if self.lost else
                       (1, 'acquiring') if self.acquired is False else (0, 'coupled'))
@@ -124,7 +135,26 @@ class LocalizerStream:
             'acquired': True if self.acquired is None else self.acquired, 'lost': self.lost,
             'hypotheses': 1 if self.hypotheses is None else self.hypotheses,
             'nis': 'none' if self.nis is None else f'{self.nis:.2f}',
-            'acquisitions': self.acquisitions, 'losses': self.losses}
+            'acquisitions': self.acquisitions, 'losses': self.losses,
+            **({'magnet_m': ' '.join(f'{v:.5f}' for v in self.magnet_at),
+                'magnet_poses': self.magnet.received, 'magnet_pose_stale': pose_stale,
+                'magnet_unsupported': self.magnet_unsupported}
+               if self.magnet.active else {})}
+
+    def restart(self, build: Callable[[float], Localizer], default_start: float) -> float:
+        """A new estimator (changed parameters) that continues from the latest estimate, not
+        from the configured start: ``build(p_y in world)``; returns that p_y. A carried
+        magnet's position is handed to it as its first shift (priors are in world)."""
+        start = (float(self.last_p[1] + self.magnet_at[1]) if self.last_p is not None
+                 else default_start)
+        self.estimator = build(start)
+        if self.magnet_at.any() and hasattr(self.estimator, 'shift_magnet'):
+            self.estimator.shift_magnet(self.magnet_at[None, :])
+        return start
+
+    def push_pose(self, stamp_ns: int, position: Sequence[float]) -> str | None:
+        """One ``rpm/pose`` (the magnet centre in world, m): a refusal reason, or None."""
+        return self.magnet.push(stamp_ns, np.asarray(position, dtype=float))
 
     # ------------------------------------------------------------------ one message at a time
     def push_joint(self, *, stamp_ns: int, names: Sequence[str], position: Sequence[float],
@@ -177,6 +207,16 @@ class LocalizerStream:
                 self.gaps += 1
                 self.estimator.notify_gap(np.array([True]), gap_s)
         self.last_paired = s.stamp_ns
+        mag = self.magnet.at(s.stamp_ns) if self.magnet.active else self.magnet_at
+        moved = mag - self.magnet_at
+        if moved.any():
+            shift = getattr(self.estimator, 'shift_magnet', None)
+            if shift is None:
+                self.magnet_unsupported += 1
+                return (f'estimator {self.estimator.name!r} cannot take a moving magnet '
+                        '(rpm/pose); use acquire, ekf or deadreckoning')
+            shift(moved[None, :])
+            self.magnet_at = mag
         try:
             out = self.estimator.update([s.theta], [s.omega], [tau])
         except (ValueError, FloatingPointError, ArithmeticError) as exc:
@@ -205,13 +245,13 @@ class LocalizerStream:
             self.acquired, self.lost = acq, lost
             self.hypotheses = int(out.hypotheses[0])
             self.nis = float(out.nis[0])
-        return Estimate(s.stamp_ns, p=p, cov=cov, coupled=coupled, coupled_changed=changed,
-                        gap_s=gap_s, event=event)
+        return Estimate(s.stamp_ns, p=p, cov=cov, p_world=p + self.magnet_at, coupled=coupled,
+                        coupled_changed=changed, gap_s=gap_s, event=event)
 
     # ------------------------------------------------------------------ a whole recording
     def run(self, stamps: Sequence[int], theta: Array, omega: Array, torque: Array, *,
             start_ns: int | None = None, inputs: Mapping[int, float] | None = None,
-            rebuild: Callable[[], Localizer] | None = None
+            rebuild: Callable[[], Localizer] | None = None, magnet: Array | None = None
             ) -> tuple[LocalizerOutput, NDArray[np.intp], Array, int]:
         """The rules over accepted samples that each have their torque, as the node sees a
         loss-free recording (every joint state pairs with its torque).
@@ -228,6 +268,9 @@ class LocalizerStream:
         rebuild : callable, optional
             A fresh estimator, to start over one sample at a time when a whole-sequence run
             (``run_sequence``) fails, so that the failing samples are counted.
+        magnet : ndarray, shape (k, 3), optional
+            The magnet's position in world at each sample (a carried magnet, from
+            ``rpm/pose``); the estimator needs ``run_sequence(..., magnet=)``.
 
         Returns
         -------
@@ -250,13 +293,20 @@ class LocalizerStream:
         step = np.diff(st[fed]).astype(float) * 1e-9
         gap_s = np.concatenate([np.zeros(min(1, fed.size)), missing_time(step, h)])
         self.gaps += int(np.count_nonzero(gap_s))
-        out, failed = self._estimate_all(theta[fed], omega[fed], tau[fed], gap_s, rebuild)
+        mag = None if magnet is None else np.asarray(magnet, dtype=float).reshape(-1, 3)[fed]
+        out, failed = self._estimate_all(theta[fed], omega[fed], tau[fed], gap_s, rebuild, mag)
         return out, fed, gap_s, failed
 
     def _estimate_all(self, th: Array, om: Array, tau: Array, gap_s: Array,
-                      rebuild: Callable[[], Localizer] | None) -> tuple[LocalizerOutput, int]:
+                      rebuild: Callable[[], Localizer] | None, magnet: Array | None = None
+                      ) -> tuple[LocalizerOutput, int]:
         est = self.estimator
         run = getattr(est, 'run_sequence', None)
+        if magnet is not None:
+            if run is None or not hasattr(est, 'shift_magnet'):
+                msg = f'estimator {est.name!r} cannot take a moving magnet'
+                raise ValueError(msg)
+            return run(th, om, tau, gap_s, magnet=magnet), 0
         if run is not None:
             try:
                 return run(th, om, tau, gap_s), 0

@@ -53,11 +53,14 @@ def run_pipeline(*, truth: list[PhysicalParams], belief: list[PhysicalParams] | 
                  estimator_options: dict[str, object] | None = None,
                  controller: PositionController | None = None, schedule: Schedule,
                  duration: float, magnet_path: Callable[[float], Array] | None = None,
-                 record_every: int = 1) -> Trace:
+                 magnet_known: bool = False, record_every: int = 1) -> Trace:
     """Run ``len(truth)`` cells for ``duration`` s and return the trace.
 
     ``truth`` parameterises the simulator; ``belief`` (default: the truth) the DOB, the
     localizer and the controller, which lets experiments run with mismatched models.
+    ``magnet_known``: the localizer is told the magnet's motion along ``magnet_path`` (its
+    ``shift_magnet`` before each sample's update, as the node does from ``rpm/pose``); the
+    magnet's position at each sample is recorded in ``extra['magnet']`` (n, k, 3).
     """
     belief = belief or truth
     n = len(truth)
@@ -76,9 +79,19 @@ def run_pipeline(*, truth: list[PhysicalParams], belief: list[PhysicalParams] | 
         command=np.zeros((n, m)), goal=np.full((n, m), np.nan), slips=np.zeros(n, np.int64))
     cmd = np.zeros(n)
     goal3 = np.zeros((n, 3))
+    tell = magnet_known and magnet_path is not None
+    if tell:
+        tr.extra['magnet'] = np.zeros((n, m, 3))
+    mag_prev = np.zeros((n, 3))
     for k in range(k_total):
         s = sim.step(cmd)
         torque = dob.update(s.effort, s.omega, theta=s.theta)
+        if tell:
+            mag = np.broadcast_to(np.asarray(magnet_path(s.t), dtype=float), (n, 3))
+            est.shift_magnet(mag - mag_prev)        # type: ignore[attr-defined]
+            mag_prev = mag.copy()
+            if k % record_every == 0:
+                tr.extra['magnet'][:, k // record_every] = mag
         out = est.update(s.theta, s.omega, torque)
         open_cmd, goal_y = schedule(s.t)
         cmd = command_after_sample(open_cmd, lambda g=goal_y: g, out, controller, dt=h,
