@@ -10,6 +10,7 @@ from typing import Any, Callable
 
 from msg_defs.errors import ParameterError
 from umd_controller.pid import PidConfig, PidController, PositionController
+from umd_controller.follow import make_follow
 from umd_controller.safe import make_safe
 
 __all__ = ['FACTORIES', 'CONTROLLERS', 'register', 'make_controller']
@@ -35,8 +36,11 @@ def make_thesis(n: int = 1, **cfg: Any) -> PidController:
 
 #: name -> factory. 'safe' (the default): PID with a step-out limit at the pessimistic end of
 #: the estimate's uncertainty, slew limit and anti-windup (:mod:`umd_controller.safe`; takes
-#: ``params=`` PhysicalParams or the shared physical names, plus SafeConfig fields).
-FACTORIES: dict[str, Factory] = {'safe': make_safe, 'pid': make_pid, 'thesis': make_thesis}
+#: ``params=`` PhysicalParams or the shared physical names, plus SafeConfig fields). 'follow':
+#: the magnet rides a stage that follows the roller (:mod:`umd_controller.follow`; also takes
+#: FollowConfig fields, and the magnet's position per step).
+FACTORIES: dict[str, Factory] = {'safe': make_safe, 'pid': make_pid, 'thesis': make_thesis,
+                                 'follow': make_follow}
 #: The names, in order (the node's ``controller`` parameter takes one of them).
 CONTROLLERS: tuple[str, ...] = tuple(FACTORIES)
 

@@ -112,12 +112,17 @@ class SafeController:
         viscosity, radius and film thickness that set the step-out frequency.
     n : int
         Number of cells.
+    look_ahead : bool
+        Plan the braking for the step-out limit along the path to the goal (step 2). Off when
+        the magnet is carried along with the roller (:mod:`umd_controller.follow`): the
+        distance then stays about the gap, and the limit here is the one that matters.
     """
 
     name = 'safe'
 
     def __init__(self, cfg: SafeConfig, params: PhysicalParams | Sequence[PhysicalParams],
-                 n: int = 1) -> None:
+                 n: int = 1, *, look_ahead: bool = True) -> None:
+        self.look_ahead = look_ahead
         plist = list(params) if isinstance(params, (list, tuple)) else [params] * n
         if len(plist) != n:
             msg = f'parameter params has {len(plist)} entries for n = {n} cells'
@@ -203,7 +208,7 @@ class SafeController:
         v_path = allowed_speed(y, gy, decel=dec, limit_at=lambda yy: speed_limit(
             yy, gap=off_line[:, None], coefficient=self._coef[:, None], margin=c.margin,
             omega_max=c.omega_max, slip_factor=a[:, None], extra_distance=extra[:, None],
-            min_distance=c.min_distance))
+            min_distance=c.min_distance)) if self.look_ahead else np.full(n, np.inf)
         speed = np.minimum(v_goal, v_path)
         u_raw = (np.sign(e) * speed + c.ki * self._i - c.kd * self._dy) / a
         u1 = np.clip(u_raw, -lim, lim)

@@ -10,6 +10,11 @@ localizer's state, staleness and the safety stop around one :class:`PositionCont
 * The watchdog (:meth:`ControlStream.tick`) ramps the command to zero at ``max_accel`` when the
   newest estimate is older than ``stale_timeout``, or the localizer reports a step-out or a
   stall, and holds it there until a fresh estimate of a coupled roller arrives.
+* A controller that carries the magnet (``needs_magnet``, e.g. ``follow``) gets the magnet's
+  position from ``rpm/pose`` (the origin before the first pose) and leaves a stage command
+  (:attr:`ControlStream.stage`) per estimate; goals are checked against its own workspace; a
+  pose older than ``pose_timeout`` stops the stage and ramps the spin to zero, like a stale
+  estimate.
 """
 from __future__ import annotations
 
@@ -52,6 +57,8 @@ class StreamConfig:
                                 'for the automatic search speed', 0.0, 10.0)
     search_speed_max: float = param(12.6, 'rad/s', 'the automatic search speed is at most this',
                                     0.0, 1e4, lo_open=True)
+    pose_timeout: float = param(0.1, 's', 'a carried magnet: rpm/pose older than this stops the '
+                                'stage and ramps the spin to zero', 0.0, 60.0, lo_open=True)
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -92,6 +99,27 @@ class ControlStream:
         self._last_rx = now
         self._last_tick = now
         self._stall_pending = False
+        self.magnet = np.zeros(3)             #: the magnet's last position in world (rpm/pose)
+        self._pose_rx: float | None = None
+        self.pose_stale = False
+        #: the stage command (3,) m/s to publish after this estimate or tick, or None
+        self.stage: Array | None = None
+
+    @property
+    def carries(self) -> bool:
+        """The controller drives a carrier (it needs the magnet's position)."""
+        return bool(getattr(self.ctl, 'needs_magnet', False))
+
+    def on_pose(self, pose: tuple[int, Array] | str, now: float) -> str | None:
+        """One ``rpm/pose`` as (stamp_ns, position (3,) in world), or the converter's refusal
+        reason; returns a refusal reason or None."""
+        if isinstance(pose, str):
+            return pose
+        p = np.asarray(pose[1], dtype=float).reshape(3)
+        if not np.isfinite(p).all():
+            return f'magnet pose {p.tolist()} is not finite'
+        self.magnet, self._pose_rx = p.copy(), now
+        return None
 
     def configure_search(self, belief: PhysicalParams | None) -> None:
         """The search motion from ``cfg`` and the believed physics (for the automatic speed:
@@ -116,19 +144,34 @@ class ControlStream:
                 and self.state in (EstimateState.ACQUIRING, EstimateState.LOST)
                 and self.search.speed[0] > 0.0)
 
+    def refuse(self, reason: str) -> str:
+        """Count a refused goal; returns ``reason``."""
+        self.refused_goals += 1
+        return reason
+
     def set_goal(self, goal: Array) -> tuple[bool, str | None]:
         """A new goal (m, rpm_base): (changed, refusal reason or None)."""
-        half = self.cfg.workspace_half_length
+        ws = getattr(self.ctl, 'workspace', None)
+        half = ws() if callable(ws) else self.cfg.workspace_half_length
         if not np.isfinite(goal).all():
-            return False, f'goal {goal.tolist()} is not finite'
+            return False, self.refuse(f'goal {goal.tolist()} is not finite')
         if abs(goal[1]) > half:
-            return False, (f'goal p_y = {goal[1]:.4f} m is outside the workspace '
-                           f'|p_y| <= {half:g} m')
+            return False, self.refuse(f'goal p_y = {goal[1]:.4f} m is outside the workspace '
+                                      f'|p_y| <= {half:g} m')
         if self.goal is not None and np.array_equal(goal, self.goal):
             return False, None
         self.goal = np.asarray(goal, dtype=float).copy()
         self.goals += 1
         return True, None
+
+    def state_line(self) -> str:
+        """The log line of the localizer's state and what the controller does about it."""
+        name = self.state.name if self.state is not None else '?'
+        if self.usable:
+            return f'localizer state: {name}'
+        return f'localizer state: {name}: ' + (
+            'searching' if self.wants_search else 'holding (no goal)' if self.goal is None
+            else 'ramping the command to zero')
 
     def set_state(self, code: int, now: float) -> bool:
         """The localizer's :class:`EstimateState` code; returns True when it changed."""
@@ -153,6 +196,7 @@ class ControlStream:
         if self.last_stamp is not None and stamp_ns <= self.last_stamp:
             return None, f'estimate stamp {stamp_ns} ns is not newer than {self.last_stamp}', False
         h = 1.0 / self.sample_rate
+        self.stage = None
         dt = h if self.last_stamp is None else (stamp_ns - self.last_stamp) * 1e-9
         self.last_stamp = stamp_ns
         self._last_rx = now
@@ -163,23 +207,29 @@ class ControlStream:
         if self.wants_search:
             u = float(self.search.update([True], min(max(dt, 0.1 * h), 0.1))[0])
             self.searching = True
+            if self.carries:
+                self.stage = np.zeros(3)      # the carrier holds while the spin searches
             self._set(u)
             return u, None, resumed
         if self.searching:              # acquired: from the search to the goal
             self.searching = False
             self.search.update([False], 0.0)
             self.ctl.reset()
-        if self.goal is None or not self.usable:
+        if self.goal is None or not self.usable or self.pose_stale:
             return None, None, resumed  # stepped out: the watchdog ramps to zero and holds
         if self.stepped_out:
             self.stepped_out = False
             self.ctl.reset()
+        extra = {'magnet': self.magnet[None, :]} if self.carries else {}
         try:
             u = float(self.ctl.update(dt=min(max(dt, 0.1 * h), 0.1), p_est=p[None, :],
                                       cov=cov[None, :, :], coupled=np.array([self.usable]),
-                                      goal=self.goal[None, :])[0])
+                                      goal=self.goal[None, :], **extra)[0])
         except (ValueError, ArithmeticError) as exc:
             return None, f'controller failed: {exc}', resumed
+        if self.carries:
+            v = np.asarray(self.ctl.last_stage, dtype=float)[0]   # type: ignore[attr-defined]
+            self.stage = v.copy() if np.isfinite(v).all() else np.zeros(3)
         if not math.isfinite(u):
             self.ctl.reset()
             return None, 'non-finite command (not published)', resumed
@@ -189,10 +239,16 @@ class ControlStream:
     def tick(self, now: float) -> tuple[float | None, str | None]:
         """The watchdog: (command to publish or None, a warning when it starts stopping)."""
         dt, self._last_tick = now - self._last_tick, now
+        self.stage = None
         if self.goal is None:
             return None, None
         why = None
-        stalled = self.state == EstimateState.STALLED      # no estimate will come: stale now
+        was_pose_stale = self.pose_stale
+        self.pose_stale = (self.carries and self._pose_rx is not None
+                           and now - self._pose_rx > self.cfg.pose_timeout)
+        if self.pose_stale and not was_pose_stale:
+            self.stale = False                # report it, even while already stopping
+        stalled = (self.state == EstimateState.STALLED or self.pose_stale)
         fresh = now - self._last_rx <= self.cfg.stale_timeout
         if self.wants_search and fresh:
             return None, None              # the search motion is commanded per estimate
@@ -202,18 +258,23 @@ class ControlStream:
             return None, None
         elif not self.stale:
             self.stale = True
-            why = ('localizer reports a stall' if stalled or self._stall_pending else
+            why = (f'stale rpm/pose (> {self.cfg.pose_timeout:g} s)' if self.pose_stale else
+                   'localizer reports a stall' if stalled or self._stall_pending else
                    f'stale estimate (> {self.cfg.stale_timeout:g} s)')
             self._stall_pending = False
         step = self.cfg.max_accel * dt
         u = math.copysign(max(abs(self.command) - step, 0.0), self.command)
         self._set(u)
+        if self.carries:
+            self.stage = np.zeros(3)          # stopping: the carrier stops at once
         return u, why
 
     def status(self) -> tuple[int, str, dict[str, Any]]:
         """(level, message, values) for ``/diagnostics``."""
         name = self.state.name if self.state is not None else ''
         level, msg = ((0, 'idle: no goal') if self.goal is None else
+                      (1, 'stale rpm/pose: stage stopped, spin ramping to zero')
+                      if self.pose_stale else
                       (1, 'stale estimate: stopping (upstream stall)')
                       if self.state == EstimateState.STALLED else
                       (1, 'stale estimate: stopping') if self.stale else
@@ -227,7 +288,9 @@ class ControlStream:
             'localizer_coupled': self.usable,
             'goal_y': 'none' if self.goal is None else f'{self.goal[1]:.5f}',
             'command': f'{self.command:.4f}', 'commands': self.commands, 'goals': self.goals,
-            'refused_goals': self.refused_goals}
+            'refused_goals': self.refused_goals,
+            **({'magnet_y': f'{self.magnet[1]:.5f}', 'pose_stale': self.pose_stale}
+               if self.carries else {})}
 
     def _set(self, u: float) -> None:
         self.command = u
@@ -237,10 +300,11 @@ class ControlStream:
 def stream_parts(vals: dict[str, Any]) -> tuple[PositionController, StreamConfig, PhysicalParams]:
     """From the controller node's validated parameter values: the controller named by
     ``controller``, the stream's settings and the believed physics."""
+    from umd_controller.follow import FOLLOW_SPECS
     from umd_controller.registry import make_controller
     from umd_controller.safe import SAFE_PHYSICAL, SAFE_SPECS
     belief = PhysicalParams.from_mapping({k: vals[k] for k in ('sample_rate', *SAFE_PHYSICAL)})
     ctl = make_controller(vals['controller'], 1, params=belief, slip_factor=belief.slip_factor,
-                          **{s.name: vals[s.name] for s in SAFE_SPECS})
+                          **{s.name: vals[s.name] for s in (*SAFE_SPECS, *FOLLOW_SPECS)})
     cfg = StreamConfig(**{f: vals[f] for f in StreamConfig.__dataclass_fields__})
     return ctl, cfg, belief

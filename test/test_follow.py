@@ -1,0 +1,109 @@
+"""The follow controller: the magnet rides a stage and follows the roller (umd_controller.follow)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from msg_defs.params import PhysicalParams
+from rpm_sim.stage import Stage, StageOptions
+from umd_controller.follow import FollowConfig, FollowController
+from umd_controller.profile import time_optimal
+from umd_controller.registry import make_controller
+from umd_controller.safe import SafeConfig
+from umd_controller.stream import ControlStream, StreamConfig
+from umd_physics.stepout import StepoutModel
+
+pytestmark = pytest.mark.unit
+
+H = 0.002
+GAP = 0.15
+PRM = PhysicalParams(gap=GAP)
+
+
+def _cov() -> np.ndarray:
+    return np.diag([1e-12, 1e-8, 1e-12])[None]
+
+
+@pytest.mark.parametrize('goal', [0.3, -0.45])
+def test_follow_reaches_a_far_goal_in_near_minimum_time_below_step_out(goal: float) -> None:
+    """Ideal plant (dy/dt = a Omega in world), the exact estimate, a real stage (speed,
+    acceleration, travel): the roller reaches a goal far beyond a fixed magnet's reach within
+    1.3 t_min, where t_min is the trapezoid at the step-out limit at the gap (the magnet above
+    the roller); the command stays below margin Omega_c at the true relative distance."""
+    ctl = FollowController(SafeConfig(), FollowConfig(), PRM, 1)
+    st = Stage(StageOptions(stage='y'))
+    model = StepoutModel.from_params(PRM)
+    y, t, settle, worst = 0.0, 0.0, None, 0.0
+    h = 0.01                                                   # a 100 Hz loop, to be quick
+    for _ in range(int(110.0 / h)):
+        s = st.pos.copy()
+        rel = np.array([[0.0, y - s[0, 1], -GAP]])
+        u = float(ctl.update(dt=h, p_est=rel, cov=_cov(), coupled=[True],
+                             goal=np.array([[0.0, goal, 0.0]]), magnet=s)[0])
+        st.command(ctl.last_stage)
+        st.step(h)
+        worst = max(worst, abs(u) / float(model.omega_c(np.linalg.norm(rel))))
+        y += PRM.slip_factor * u * h
+        t += h
+        settle = (None if abs(y - goal) > 1e-3 else settle if settle is not None else t)
+    c = SafeConfig()
+    t_min = time_optimal(0.0, goal, gap=GAP, coefficient=model.coefficient * 1e6,
+                         margin=c.margin, omega_max=c.margin * float(model.omega_c(GAP)),
+                         slip_factor=PRM.slip_factor, accel_limit=c.accel_limit).t_min
+    assert settle is not None and abs(y - goal) < 3e-4
+    assert settle <= 1.3 * t_min, (settle, t_min)
+    assert worst < c.margin * 1.02
+    assert abs(st.pos[0, 1] - goal) < 5e-3 and st.limit_hits == 0
+
+
+def test_follow_never_commands_the_stage_past_its_travel_and_stops_when_stepped_out() -> None:
+    ctl = FollowController(SafeConfig(), FollowConfig(stage_travel=0.2), PRM, 1)
+    rel = np.array([[0.0, 0.05, -GAP]])          # the roller 50 mm past the travel's end
+    ctl.update(dt=H, p_est=rel, cov=_cov(), coupled=[True], goal=np.array([[0.0, 0.3, 0.0]]),
+               magnet=np.array([[0.0, 0.2, 0.0]]))           # the magnet at its travel end
+    assert ctl.spin.last_command[0] > 0.0                     # the spin still drives on
+    assert ctl.last_stage[0, 1] == 0.0 and ctl.last_at_travel[0]   # the stage does not push
+    ctl.update(dt=H, p_est=rel, cov=_cov(), coupled=[False], goal=np.array([[0.0, 0.2, 0.0]]),
+               magnet=np.array([[0.0, 0.1, 0.0]]))
+    assert ctl.last_stage[0, 1] == 0.0                        # stepped out: the stage stops
+    assert ctl.workspace() == 0.2
+    d = ctl.diagnostics()
+    assert d['state'] == 'stepped_out' and 'stage_command_m_s' in d
+
+
+def test_stream_with_follow_refuses_far_goals_and_stops_the_stage_on_a_stale_pose() -> None:
+    ctl = make_controller('follow', 1, params=PRM)
+    s = ControlStream(ctl, StreamConfig(max_accel=50.0, pose_timeout=0.1), sample_rate=500.0,
+                      now=0.0)
+    assert s.carries
+    assert 'outside the workspace' in s.set_goal(np.array([0.0, 0.6, 0.0]))[1]
+    assert s.set_goal(np.array([0.0, 0.3, 0.0])) == (True, None)   # beyond a fixed magnet's
+    assert s.on_pose('rpm/pose frame_id is wrong', 0.0) is not None
+    u = None
+    for k in range(1, 300):
+        t = k * 0.002
+        assert s.on_pose((k, np.array([0.0, 1e-5 * k, 0.0])), t) is None
+        u, reason, _ = s.on_estimate(2_000_000 * k, np.array([0.0, 0.0, -GAP]), _cov()[0], t)
+        assert reason is None
+        assert s.stage is not None and s.stage[1] > 0.0       # the stage moves toward the goal
+        assert s.tick(t) == (None, None)
+    assert u is not None and u > 1.0
+    # the poses stop: after pose_timeout the stage is commanded to zero and the spin ramps
+    t0 = 300 * 0.002
+    u1, why = s.tick(t0 + 0.15)
+    assert why is not None and 'stale rpm/pose' in why
+    assert s.stage is not None and (s.stage == 0.0).all() and u1 < u
+    level, msg, vals = s.status()
+    assert level == 1 and 'stale rpm/pose' in msg and vals['pose_stale'] is True
+    u2, _ = s.on_estimate(2_000_000 * 400, np.array([0.0, 0.0, -GAP]), _cov()[0], t0 + 0.16)[:2]
+    assert u2 is None                                         # no driving on a stale pose
+    us = [s.tick(t0 + 0.16 + 0.02 * i)[0] for i in range(1, 200)]
+    assert us[-1] == 0.0 and all(b <= a for a, b in zip(us, us[1:]))
+    # poses return: driving resumes
+    s.on_pose((10_000, np.array([0.0, 0.003, 0.0])), t0 + 5.0)
+    s.tick(t0 + 5.0)
+    u3, _, resumed = s.on_estimate(2_000_000 * 5000, np.array([0.0, 0.0, -GAP]), _cov()[0],
+                                   t0 + 5.001)
+    assert resumed and u3 is not None and math.isfinite(u3)
