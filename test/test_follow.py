@@ -1,4 +1,4 @@
-"""The follow controller: the magnet rides a stage and follows the roller (umd_controller.follow)."""
+"""The follow controller (umd_controller.follow): the magnet rides a stage, following the roller."""
 from __future__ import annotations
 
 import math
