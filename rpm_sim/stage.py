@@ -80,14 +80,19 @@ STAGE_SPECS: tuple[ParamSpec, ...] = specs_of(StageOptions)
 
 
 class Stage:
-    """n carriers (one per cell), at rest at ``home`` (n, 3) or (3,) in ``world``."""
+    """n carriers (one per cell) with travel about ``home`` (n, 3) or (3,) in ``world``, at
+    rest at ``start`` (default: home; clipped to the travel)."""
 
-    def __init__(self, options: StageOptions, n: int = 1, home: ArrayLike = (0.0, 0.0, 0.0)
-                 ) -> None:
+    def __init__(self, options: StageOptions, n: int = 1, home: ArrayLike = (0.0, 0.0, 0.0),
+                 start: ArrayLike | None = None) -> None:
         self.options = options
         self.n = n
         self.home = np.broadcast_to(np.asarray(home, dtype=float), (n, 3)).copy()
         self.pos = self.home.copy()
+        if start is not None:
+            st = np.broadcast_to(np.asarray(start, dtype=float), (n, 3))
+            self.pos = np.clip(np.where(options.axes, st, self.home),
+                               self.home - options.travel, self.home + options.travel)
         self.vel = np.zeros((n, 3))
         self.cmd = np.zeros((n, 3))
         self.t = 0.0

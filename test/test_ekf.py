@@ -134,7 +134,8 @@ def test_acceleration_residual_of_the_dob_is_learned_not_read_as_position() -> N
     the DOB's output then carries a term proportional to the shaft acceleration (-0.17 J with
     the simulator's 5 kHz velocity loop). The EKF's j state learns it and the estimate stays on
     the truth; the same filter with j pinned at 0 (sigma_j0 = 0, the earlier model) drifts by
-    more than a millimetre, so this test can tell them apart."""
+    more than a millimetre, so this test can tell them apart. The dither peaks at 2.5 rad/s, so
+    both take position updates at every speed here (omega_min = 0)."""
     from umd_run.experiments import common
 
     prm = PhysicalParams(gap=0.10, umd_initial_position=0.10)
@@ -142,11 +143,12 @@ def test_acceleration_residual_of_the_dob_is_learned_not_read_as_position() -> N
     amp, wd = 0.5 * math.pi, 2.0 * math.pi / 4.0
     run = common.run_cells(
         [cell], duration=40.0, command=lambda t: np.full(1, amp * wd * math.cos(wd * t)),
-        estimators=[common.EstimatorSpec('ekf'), common.EstimatorSpec('ekf', {'sigma_j0': 0.0})],
+        estimators=[common.EstimatorSpec('ekf', {'omega_min': 0.0}),
+                    common.EstimatorSpec('ekf', {'omega_min': 0.0, 'sigma_j0': 0.0})],
         sim_options=SimOptions(current_noise=0.0, encoder_counts=2**20))
     late = run.t > 20.0
     err = {lab: np.abs(run.p_est[lab][0, late, 1] - run.p_true[0, late, 1]).max()
            for lab in run.p_est}
-    with_j, without_j = err['ekf'], err['ekf:sigma_j0=0.0']
+    with_j, without_j = err['ekf:omega_min=0.0'], err['ekf:omega_min=0.0,sigma_j0=0.0']
     assert with_j < 0.3e-3, err
     assert without_j > 1.0e-3, err

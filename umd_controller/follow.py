@@ -11,8 +11,13 @@ length of the tube. Per control step and cell, with s the magnet's position in `
   error is g - y, its speed the time-optimal approach law, and its step-out limit the one at the
   pessimistic *relative* distance, |p| + k_sigma sigma. Its look-ahead along the path is off:
   the magnet comes along, so the distance ahead stays about the gap.
-* **Stage.** v_s = a Omega + ``stage_gain`` (y + ``follow_offset`` - s_y): the roller's
-  believed speed as a feedforward, plus a proportional pull toward the hold point; clipped to
+* **Stage.** v_s = a Omega + ``stage_gain`` (h - s_y) + dh/dt, with the hold point
+  h = y + ``follow_offset`` + ``follow_dither`` sin(2 pi t / ``follow_dither_period``): the
+  roller's believed speed as a feedforward, plus a proportional pull toward the hold point.
+  The swing matters: with the magnet always straight above, the bearing of the roller never
+  changes during a one-way move, and the torque cannot tell a bearing error from a lag error
+  (the lag flips only when the spin reverses); a known swing of the magnet is a known baseline
+  that separates them (the thesis moves its magnet for the same reason, Fig. 5). Clipped to
   ``stage_speed_limit`` and never pushing past ``stage_travel`` (the magnet is never commanded
   past its travel, so the controller does not push against a limit; the roller may still roll a
   little beyond, below the step-out limit).
@@ -23,6 +28,7 @@ Goals are refused beyond the stage's travel (:meth:`FollowController.workspace`)
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -47,6 +53,11 @@ class FollowConfig:
                               'point and the magnet', 0.0, 1e3)
     follow_offset: float = param(0.0, 'm', 'follow: hold the magnet this far along +y from the '
                                  'roller', -0.5, 0.5)
+    follow_dither: float = param(0.02, 'm', 'follow: the hold point swings +- this along y (a '
+                                 'known baseline that separates the bearing from the lag; 0: '
+                                 'off)', 0.0, 0.5)
+    follow_dither_period: float = param(8.0, 's', 'follow: period of that swing', 0.0, 1e4,
+                                        lo_open=True)
     stage_speed_limit: float = param(0.05, 'm/s', "follow: the carrier's speed limit (commands "
                                      'are clipped to it)', 0.0, 10.0, lo_open=True)
     stage_travel: float = param(0.5, 'm', "follow: the carrier's travel about its home (world "
@@ -83,6 +94,7 @@ class FollowController:
         self.last_stage = np.zeros((self.n, 3))          #: m/s, the stage command in world
         self.last_world = np.zeros(self.n)                #: m, the roller's y in world
         self.last_at_travel = np.zeros(self.n, dtype=bool)
+        self.t = 0.0                                      #: s, the swing's clock
 
     def workspace(self) -> float:
         """|goal_y| in world must not exceed this (m)."""
@@ -103,8 +115,12 @@ class FollowController:
         u = self.spin.update(dt=dt, p_est=p, cov=cov, coupled=coupled, goal=g - s)
         y = p[:, 1] + s[:, 1]
         lim = c.stage_travel
-        target = np.clip(y + c.follow_offset, -lim, lim)
-        v = self._a * u + c.stage_gain * (target - s[:, 1])
+        self.t += dt
+        ph = 2.0 * math.pi / c.follow_dither_period
+        swing = c.follow_dither * math.sin(ph * self.t)
+        target = np.clip(y + c.follow_offset + swing, -lim, lim)
+        v = (self._a * u + c.stage_gain * (target - s[:, 1])
+             + c.follow_dither * ph * math.cos(ph * self.t))
         v = np.clip(v, -c.stage_speed_limit, c.stage_speed_limit)
         at_hi, at_lo = s[:, 1] >= lim, s[:, 1] <= -lim
         v = np.where((at_hi & (v > 0.0)) | (at_lo & (v < 0.0)), 0.0, v)

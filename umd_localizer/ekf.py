@@ -532,7 +532,7 @@ class EkfLocalizer:
             self.P[back, IDX['psi'], :] = 0.0
             self.P[back, :, IDX['psi']] = 0.0
             self.P[back, IDX['psi'], IDX['psi']] = 0.3
-        self.kf_update(innov, hv, r, live & self.coupled, pht=pa, s=s)
+        self.kf_update(innov, hv, r, live & self.coupled & spinning, pht=pa, s=s)
         # reset the block accumulator
         self.x[:, IDX['A']] = 0.0
         self.P[:, IDX['A'], :] = 0.0

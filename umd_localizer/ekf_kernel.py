@@ -300,7 +300,7 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
                 P[PSI, k] = 0.0
                 P[k, PSI] = 0.0
             P[PSI, PSI] = 0.3
-    use = live and s[S_COUPLED] > 0.5
+    use = live and spinning and s[S_COUPLED] > 0.5
     gain = np.zeros(_D)
     for i in range(_D):
         gain[i] = pa[i] / sv

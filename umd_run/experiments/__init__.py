@@ -33,15 +33,16 @@ __all__ = ['EXPERIMENTS', 'main', 'run_experiment']
 
 
 def _modules() -> dict[str, ModuleType]:
-    from umd_run.experiments import (acquisition, calibration, long_run, pid_steps, thesis_grid,
-                                     torque_estimation, tuning)
+    from umd_run.experiments import (acquisition, calibration, long_move, long_run, pid_steps,
+                                     thesis_grid, torque_estimation, tuning)
     return {m.NAME: m for m in (torque_estimation, thesis_grid, tuning, pid_steps, calibration,
-                                acquisition, long_run)}
+                                acquisition, long_run, long_move)}
 
 
 #: experiment name -> module (``NAME``, ``HELP``, ``COLUMNS``, ``configure``, ``run``, ``plot``)
 EXPERIMENTS: tuple[str, ...] = ('torque-estimation', 'thesis-grid', 'tuning', 'pid-steps',
-                                'calibrated-localization', 'acquisition', 'long-run')
+                                'calibrated-localization', 'acquisition', 'long-run',
+                                'long-move')
 
 _COMMON = ('out', 'params_file', 'estimator', 'jobs', 'seed', 'quick', 'no_progress',
            'no_figures', 'experiment', 'scheduler', 'resume', 'chunk_cells')

@@ -302,6 +302,9 @@ class CellRun:
     acquired: dict[str, NDArray[np.bool_]] = field(default_factory=dict)
     raw: dict[str, Array] = field(default_factory=dict)   #: measured theta, omega, effort
     cpu_s: float = 0.0
+    #: with a stage: the magnet's position in world (n, k, 3) and the stage's travel-limit hits
+    magnet: Array | None = None
+    stage_limit_hits: int = 0
 
 
 class _Noise:
@@ -329,6 +332,7 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
               controller: str | None = None, controller_options: dict[str, Any] | None = None,
               sim_options: SimOptions | None = None,
               magnet_path: Callable[[float], Array] | None = None,
+              stage: Any = None, stage_start: Array | None = None,
               seed: int = 0, record_every: int = 1, record_raw: bool = False,
               progress: Callable[[float], None] | None = None) -> CellRun:
     """Run the cells of one chunk in one batched Simulator, for ``duration`` s.
@@ -347,6 +351,12 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
         Name for :func:`umd_controller.pid.make_controller`.
     magnet_path : callable, optional
         ``t -> (n, 3)`` magnet centre in the world frame (m).
+    stage : rpm_sim.stage.StageOptions, optional
+        The magnet rides a simulated stage (instead of ``magnet_path``), commanded by the
+        controller's ``last_stage`` (``follow``); the estimators and the controller are told
+        the magnet's position at every sample, as the nodes are from ``rpm/pose``.
+    stage_start : ndarray, shape (n, 3), optional
+        Where the stage starts (world; default its home, the origin).
     record_raw : bool
         Also record the driver's measured angle, velocity and effort (``CellRun.raw``).
     progress : callable, optional
@@ -357,6 +367,13 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
     n = len(cells)
     truth = [c.truth for c in cells]
     belief = [c.belief for c in cells]
+    carrier = None
+    if stage is not None:
+        from rpm_sim.stage import Stage
+        carrier = Stage(stage, n, start=stage_start)
+        magnet_path = carrier.path
+        if opts.tube_half_length < stage.stage_travel:
+            opts = replace(opts, tube_half_length=stage.stage_travel)
     sim = _CellSimulator(truth, replace(opts, current_noise=0.0),
                          cogging=np.array([c.cogging for c in cells]), magnet_path=magnet_path,
                          slip_phase=np.stack([np.random.default_rng([seed, 7, c.index]).uniform(
@@ -385,20 +402,33 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
         run.coupled_est[lab] = np.zeros((n, m), bool)
     if record_raw:
         run.raw = {k: np.zeros((n, m)) for k in ('theta', 'omega', 'effort')}
+    if carrier is not None:
+        run.magnet = np.zeros((n, m, 3))
+    mag = np.zeros((n, 3))
     cmd = np.zeros(n)
     goal3 = np.zeros((n, 3))
     tick = max(1, k_total // 100)
     diag = np.arange(3)
     for k in range(k_total):
+        if carrier is not None:
+            if ctl is not None and hasattr(ctl, 'last_stage'):
+                carrier.command(ctl.last_stage)
+            carrier.step(h)
         s = sim.step(cmd)
         effort = kt * (s.current + sigma * noise.draw()) if sigma > 0.0 else s.effort
         torque = dob.update(effort, s.omega, theta=s.theta)
+        if carrier is not None:
+            step_ = carrier.pos - mag
+            mag = carrier.pos.copy()
+            for _, est in ests:
+                est.shift_magnet(step_)
         outs = [est.update(s.theta, s.omega, torque) for _, est in ests]
         open_cmd = np.broadcast_to(np.asarray(command(s.t), dtype=float), (n,))
         cmd = command_after_sample(
             open_cmd, lambda t=s.t: (np.broadcast_to(np.asarray(goal(t), dtype=float), (n,))
                                      if goal is not None else np.full(n, np.nan)),
-            outs[0] if outs else None, ctl, dt=h, goal3=goal3)
+            outs[0] if outs else None, ctl, dt=h, goal3=goal3,
+            magnet=mag if carrier is not None else None)
         if k % record_every == 0:
             j = k // record_every
             run.t[j] = s.t
@@ -409,6 +439,8 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
             run.torque_est[:, j] = torque
             run.command[:, j] = cmd
             run.coupled_true[:, j] = s.coupled
+            if run.magnet is not None:
+                run.magnet[:, j] = mag
             if record_raw:
                 run.raw['theta'][:, j], run.raw['omega'][:, j] = s.theta, s.omega
                 run.raw['effort'][:, j] = effort
@@ -425,6 +457,8 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
             progress((k + 1) / k_total)
     run.slips = sim.state.slips.copy()
     run.cpu_s = time.process_time() - t_cpu
+    if carrier is not None:
+        run.stage_limit_hits = carrier.limit_hits
     return run
 
 
