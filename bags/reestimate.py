@@ -33,7 +33,8 @@ from numpy.typing import NDArray
 
 from msg_defs.errors import ParameterError, UmdError
 from msg_defs.params import PhysicalParams, load_params_file
-from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, POSE_ESTIMATE, POSE_TRUE
+from msg_defs.topics import (DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES, MAGNET_POSE,
+                             POSE_ESTIMATE, POSE_TRUE)
 from rpm_observer.dob import DobConfig
 from rpm_observer.stream import ObserverStream
 from umd_localizer.registry import make_estimator
@@ -119,7 +120,8 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
               effort: Sequence[float], names: Sequence[Sequence[str]] | None,
               settings: Settings, log_ns: Sequence[int] | None = None, *,
               observer_start_ns: int | None = None, localizer_start_ns: int | None = None,
-              localizer_inputs: dict[int, float] | None = None) -> Estimates:
+              localizer_inputs: dict[int, float] | None = None,
+              magnet: tuple[Any, Any] | None = None) -> Estimates:
     """Observer + localizer over joint-state samples in arrival order (pure): the nodes'
     streams (:class:`rpm_observer.stream.ObserverStream`,
     :class:`umd_localizer.stream.LocalizerStream`) over the whole recording.
@@ -136,6 +138,9 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
         stamp (ns) -> torque (N*m): feed the localizer exactly these pairs (the live
         localizer's inputs, known from its recorded estimates) instead of every sample with
         the offline torque. A NaN torque means: use the offline one.
+    magnet : (stamps (m,) ns, positions (m, 3) m), optional
+        The recorded ``rpm/pose`` of a carried magnet: interpolated to each sample's stamp
+        (held at the ends) and handed to the localizer and to dead reckoning.
     """
     t0 = time.perf_counter()
     loc = settings.localizer_settings
@@ -155,6 +160,13 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
     coupled = np.zeros(k, bool)
     pub = np.zeros(k, bool)
     gaps = 0
+    mag = None
+    if magnet is not None and k and len(magnet[0]):
+        ts, pos = np.asarray(magnet[0], dtype=np.int64), np.asarray(magnet[1], dtype=float)
+        order = np.argsort(ts, kind='stable')
+        ts, pos = ts[order], pos[order]
+        mag = np.stack([np.interp(out_stamp.astype(float), ts.astype(float), pos[:, i])
+                        for i in range(3)], axis=1)
     # the localizer validates the joint states itself: with another joint name it accepts
     # none of the samples the observer accepted
     if k and loc.joint_name == settings.observer_joint_name:
@@ -162,7 +174,8 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
                                  joint_name=loc.joint_name)
         out, fed, gap_s, failed = stream.run(out_stamp, th, om, obs.torque,
                                              start_ns=localizer_start_ns,
-                                             inputs=localizer_inputs, rebuild=loc.build)
+                                             inputs=localizer_inputs, rebuild=loc.build,
+                                             magnet=mag)
         if failed:
             rejected['estimator'] = rejected.get('estimator', 0) + failed
         done = ~np.isnan(out.p[:, 1])          # NaN rows: the estimator refused the sample
@@ -174,7 +187,7 @@ def run_cores(stamps: Sequence[int], theta: Sequence[float], omega: Sequence[flo
     if k:
         base = make_estimator('deadreckoning', loc.params, 1,
                               sigma_p0=loc.values.get('deadreckoning.sigma_p0', 1e-3))
-        dr = base.run_sequence(th, om, np.zeros(k)).p[:, 1]
+        dr = base.run_sequence(th, om, np.zeros(k), magnet=mag).p[:, 1]
     return Estimates(stamps=out_stamp, log_ns=out_log, torque=obs.torque, p=pp, cov=cc,
                      coupled=coupled, published=pub, rejected=rejected, gaps=gaps,
                      compute_s=time.perf_counter() - t0, p_deadreckoning=dr)
@@ -186,7 +199,8 @@ def _first(seq: Any) -> float:
 
 JsColumns = tuple[list[int], list[int], list[float], list[float], list[float], list[list[str]]]
 Stamped = tuple[NDArray[np.int64], Array]
-_KINDS = {DISTURBANCE_TORQUE: 'torque', POSE_ESTIMATE: 'pose_cov', POSE_TRUE: 'pose'}
+_KINDS = {DISTURBANCE_TORQUE: 'torque', POSE_ESTIMATE: 'pose_cov', POSE_TRUE: 'pose',
+          MAGNET_POSE: 'pose'}
 _KIND_TYPES = {'torque': 'geometry_msgs/msg/WrenchStamped',
                'pose_cov': 'geometry_msgs/msg/PoseWithCovarianceStamped',
                'pose': 'geometry_msgs/msg/PoseStamped'}
@@ -312,9 +326,12 @@ def reestimate(bag_path: str | Path, out: str | Path | None, *, settings: Settin
         if align:
             starts, notes, inputs = _live_starts(bag, found, min(st) if st else 0, pre)
         t_read = time.perf_counter()
+        mp = found.get(MAGNET_POSE)
+        magnet = pre.get(mp.name) if mp is not None and mp.count else None
         est = run_cores(st, th, w, tau, names, settings, log,
                         observer_start_ns=starts['observer'],
-                        localizer_start_ns=starts['localizer'], localizer_inputs=inputs)
+                        localizer_start_ns=starts['localizer'], localizer_inputs=inputs,
+                        magnet=magnet)
         prefix = js.name[:-len(JOINT_STATES)]          # '/' or '/ns/'
         if not prefix.startswith('/'):
             prefix = '/' + prefix

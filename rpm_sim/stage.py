@@ -53,6 +53,8 @@ class StageOptions:
                              lo_open=True)
     stage_travel: float = param(0.5, 'm', 'travel along y: +- this about home', 0.0, 100.0)
     stage_travel_z: float = param(0.03, 'm', 'travel in z: +- this about home', 0.0, 10.0)
+    stage_start: float = param(0.0, 'm', 'where the stage is along y at start (home: 0)', -100.0,
+                               100.0)
     stage_pose_rate: float = param(100.0, 'Hz', 'rate of rpm/pose (a divisor of sample_rate '
                                    'is exact)', 1.0, 1e5)
     stage_command_timeout: float = param(0.5, 's', 'no rpm/stage_command for this long stops '
@@ -81,7 +83,7 @@ STAGE_SPECS: tuple[ParamSpec, ...] = specs_of(StageOptions)
 
 class Stage:
     """n carriers (one per cell) with travel about ``home`` (n, 3) or (3,) in ``world``, at
-    rest at ``start`` (default: home; clipped to the travel)."""
+    rest at ``start`` (default: ``stage_start`` along y from home; clipped to the travel)."""
 
     def __init__(self, options: StageOptions, n: int = 1, home: ArrayLike = (0.0, 0.0, 0.0),
                  start: ArrayLike | None = None) -> None:
@@ -89,6 +91,8 @@ class Stage:
         self.n = n
         self.home = np.broadcast_to(np.asarray(home, dtype=float), (n, 3)).copy()
         self.pos = self.home.copy()
+        if start is None and options.stage_start != 0.0:
+            start = self.home + np.array([0.0, options.stage_start, 0.0])
         if start is not None:
             st = np.broadcast_to(np.asarray(start, dtype=float), (n, 3))
             self.pos = np.clip(np.where(options.axes, st, self.home),

@@ -103,6 +103,21 @@ def test_pid_steps_quick(tmp_path: Path) -> None:
     assert data['figures'] == ['fig13_pid_steps.png']
 
 
+def test_long_move_quick_follow_with_the_stage(tmp_path: Path) -> None:
+    """The magnet rides the stage; ideal truth, so that the controller's timing is what is
+    checked: reached within +-1 mm in at most 1.3 t_min, never above the true step-out
+    frequency, the stage never at its limits, and dead reckoning's error stands beside."""
+    data = _run('long-move', tmp_path, '--ideal')
+    (r,) = data['rows']
+    assert r['distance'] == 0.05 and r['goal'] == pytest.approx(-0.40)
+    assert r['reached'] and abs(r['final_error']) <= 1e-3
+    assert r['t_min'] == max(r['t_min_stepout'], r['t_min_stage'])
+    assert r['settle_over_t_min'] <= 1.3
+    assert r['stepout_ratio_max'] < 1.0 and r['slips'] == 0 and r['stage_limit_hits'] == 0
+    assert 'deadreckoning_error' in r and r['start_error'] != 0.0
+    assert data['figures'] == ['long_move.png']
+
+
 def test_jobs_do_not_change_results(tmp_path: Path) -> None:
     rows = []
     for jobs in (1, 2):

@@ -113,3 +113,36 @@ def test_stream_pairs_samples_with_the_magnet_and_reports_a_stale_pose() -> None
                       effort=[0.0])
     assert 'cannot take a moving magnet' in thesis.push_torque(2_000_000, 0.0)
     assert thesis.magnet_unsupported == 1
+
+
+def test_bag_reestimation_takes_the_recorded_magnet_pose_known_start() -> None:
+    """run_cores (umd_reestimate's core) with the recorded rpm/pose of a carried magnet: the
+    offline localizer and dead reckoning move the roller relative to the magnet as the node
+    does; without the poses they are off by the magnet's excursion. The EKF starts at the true
+    start (the name says so): the test is about the poses, not acquisition."""
+    from bags.reestimate import Settings, run_cores
+    from rpm_sim.model import Simulator
+    from umd_localizer.settings import LocalizerSettings
+    sim = Simulator(PRM, SimOptions(seed=5), magnet_path=lambda t: _path(t)[None, :])
+    st, th, om, ef, p_true, mag_t, mag_p = [], [], [], [], [], [], []
+    for k in range(5000):                                # 10 s
+        s = sim.step(OMEGA if k < 2500 else -OMEGA)
+        stamp = int(round(s.t * 1e9))
+        st.append(stamp)
+        th.append(float(s.theta[0]))
+        om.append(float(s.omega[0]))
+        ef.append(float(s.effort[0]))
+        p_true.append(float(s.p[0, 1]))
+        if k % 5 == 0:                                   # rpm/pose at 100 Hz
+            mag_t.append(stamp)
+            mag_p.append(_path(s.t))
+    loc = LocalizerSettings.from_values({'estimator': 'ekf', 'gap': PRM.gap})
+    settings = Settings(observer=PRM, localizer_settings=loc)
+    told = run_cores(st, th, om, ef, None, settings,
+                     magnet=(np.array(mag_t), np.array(mag_p)))
+    blind = run_cores(st, th, om, ef, None, settings)
+    truth = np.array(p_true)[-told.p.shape[0]:]
+    late = slice(told.p.shape[0] // 5, None)
+    assert np.abs(told.p[late, 1] - truth[late]).max() < 2e-3
+    assert np.abs(told.p_deadreckoning[late] - truth[late]).max() < 1e-3
+    assert np.abs(blind.p[late, 1] - truth[late]).max() > 0.01

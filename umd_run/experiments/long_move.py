@@ -7,8 +7,9 @@ distance). Here the magnet is carried by a simulated linear stage (:mod:`rpm_sim
 The roller starts at ``--start`` (world, default -0.45 m) with the stage above it; the
 localizer is told only a prior (the acquisition experiment's belief: the start within +-20 mm,
 the gap to +-2 mm, |M|, |m|, eta, a, J, B, K_t each off by 5 %). With the mismatch on (the
-default; ``--ideal`` turns it off) the truth has the real drive, the varying slip, the tilted
-tube and the finite magnet. The first ``--search`` seconds run the search motion open loop (the
+default) the truth has the real drive, the varying slip, the tilted tube and the finite magnet;
+``--ideal`` turns those off and makes the belief the truth, except the start, which stays
+unknown. The first ``--search`` seconds run the search motion open loop (the
 stage holds); then the controller drives to the goal.
 
 Rows, one per goal: reached (within +-1 mm of the goal at the end and settled), final error,
@@ -82,8 +83,7 @@ def _cells(ctx: Context, gap: float, start: float, n: int, ideal: bool) -> list[
         # the prior is in world: the draw's start offset about the true start
         off = c.truth.umd_initial_position
         truth = c.truth.replace(umd_initial_position=start)
-        belief = (truth if ideal else
-                  c.belief.replace(umd_initial_position=start - off))
+        belief = (truth if ideal else c.belief).replace(umd_initial_position=start - off)
         cells.append(replace(c, truth=truth, belief=belief,
                              cogging=0.0 if ideal else c.cogging))
     return cells
@@ -102,7 +102,7 @@ def run(ctx: Context) -> dict[str, Any]:
     acc = float(ex.get('stage_accel') or 0.5)
     ideal = bool(ex.get('ideal'))
     if ctx.quick:
-        moves, search = [0.1], 6.0
+        moves, search = [0.05], 6.0
     cells = _cells(ctx, gap, start, len(moves), ideal)
     goals = np.array([start + d for d in moves])
     if np.any(np.abs(goals) > TRAVEL):

@@ -1,0 +1,121 @@
+"""The magnet rides the simulated stage: the follow controller moves the roller 0.3 m in real DDS.
+
+Four processes started through their entry points: ``rpm_sim`` with ``stage:=y`` (the stage is
+part of the simulated hardware, publishing ``rpm/pose`` and obeying ``rpm/stage_command``),
+``rpm_observer``, ``umd_localizer`` (the default ``acquire`` estimator, told only a prior centre
+10 mm off the truth, in world) and ``umd_controller`` with ``controller:=follow``. The roller
+starts at y = -0.15 m in world with the magnet above it; the goal is +0.15 m, twice a fixed
+magnet's reach. The test listens to the truth (``umd/pose_true`` relative to the magnet, plus
+``rpm/pose``). The stale-pose stop is tested at the stream level in test_follow.py.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from conftest import spin_for
+
+from msg_defs import convert
+from msg_defs.ros_io import PUB_QOS, SUB_QOS
+from msg_defs.topics import (DIAGNOSTICS, GOAL, JOINT_STATES, MAGNET_POSE, POSE_ESTIMATE_WORLD,
+                             POSE_TRUE, STAGE_COMMAND, VELOCITY_COMMAND)
+
+pytestmark = pytest.mark.graph
+
+GAP, START, GOAL_Y = 0.15, -0.15, 0.15
+
+
+class Listener:
+    def __init__(self, node: object) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
+        from sensor_msgs.msg import JointState
+        from std_msgs.msg import Float64MultiArray
+        self.magnet: tuple[float, float] | None = None    # (stamp s, y)
+        self.pose_times: list[float] = []
+        self.rel: float | None = None
+        self.world_est: float | None = None
+        self.js = 0
+        self.stage_cmds: list[float] = []
+        self.cmds: list[tuple[float, float]] = []
+        self.worst_ratio = 0.0
+        self.diag: dict[str, dict[str, str]] = {}
+        sub = node.create_subscription  # type: ignore[attr-defined]
+        sub(PoseStamped, MAGNET_POSE, self._pose, SUB_QOS)
+        sub(PoseStamped, POSE_TRUE, self._true, SUB_QOS)
+        sub(PoseWithCovarianceStamped, POSE_ESTIMATE_WORLD, self._est, SUB_QOS)
+        sub(JointState, JOINT_STATES, self._js, SUB_QOS)
+        sub(TwistStamped, STAGE_COMMAND, lambda m: self.stage_cmds.append(m.twist.linear.y),
+            SUB_QOS)
+        sub(Float64MultiArray, VELOCITY_COMMAND,
+            lambda m: self.cmds.append((time.monotonic(), m.data[0])), SUB_QOS)
+        sub(DiagnosticArray, DIAGNOSTICS, self._diag, SUB_QOS)
+
+    def _pose(self, msg: object) -> None:
+        r = convert.magnet_pose_of(msg)
+        assert not isinstance(r, str), r
+        self.magnet = (r[0] * 1e-9, float(r[1][1]))
+        self.pose_times.append(time.monotonic())
+
+    def _true(self, msg: object) -> None:
+        self.rel = float(msg.pose.position.y)  # type: ignore[attr-defined]
+
+    def _est(self, msg: object) -> None:
+        _, p, _ = convert.pose_estimate_of(msg)
+        self.world_est = float(p[1])
+
+    def _js(self, msg: object) -> None:
+        self.js += 1
+
+    def _diag(self, msg: object) -> None:
+        for st in msg.status:  # type: ignore[attr-defined]
+            self.diag[st.name.lstrip('/')] = {kv.key: kv.value for kv in st.values}
+
+    @property
+    def world(self) -> float | None:
+        if self.rel is None or self.magnet is None:
+            return None
+        return self.rel + self.magnet[1]
+
+
+def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node: object) -> None:
+    from geometry_msgs.msg import PointStamped
+    lis = Listener(rclpy_node)
+    common = ['-p', f'gap:={GAP}']
+    procs.start('rpm_observer', '--ros-args', *common)  # type: ignore[attr-defined]
+    procs.start('umd_localizer', '--ros-args', *common,  # type: ignore[attr-defined]
+                '-p', f'umd_initial_position:={START + 0.01}', '-p', 'ekf.tube_half_length:=0.5')
+    procs.start('umd_controller', '--ros-args', *common,  # type: ignore[attr-defined]
+                '-p', 'controller:=follow')
+    procs.start('rpm_sim', '--ros-args', *common,  # type: ignore[attr-defined]
+                '-p', f'umd_initial_position:={START}', '-p', 'stage:=y',
+                '-p', f'stage_start:={START}',
+                '-p', 'start_subscribers:=3')
+    goal_pub = rclpy_node.create_publisher(PointStamped, GOAL, PUB_QOS)  # type: ignore
+    assert spin_for(rclpy_node, 60.0, lambda: goal_pub.get_subscription_count() >= 1
+                    and lis.world is not None), procs.log('rpm_sim')  # type: ignore
+    assert abs(lis.magnet[1] - START) < 1e-9            # the stage starts above the roller
+    t0 = time.monotonic()
+    goal_pub.publish(convert.goal_msg(0, (0.0, GOAL_Y, 0.0)))
+    # 0.3 m at the step-out limit at 150 mm (about 5.8 mm/s): t_min 58 s, plus acquisition
+    arrived = spin_for(rclpy_node, 150.0, lambda: lis.world is not None
+                       and abs(lis.world - GOAL_Y) < 2e-3 and abs(lis.cmds[-1][1]) < 0.5
+                       if lis.cmds else False)
+    took = time.monotonic() - t0
+    spin_for(rclpy_node, 3.0)                            # settled: stays there
+    sim = lis.diag.get('rpm_sim', {})
+    loc = lis.diag.get('umd_localizer', {})
+    print(f'follow 0.3 m: arrived {arrived} after {took:.1f} s, world error '
+          f'{(lis.world - GOAL_Y) * 1e3:+.2f} mm, estimate {(lis.world_est - lis.world) * 1e3:+.2f}'
+          f' mm off, magnet at {lis.magnet[1]:.4f} m, slips {sim.get("slips")}')
+    assert arrived, (lis.world, lis.world_est, lis.magnet, procs.log('umd_controller'))
+    assert abs(lis.world - GOAL_Y) < 2e-3
+    assert abs(lis.magnet[1] - GOAL_Y) < 0.03            # the magnet came along
+    assert sim.get('slips') == '0' and sim.get('stage_at_limit') == 'False'
+    assert loc.get('magnet_poses') not in (None, '0')
+    assert max(lis.stage_cmds) > 1e-3 and all(math.isfinite(v) for v in lis.stage_cmds)
+    # rpm/pose at its 100 Hz (>= 50 Hz is the contract)
+    span = lis.pose_times[-1] - lis.pose_times[0]
+    assert (len(lis.pose_times) - 1) / span > 50.0
