@@ -11,14 +11,13 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
 
 from msg_defs.command import CommandTimeout, CommandTimeoutConfig
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
 from rpm_sim.model import Sample, SimOptions, Simulator
 from rpm_sim.pacing import Pacer
-from rpm_sim.stage import Stage, StageOptions
+from rpm_sim.stage import ExternalMagnet, Stage, StageDriver, StageOptions
 
 __all__ = ['DriverSample', 'SimDriver']
 
@@ -62,21 +61,17 @@ class SimDriver:
                  timeout: CommandTimeoutConfig | None = None,
                  stage: StageOptions | None = None) -> None:
         self.stage_options = stage or StageOptions()
-        self.stage: Stage | None = None
-        if self.stage_options.stage != 'none':
-            self.stage = Stage(self.stage_options)
-            if options.tube_half_length < self.stage_options.stage_travel:
-                options = dataclasses.replace(options,
-                                              tube_half_length=self.stage_options.stage_travel)
+        kind = self.stage_options.stage
+        self.stage_driver = StageDriver(self.stage_options) if kind in ('y', 'yz') else None
+        self.external = ExternalMagnet() if kind == 'external' else None
+        travel = self.stage_options.stage_travel
+        if kind != 'none' and options.tube_half_length < travel:
+            options = dataclasses.replace(options, tube_half_length=travel)
         self.params, self.options = params, options
-        self.sim = Simulator(params, options, n=1,
-                             magnet_path=self.stage.path if self.stage is not None else None)
+        path = (self.stage_driver.stage.path if self.stage_driver is not None
+                else self.external.path if self.external is not None else None)
+        self.sim = Simulator(params, options, n=1, magnet_path=path)
         self._pose_every = max(1, round(params.sample_rate / self.stage_options.stage_pose_rate))
-        self.stage_commands = 0
-        self.stage_timeouts = 0
-        self.stage_timed_out = False
-        self._stage_cmd_t = -math.inf
-        self._stage_moving = False       #: the last stage command was not zero
         self.pacer = Pacer(self.sim.h, now=now, drop_backlog=drop_backlog)
         self.t0_ns = t0_ns
         self.omega_des = 0.0
@@ -110,34 +105,35 @@ class SimDriver:
         self.timed_out = timed_out
         return started, report
 
+    @property
+    def stage(self) -> Stage | None:
+        """The simulated stage inside this driver (None: none, or an external one)."""
+        return self.stage_driver.stage if self.stage_driver is not None else None
+
+    @property
+    def stage_timed_out(self) -> bool:
+        return self.stage_driver is not None and self.stage_driver.timed_out
+
+    @property
+    def stage_timeouts(self) -> int:
+        return self.stage_driver.timeouts if self.stage_driver is not None else 0
+
     def stage_command(self, velocity: Any, now: float) -> None:
         """A new carrier velocity set point (3,) in world (m/s) at ``now``; needs a stage."""
-        if self.stage is None:
+        if self.stage_driver is None:
             msg = "rpm/stage_command needs a stage (parameter stage = 'y' or 'yz')"
             raise ParameterError(msg)
-        self.stage.command(velocity)
-        self._stage_cmd_t = now
-        self._stage_moving = bool(np.any(self.stage.cmd != 0.0))
-        self.stage_commands += 1
+        self.stage_driver.command(velocity, now)
 
     def apply_stage_timeout(self, now: float) -> bool:
         """Stop the stage when its commands went silent; returns True when that just began."""
-        to = self.stage_options.stage_command_timeout
-        if self.stage is None or to <= 0.0:
-            return False
-        silent = self._stage_moving and now - self._stage_cmd_t > to
-        if silent and bool(np.any(self.stage.cmd != 0.0)):
-            self.stage.command(np.zeros(3))
-        began = silent and not self.stage_timed_out
-        self.stage_timeouts += began
-        self.stage_timed_out = silent
-        return began
+        return self.stage_driver is not None and self.stage_driver.apply_timeout(now)
 
     def reconfigure(self, params: PhysicalParams, options: SimOptions) -> bool:
         """New truth or options; the run continues. Returns whether anything changed."""
-        if self.stage is not None and options.tube_half_length < self.stage_options.stage_travel:
-            options = dataclasses.replace(options,
-                                          tube_half_length=self.stage_options.stage_travel)
+        travel = self.stage_options.stage_travel
+        if self.stage_options.stage != 'none' and options.tube_half_length < travel:
+            options = dataclasses.replace(options, tube_half_length=travel)
         if params == self.params and options == self.options:
             return False
         self.sim = self.sim.reconfigured(params, options)
@@ -186,11 +182,9 @@ class SimDriver:
             f', fell behind real time {pc.backlog_resets} time(s)' if pc.backlog_resets else '')
         if self.timed_out:
             msg += ', command timed out: stopping' if self.omega_des else ', command timed out'
-        stage_warn = self.stage is not None and (self.stage_timed_out
-                                                 or bool(self.stage.at_limit.any()))
+        stage_warn = self.stage_driver is not None and self.stage_driver.warning is not None
         if stage_warn:
-            msg += ', stage ' + ('at its travel limit' if self.stage.at_limit.any()
-                                 else 'command timed out: stopping')
+            msg += ', ' + str(self.stage_driver.warning)
         return 0 if coupled and not pc.backlog_resets and not stage_warn else 1, msg, {
             'rate_hz': f'{rate_hz:.1f}', 'sample_rate_hz': self.params.sample_rate,
             'samples': pc.k, 'skipped_samples': pc.skipped,
@@ -202,13 +196,7 @@ class SimDriver:
 
     def stage_status(self) -> dict[str, Any]:
         """The carrier's key/values for ``/diagnostics`` (empty without a stage)."""
-        st = self.stage
-        if st is None:
-            return {}
-        return {'stage': self.stage_options.stage,
-                'stage_position_m': ' '.join(f'{v:.5f}' for v in st.pos[0]),
-                'stage_velocity_m_s': ' '.join(f'{v:.5f}' for v in st.vel[0]),
-                'stage_at_limit': bool(st.at_limit.any()), 'stage_limit_hits': st.limit_hits,
-                'stage_commands': self.stage_commands,
-                'stage_command_timed_out': self.stage_timed_out,
-                'stage_command_timeouts': self.stage_timeouts}
+        if self.external is not None:
+            return {'stage': 'external', 'magnet_poses': self.external.poses,
+                    'magnet_m': ' '.join(f'{v:.5f}' for v in self.external.pos[0])}
+        return self.stage_driver.status() if self.stage_driver is not None else {}

@@ -21,6 +21,7 @@ sub-steps evaluate. Batched over n cells, like the simulator.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -30,12 +31,14 @@ from numpy.typing import ArrayLike, NDArray
 from msg_defs.errors import ParameterError
 from msg_defs.params import ParamSpec, check_fields, known_fields, param, specs_of
 
-__all__ = ['StageOptions', 'Stage', 'STAGE_SPECS', 'AXES']
+__all__ = ['StageOptions', 'Stage', 'StageDriver', 'ExternalMagnet', 'STAGE_SPECS', 'AXES']
 
 Array = NDArray[np.float64]
 
-#: which world axes each ``stage`` setting moves (x is never moved: it is the rotation axis)
-AXES = {'none': (False, False, False), 'y': (False, True, False), 'yz': (False, True, True)}
+#: which world axes each ``stage`` setting moves (x is never moved: it is the rotation axis);
+#: 'external': the simulator's magnet follows ``rpm/pose`` from a stage in another process
+AXES = {'none': (False, False, False), 'y': (False, True, False), 'yz': (False, True, True),
+        'external': (False, False, False)}
 
 
 @dataclass(frozen=True)
@@ -43,8 +46,9 @@ class StageOptions:
     """The simulated carrier's settings, each declared once (``stage_*`` on ``rpm_sim``)."""
 
     stage: str = param('none', '', "the magnet's carrier: 'none' (fixed at the origin, no "
-                       "rpm/pose), 'y' (a linear stage along the tube) or 'yz' (also the gap)",
-                       choices=tuple(AXES))
+                       "rpm/pose), 'y' (a linear stage along the tube), 'yz' (also the gap), or "
+                       "'external' (rpm_sim: the magnet follows rpm/pose of another process, e.g. "
+                       'rpm_stage)', choices=tuple(AXES))
     stage_max_speed: float = param(0.05, 'm/s', 'speed limit per axis', 0.0, 10.0,
                                    lo_open=True)
     stage_max_accel: float = param(0.5, 'm/s^2', 'acceleration limit per axis', 0.0, 1e3,
@@ -144,3 +148,77 @@ class Stage:
             return self.pos
         f = min(max((t - self._t0) / span, 0.0), 1.0)
         return self._p0 + f * (self.pos - self._p0)
+
+
+class StageDriver:
+    """One stage with its command rule (pure, clock passed in): velocity set points, the
+    command timeout (``stage_command_timeout``: a moving stage whose commands went silent is
+    stopped), and its ``/diagnostics`` values. ``rpm_sim`` (a stage inside the simulator) and
+    ``rpm_stage`` (a stage in its own process) both run it."""
+
+    def __init__(self, options: StageOptions) -> None:
+        if options.stage not in ('y', 'yz'):
+            msg = f"a stage needs stage = 'y' or 'yz' (got {options.stage!r})"
+            raise ParameterError(msg)
+        self.options = options
+        self.stage = Stage(options)
+        self.commands = 0
+        self.timeouts = 0
+        self.timed_out = False
+        self._t_cmd = -math.inf
+        self._moving = False           #: the last command was not zero
+
+    def command(self, velocity: ArrayLike, now: float) -> None:
+        """A velocity set point (3,) in world (m/s) at ``now`` (s)."""
+        self.stage.command(velocity)
+        self._t_cmd = now
+        self._moving = bool(np.any(self.stage.cmd != 0.0))
+        self.commands += 1
+
+    def apply_timeout(self, now: float) -> bool:
+        """Stop the stage when its commands went silent; True when that just began."""
+        to = self.options.stage_command_timeout
+        if to <= 0.0:
+            return False
+        silent = self._moving and now - self._t_cmd > to
+        if silent and bool(np.any(self.stage.cmd != 0.0)):
+            self.stage.command(np.zeros(3))
+        began = silent and not self.timed_out
+        self.timeouts += began
+        self.timed_out = silent
+        return began
+
+    @property
+    def warning(self) -> str | None:
+        """What is wrong now, for a status message (None: nothing)."""
+        if bool(self.stage.at_limit.any()):
+            return 'stage at its travel limit'
+        if self.timed_out:
+            return 'stage command timed out: stopping'
+        return None
+
+    def status(self) -> dict[str, Any]:
+        """The stage's key/values for ``/diagnostics``."""
+        st = self.stage
+        return {'stage': self.options.stage,
+                'stage_position_m': ' '.join(f'{v:.5f}' for v in st.pos[0]),
+                'stage_velocity_m_s': ' '.join(f'{v:.5f}' for v in st.vel[0]),
+                'stage_at_limit': bool(st.at_limit.any()), 'stage_limit_hits': st.limit_hits,
+                'stage_commands': self.commands, 'stage_command_timed_out': self.timed_out,
+                'stage_command_timeouts': self.timeouts}
+
+
+class ExternalMagnet:
+    """The simulator's magnet placed by ``rpm/pose`` from a stage in another process: the
+    newest pose holds until the next one (a :data:`rpm_sim.model.MagnetPath`)."""
+
+    def __init__(self) -> None:
+        self.pos = np.zeros((1, 3))
+        self.poses = 0
+
+    def pose(self, position: ArrayLike) -> None:
+        self.pos = np.asarray(position, dtype=float).reshape(1, 3).copy()
+        self.poses += 1
+
+    def path(self, t: float) -> Array:
+        return self.pos

@@ -27,6 +27,9 @@ class Wiring:
         self.pub = None
         self._at_limit = False
         node.create_subscription(Float64MultiArray, VELOCITY_COMMAND, self._on_velocity, SUB_QOS)
+        if drv.external is not None:        # the magnet follows a stage in another process
+            node.create_subscription(PoseStamped, MAGNET_POSE, self._on_pose, SUB_QOS)
+            node.get_logger().info('stage external: the magnet follows rpm/pose')
         if drv.stage is None:
             return
         self.pub = node.create_publisher(PoseStamped, MAGNET_POSE, PUB_QOS)
@@ -41,6 +44,12 @@ class Wiring:
         if isinstance(v := convert.velocity_command_of(msg), str):
             return self.node.helper.reject(v)
         self.drv.command(v, time.monotonic())
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        r = convert.magnet_pose_of(msg)
+        if isinstance(r, str):
+            return self.node.helper.reject(r)
+        self.drv.external.pose(r[1])         # type: ignore[union-attr]
 
     def _on_command(self, msg: TwistStamped) -> None:
         v = convert.stage_command_of(msg)

@@ -55,7 +55,7 @@ def test_follow_reaches_a_far_goal_in_near_minimum_time_below_step_out(goal: flo
     assert settle is not None and abs(y - goal) < 3e-4
     assert settle <= 1.3 * t_min, (settle, t_min)
     assert worst < c.margin * 1.02
-    assert abs(st.pos[0, 1] - goal) < 5e-3 and st.limit_hits == 0
+    assert abs(st.pos[0, 1] - goal) < 0.025 and st.limit_hits == 0     # the +-20 mm swing
 
 
 def test_follow_never_commands_the_stage_past_its_travel_and_stops_when_stepped_out() -> None:

@@ -1,8 +1,8 @@
 """The magnet rides the simulated stage: the follow controller moves the roller 0.3 m in real DDS.
 
-Four processes started through their entry points: ``rpm_sim`` with ``stage:=y`` (the stage is
-part of the simulated hardware, publishing ``rpm/pose`` and obeying ``rpm/stage_command``),
-``rpm_observer``, ``umd_localizer`` (the default ``acquire`` estimator, told only a prior centre
+Five processes started through their entry points: the stage in its own process (``rpm_stage``:
+``rpm/pose`` out, ``rpm/stage_command`` in), ``rpm_sim`` with ``stage:=external`` (its magnet
+follows ``rpm/pose``), ``rpm_observer``, ``umd_localizer`` (the default ``acquire`` estimator, told only a prior centre
 10 mm off the truth, in world) and ``umd_controller`` with ``controller:=follow``. The roller
 starts at y = -0.15 m in world with the magnet above it; the goal is +0.15 m, twice a fixed
 magnet's reach. The test listens to the truth (``umd/pose_true`` relative to the magnet, plus
@@ -89,9 +89,10 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
                 '-p', f'umd_initial_position:={START + 0.01}', '-p', 'ekf.tube_half_length:=0.5')
     procs.start('umd_controller', '--ros-args', *common,  # type: ignore[attr-defined]
                 '-p', 'controller:=follow')
+    procs.start('rpm_stage', '--ros-args',  # type: ignore[attr-defined]
+                '-p', f'stage_start:={START}')
     procs.start('rpm_sim', '--ros-args', *common,  # type: ignore[attr-defined]
-                '-p', f'umd_initial_position:={START}', '-p', 'stage:=y',
-                '-p', f'stage_start:={START}',
+                '-p', f'umd_initial_position:={START}', '-p', 'stage:=external',
                 '-p', 'start_subscribers:=3')
     goal_pub = rclpy_node.create_publisher(PointStamped, GOAL, PUB_QOS)  # type: ignore
     assert spin_for(rclpy_node, 60.0, lambda: goal_pub.get_subscription_count() >= 1
@@ -107,13 +108,15 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
     spin_for(rclpy_node, 3.0)                            # settled: stays there
     sim = lis.diag.get('rpm_sim', {})
     loc = lis.diag.get('umd_localizer', {})
+    stage = lis.diag.get('rpm_stage', {})
     print(f'follow 0.3 m: arrived {arrived} after {took:.1f} s, world error '
           f'{(lis.world - GOAL_Y) * 1e3:+.2f} mm, estimate {(lis.world_est - lis.world) * 1e3:+.2f}'
           f' mm off, magnet at {lis.magnet[1]:.4f} m, slips {sim.get("slips")}')
     assert arrived, (lis.world, lis.world_est, lis.magnet, procs.log('umd_controller'))
     assert abs(lis.world - GOAL_Y) < 2e-3
     assert abs(lis.magnet[1] - GOAL_Y) < 0.03            # the magnet came along
-    assert sim.get('slips') == '0' and sim.get('stage_at_limit') == 'False'
+    assert sim.get('slips') == '0' and sim.get('stage') == 'external'
+    assert stage.get('stage_at_limit') == 'False' and stage.get('stage_command_timeouts') == '0'
     assert loc.get('magnet_poses') not in (None, '0')
     assert max(lis.stage_cmds) > 1e-3 and all(math.isfinite(v) for v in lis.stage_cmds)
     # rpm/pose at its 100 Hz (>= 50 Hz is the contract)

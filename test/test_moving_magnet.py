@@ -86,7 +86,7 @@ def test_stream_pairs_samples_with_the_magnet_and_reports_a_stale_pose() -> None
     from msg_defs.topics import JOINT_NAME, EstimateState
     from umd_localizer.stream import LocalizerStream
     est = make_estimator('deadreckoning', [PRM], 1)
-    st = LocalizerStream(est, sample_rate=500.0)
+    st = LocalizerStream(est, sample_rate=500.0, pose_timeout=0.1)
     outs = []
     for k in range(200):
         t = k * 2_000_000

@@ -57,7 +57,7 @@ class StreamConfig:
                                 'for the automatic search speed', 0.0, 10.0)
     search_speed_max: float = param(12.6, 'rad/s', 'the automatic search speed is at most this',
                                     0.0, 1e4, lo_open=True)
-    pose_timeout: float = param(0.1, 's', 'a carried magnet: rpm/pose older than this stops the '
+    pose_timeout: float = param(0.25, 's', 'a carried magnet: rpm/pose older than this stops the '
                                 'stage and ramps the spin to zero', 0.0, 60.0, lo_open=True)
 
     def __post_init__(self) -> None:

@@ -20,8 +20,8 @@ __all__ = ['MagnetTrack', 'POSE_TIMEOUT']
 
 Array = NDArray[np.float64]
 
-#: default: a pose older than this (s) at a sample's stamp is stale (5 periods at 50 Hz)
-POSE_TIMEOUT = 0.1
+#: default: a pose older than this (s) at a sample's stamp is stale (12 periods at 50 Hz)
+POSE_TIMEOUT = 0.25
 
 
 class MagnetTrack:

@@ -26,6 +26,7 @@ from msg_defs.params import PHYSICAL_SPECS, ParamSpec
 from msg_defs.ros_io import EXECUTOR_SPEC
 from rpm_observer.node import OBSERVER_SPECS
 from rpm_sim.node import SIM_SPECS
+from rpm_sim.stage_node import STAGE_NODE_SPECS
 from umd_controller.node import CONTROLLER_SPECS
 from umd_localizer.registry import OPTIONS
 from umd_localizer.settings import localizer_specs
@@ -40,7 +41,8 @@ def _nodes() -> dict[str, tuple[ParamSpec, ...]]:
     return {'rpm_sim': (*SIM_SPECS, EXECUTOR_SPEC),
             'rpm_observer': (*OBSERVER_SPECS, EXECUTOR_SPEC),
             'umd_localizer': (*localizer_specs(), EXECUTOR_SPEC),
-            'umd_controller': (*CONTROLLER_SPECS, EXECUTOR_SPEC)}
+            'umd_controller': (*CONTROLLER_SPECS, EXECUTOR_SPEC),
+            'rpm_stage': (*STAGE_NODE_SPECS, EXECUTOR_SPEC)}
 
 
 NODES = _nodes()
@@ -78,11 +80,25 @@ def _table(specs: Iterable[ParamSpec]) -> list[str]:
     return rows
 
 
+#: parameter families the README names in one line each (their rows are in parameters.md)
+_FAMILIES = (('stage', 'the stage'), ('follow', '`follow`'), ('search', 'the search motion'))
+
+
+def _family(name: str) -> str | None:
+    return next((f for f, _ in _FAMILIES if name.startswith(f)), None)
+
+
 def _readme_block(node: str, specs: Sequence[ParamSpec]) -> list[str]:
-    own = [s for s in specs if s.name not in _SHARED and '.' not in s.name]
+    own = [s for s in specs if s.name not in _SHARED and '.' not in s.name
+           and _family(s.name) is None]
     shared = [s.name for s in specs if s.name in _SHARED]
     spaces = sorted({s.name.split('.')[0] for s in specs if '.' in s.name})
     lines = _table(own)
+    for fam, what in _FAMILIES:
+        names = [s.name for s in specs if '.' not in s.name and _family(s.name) == fam]
+        if names:
+            lines += ['', f'Parameters of {what} ([docs/parameters.md](docs/parameters.md)): '
+                      + ', '.join(f'`{n}`' for n in names) + '.']
     if shared:
         lines += ['', 'Shared physical parameters (table in [docs/contract.md](docs/contract.md)): '
                   + ', '.join(f'`{n}`' for n in shared) + '.']
