@@ -143,6 +143,10 @@ def _contract_messages(k: int) -> dict[str, Any]:
         '/clock': convert.clock_msg(st),
         '/diagnostics': convert.diagnostic_array(st, 'probe', 'probe', 0, 'ok', {'k': k}),
         'umd/estimate_state': UInt8(data=k % 4),
+        'rpm/pose': convert.magnet_pose_msg(st, (0.0, 0.002 * k - 0.1, 0.001)),
+        'rpm/stage_command': convert.stage_command_msg(st, (0.0, 0.001 * k, 0.0)),
+        'umd/pose_estimate_world': convert.pose_estimate_msg(st, (0.0, 0.003 * k, -0.12), cov,
+                                                             'world'),
     }
 
 
