@@ -31,7 +31,7 @@ setup(
     entry_points={
         'console_scripts': [
             'rpm_sim = rpm_sim.node:main',
-            'rpm_stage = rpm_sim.stage_node:main',
+            'rpm_stage = rpm_stage.node:main',
             'rpm_observer = rpm_observer.node:main',
             'umd_localizer = umd_localizer.node:main',
             'umd_controller = umd_controller.node:main',

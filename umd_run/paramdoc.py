@@ -26,7 +26,7 @@ from msg_defs.params import PHYSICAL_SPECS, ParamSpec
 from msg_defs.ros_io import EXECUTOR_SPEC
 from rpm_observer.node import OBSERVER_SPECS
 from rpm_sim.node import SIM_SPECS
-from rpm_sim.stage_node import STAGE_NODE_SPECS
+from rpm_stage.node import STAGE_NODE_SPECS
 from umd_controller.node import CONTROLLER_SPECS
 from umd_localizer.registry import OPTIONS
 from umd_localizer.settings import localizer_specs

@@ -1,0 +1,1 @@
+"""``rpm_stage``: a simulated linear stage for the magnet, in its own process."""
