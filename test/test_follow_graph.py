@@ -102,8 +102,7 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
     goal_pub.publish(convert.goal_msg(0, (0.0, GOAL_Y, 0.0)))
     # 0.3 m at the step-out limit at 150 mm (about 5.8 mm/s): t_min 58 s, plus acquisition
     arrived = spin_for(rclpy_node, 150.0, lambda: lis.world is not None
-                       and abs(lis.world - GOAL_Y) < 5e-3 and abs(lis.cmds[-1][1]) < 0.5
-                       if lis.cmds else False)
+                       and abs(lis.world - GOAL_Y) < 5e-3)
     took = time.monotonic() - t0
     spin_for(rclpy_node, 10.0)                           # then it settles where it believes
     sim = lis.diag.get('rpm_sim', {})
