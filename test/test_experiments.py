@@ -25,7 +25,8 @@ pytestmark = pytest.mark.unit
 GRID_FIELDS = {'gap', 'omega_hz', 'coupled', 'v_over_omega', 'mae', 'std', 'max', 'estimator',
                'crlb', 'mae_over_crlb'}
 PID_FIELDS = {'step', 'reached', 'rise_time', 'overshoot', 'settling_time', 'final_error',
-              'max_command', 'stepout_limit', 't_min', 'settle_over_t_min'}
+              'max_command', 'stepout_limit', 't_min', 'settle_over_t_min', 'handover',
+              'distance', 'start_error', 'final_estimate_error', 'deadreckoning_error'}
 
 
 def _run(name: str, out: Path, *extra: str) -> dict:
@@ -85,6 +86,8 @@ def test_tuning_quick(tmp_path: Path) -> None:
 
 
 def test_pid_steps_quick(tmp_path: Path) -> None:
+    """From an unknown start: the cells search until the localizer is acquired, then step;
+    timings count from that hand-over, and dead reckoning's error stands beside."""
     data = _run('pid-steps', tmp_path, '--controller', 'safe+pid', '--gap', '0.12')
     assert [r['step'] for r in data['rows']] == [0.01, 0.05] * 2
     for r in data['rows']:
@@ -92,11 +95,14 @@ def test_pid_steps_quick(tmp_path: Path) -> None:
         assert isinstance(r['reached'], bool)
         assert r['controller'] in ('safe', 'pid') and r['gap'] == 0.12
         assert r['stepout_limit'] is not None and r['stepout_limit'] > 0.0
-    # 1 cm at 120 mm is acceleration-limited: t_min is the triangle 2 sqrt(D / (a A))
+        # nobody told the localizer the start, and it took a search to find it
+        assert r['start_error'] != 0.0 and 0.0 < r['handover'] < 5.0
+    # 1 cm at 120 mm is acceleration-limited: t_min is the triangle 2 sqrt(D / (a A)) over
+    # the distance left at the hand-over
     safe = next(r for r in data['rows'] if r['controller'] == 'safe' and r['step'] == 0.01)
     prm = PhysicalParams()
-    assert safe['t_min'] == pytest.approx(2 * math.sqrt(0.01 / (prm.slip_factor * 5.0)),
-                                          rel=1e-6)
+    assert safe['t_min'] == pytest.approx(
+        2 * math.sqrt(abs(safe['distance']) / (prm.slip_factor * 5.0)), rel=1e-6)
     # the time-optimal safe controller settles within 1.3 t_min, without overshoot > 5 %
     assert safe['reached'] and safe['settle_over_t_min'] <= 1.3
     assert safe['overshoot_fraction'] <= 0.05 and safe['stepout_ratio_max'] < 1.0

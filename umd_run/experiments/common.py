@@ -333,7 +333,7 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
               sim_options: SimOptions | None = None,
               magnet_path: Callable[[float], Array] | None = None,
               stage: Any = None, stage_start: Array | None = None,
-              seed: int = 0, record_every: int = 1, record_raw: bool = False,
+              search: Any = None, seed: int = 0, record_every: int = 1, record_raw: bool = False,
               progress: Callable[[float], None] | None = None) -> CellRun:
     """Run the cells of one chunk in one batched Simulator, for ``duration`` s.
 
@@ -357,6 +357,10 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
         the magnet's position at every sample, as the nodes are from ``rpm/pose``.
     stage_start : ndarray, shape (n, 3), optional
         Where the stage starts (world; default its home, the origin).
+    search : umd_controller.search.SearchMotion, optional
+        Search before control, the controller node's rule: a closed-loop cell whose first
+        estimator reports ``acquired`` False (acquiring, or lost) runs this search motion
+        instead of the controller's command, until it is acquired.
     record_raw : bool
         Also record the driver's measured angle, velocity and effort (``CellRun.raw``).
     progress : callable, optional
@@ -429,6 +433,9 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
                                      if goal is not None else np.full(n, np.nan)),
             outs[0] if outs else None, ctl, dt=h, goal3=goal3,
             magnet=mag if carrier is not None else None)
+        if search is not None and outs and outs[0].acquired is not None:
+            looking = np.isnan(open_cmd) & ~np.asarray(outs[0].acquired, dtype=bool)
+            cmd = np.where(looking, search.update(looking, h), cmd)
         if k % record_every == 0:
             j = k // record_every
             run.t[j] = s.t
