@@ -97,8 +97,10 @@ def test_stream_with_follow_refuses_far_goals_and_stops_the_stage_on_a_stale_pos
     assert s.stage is not None and (s.stage == 0.0).all() and u1 < u
     level, msg, vals = s.status()
     assert level == 1 and 'stale rpm/pose' in msg and vals['pose_stale'] is True
-    u2, _ = s.on_estimate(2_000_000 * 400, np.array([0.0, 0.0, -GAP]), _cov()[0], t0 + 0.16)[:2]
-    assert u2 is None                                         # no driving on a stale pose
+    u2, _, resumed = s.on_estimate(2_000_000 * 400, np.array([0.0, 0.0, -GAP]), _cov()[0],
+                                   t0 + 0.16)
+    assert u2 is None and not resumed                 # no driving, and no "resumed", on a stale
+    assert s.tick(t0 + 0.17)[1] is None               # pose: one warning, not one per estimate
     us = [s.tick(t0 + 0.16 + 0.02 * i)[0] for i in range(1, 200)]
     assert us[-1] == 0.0 and all(b <= a for a, b in zip(us, us[1:]))
     # poses return: driving resumes

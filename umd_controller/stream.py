@@ -200,10 +200,15 @@ class ControlStream:
         dt = h if self.last_stamp is None else (stamp_ns - self.last_stamp) * 1e-9
         self.last_stamp = stamp_ns
         self._last_rx = now
-        resumed = self.stale
+        # still stopped for a stale pose or a stalled localizer: no "resumed", no new warning
+        # from the watchdog, no driving (not even the search: the carrier is not known)
+        held = self.pose_stale or self.state == EstimateState.STALLED
+        resumed = self.stale and not held
         if resumed:
             self.stale = False
             self.ctl.reset()           # no derivative kick or stale integral after the pause
+        if held:
+            return None, None, False
         if self.wants_search:
             u = float(self.search.update([True], min(max(dt, 0.1 * h), 0.1))[0])
             self.searching = True
@@ -215,7 +220,7 @@ class ControlStream:
             self.searching = False
             self.search.update([False], 0.0)
             self.ctl.reset()
-        if self.goal is None or not self.usable or self.pose_stale:
+        if self.goal is None or not self.usable:
             return None, None, resumed  # stepped out: the watchdog ramps to zero and holds
         if self.stepped_out:
             self.stepped_out = False

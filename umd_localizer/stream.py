@@ -77,6 +77,8 @@ class LocalizerStream:
         self.estimator = estimator
         self.magnet = MagnetTrack() if pose_timeout is None else MagnetTrack(pose_timeout)
         self.magnet_at = np.zeros(3)        #: where the estimator was last told the magnet is
+        #: s, the longest a sample's stamp ran ahead of the newest pose (extrapolated)
+        self.pose_lead_max = -math.inf
         self.magnet_unsupported = 0         #: pairs whose magnet motion the estimator cannot use
         self.sample_rate = sample_rate
         self.joint_name = joint_name
@@ -138,6 +140,7 @@ class LocalizerStream:
             'acquisitions': self.acquisitions, 'losses': self.losses,
             **({'magnet_m': ' '.join(f'{v:.5f}' for v in self.magnet_at),
                 'magnet_poses': self.magnet.received, 'magnet_pose_stale': pose_stale,
+                'magnet_pose_lead_max_ms': f'{max(self.pose_lead_max, 0.0) * 1e3:.1f}',
                 'magnet_unsupported': self.magnet_unsupported}
                if self.magnet.active else {})}
 
@@ -207,7 +210,11 @@ class LocalizerStream:
                 self.gaps += 1
                 self.estimator.notify_gap(np.array([True]), gap_s)
         self.last_paired = s.stamp_ns
-        mag = self.magnet.at(s.stamp_ns) if self.magnet.active else self.magnet_at
+        if self.magnet.active:
+            mag = self.magnet.at(s.stamp_ns)
+            self.pose_lead_max = max(self.pose_lead_max, self.magnet.age(s.stamp_ns))
+        else:
+            mag = self.magnet_at
         moved = mag - self.magnet_at
         if moved.any():
             shift = getattr(self.estimator, 'shift_magnet', None)
