@@ -28,13 +28,13 @@ from msg_defs.ros_io import PUB_QOS, SUB_QOS
 from msg_defs.topics import (DIAGNOSTICS, GOAL, MAGNET_POSE, POSE_ESTIMATE_WORLD,
                              POSE_TRUE, STAGE_COMMAND, VELOCITY_COMMAND)
 
-#: not in ``make test``: about one run in four fails on this 2-core machine, and the causes are
-#: not found (docs/limitations.md): twice the live estimate ran 15-19 mm behind the roller after
-#: the 0.3 m move (the roller then overshot by 31-33 mm), once the probe stopped receiving the
-#: controller's commands after the stage process was killed. Run it with UMD_FLAKY_GRAPH=1.
+#: not in ``make test``: 9 of 16 runs failed on this 2-core machine, and the causes are not
+#: found (docs/limitations.md): graph-wide stalls of seconds, the live estimate 15-25 mm behind
+#: the roller after the 0.3 m move, the probe losing the controller's commands after the stage
+#: process was killed. Run it with UMD_FLAKY_GRAPH=1.
 pytestmark = [pytest.mark.graph,
               pytest.mark.skipif(os.environ.get('UMD_FLAKY_GRAPH') != '1',
-                                 reason='flaky (about 1 in 4 here, cause not found); '
+                                 reason='flaky (9 of 16 runs failed here, causes not found); '
                                         'UMD_FLAKY_GRAPH=1 runs it')]
 
 GAP, START, GOAL_Y = 0.15, -0.15, 0.15
@@ -118,8 +118,13 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
     spin_for(rclpy_node, 8.0)                            # acquired after 3-4 s
     early = (lis.world_est - lis.world) * 1e3
     # 0.3 m at the step-out limit at 150 mm (about 5.8 mm/s): t_min 58 s, plus acquisition
-    arrived = spin_for(rclpy_node, 150.0, lambda: lis.world is not None
-                       and abs(lis.world - GOAL_Y) < 5e-3)
+    track: list[tuple[float, float, float]] = []       # (t s, world mm, estimate error mm)
+    arrived = False
+    while not arrived and time.monotonic() - t0 < 150.0:
+        arrived = spin_for(rclpy_node, 2.0, lambda: lis.world is not None
+                           and abs(lis.world - GOAL_Y) < 5e-3)
+        track.append((round(time.monotonic() - t0, 1), round(lis.world * 1e3, 1),
+                       round((lis.world_est - lis.world) * 1e3, 2)))
     took = time.monotonic() - t0
     hist = []
     for _ in range(20):                                  # then it settles where it believes
@@ -136,6 +141,7 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
           f'after the goal {early:+.2f} mm')
     assert arrived, (lis.world, lis.world_est, lis.magnet, procs.log('umd_controller'))
     # the final error is the live localizer's on arrival (offline, 0.9-1.2 mm; control.md)
+    print('during the move (t s, world mm, estimate error mm):', track)
     assert abs(lis.world - GOAL_Y) < 3e-3, hist     # (world, estimate, magnet) mm every 0.5 s
     assert abs(lis.magnet[1] - GOAL_Y) < 0.03            # the magnet came along
     assert sim.get('slips') == '0' and sim.get('stage') == 'external'
