@@ -45,13 +45,11 @@ os.environ.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
 use_dds_profile()      # the project's Fast DDS profile, as every entry point uses it
 
 
-def skip_unless_ci(reason: str) -> None:
-    """Skip a test whose tool is missing on this machine, with the reason; but under CI
-    (``CI`` set, as ``.ci/run`` is run), where ``make test`` installs every tool a test needs,
-    a missing tool is a failure, so the test cannot silently stop running."""
-    if os.environ.get('CI', '').lower() not in ('', '0', 'false', 'no'):
-        pytest.fail(f'{reason} (under CI every tool the suite needs must be there)')
-    pytest.skip(reason)
+def require_tool(reason: str) -> None:
+    """A tool the test needs is missing: fail with the reason. ``make test`` installs every
+    tool the suite needs (``make venv``, requirements-dev.txt, test/npm), so a missing one is a
+    broken set-up, never a reason for the test to stop running silently."""
+    pytest.fail(f'{reason} (make test installs every tool the suite needs)')
 
 
 def ros_env(**extra: str) -> dict[str, str]:

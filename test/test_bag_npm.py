@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from conftest import REPO, Procs, spin_for, skip_unless_ci
+from conftest import REPO, Procs, spin_for, require_tool
 
 NPM_DIR = REPO / 'test' / 'npm'
 
@@ -26,14 +26,14 @@ NPM_DIR = REPO / 'test' / 'npm'
 def _node_reader() -> str:
     node = shutil.which('node')
     if node is None:
-        skip_unless_ci('node is not installed (apt-get install nodejs npm): the npm reader test '
+        require_tool('node is not installed (apt-get install nodejs npm): the npm reader test '
                        'cannot run')
     if not (NPM_DIR / 'node_modules' / '@mcap' / 'core').exists():
         npm = shutil.which('npm')
         r = subprocess.run([npm or 'npm', 'ci', '--no-audit', '--no-fund'], cwd=NPM_DIR,
                            capture_output=True, text=True, timeout=300) if npm else None
         if r is None or r.returncode != 0:
-            skip_unless_ci('the npm packages of test/npm could not be installed (npm ci): '
+            require_tool('the npm packages of test/npm could not be installed (npm ci): '
                            + ('npm missing' if r is None else r.stderr[-500:]))
     return node
 

@@ -20,7 +20,7 @@ from typing import Any, Iterator
 
 import pytest
 
-from conftest import skip_unless_ci
+from conftest import require_tool
 
 from fakes.hosts import BIN, Hosts, netns_unavailable
 
@@ -47,11 +47,11 @@ def _local(out: Path, *extra: str, check: bool = True) -> subprocess.CompletedPr
 def dask_host(tmp_path: Path) -> Iterator[Hosts]:
     why = netns_unavailable()
     if why:
-        skip_unless_ci(why)
+        require_tool(why)
     try:
         import distributed  # noqa: F401
     except ImportError:
-        skip_unless_ci('dask[distributed] is not installed (requirements-dev.txt)')
+        require_tool('dask[distributed] is not installed (requirements-dev.txt)')
     h = Hosts(['dask'], tmp_path)
     try:
         h.up()

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO, ros_env, skip_unless_ci
+from conftest import REPO, ros_env, require_tool
 
 BIN = Path(sys.executable).parent
 EXECUTABLES = ('rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller', 'umd_graph',
@@ -29,7 +29,7 @@ def _colcon() -> str:
         return str(exe)
     found = shutil.which('colcon')
     if not found:
-        skip_unless_ci('colcon is not installed (pip install colcon-core colcon-ros, as in '
+        require_tool('colcon is not installed (pip install colcon-core colcon-ros, as in '
                        'requirements-dev.txt): the colcon build test cannot run')
     return found
 
@@ -59,7 +59,7 @@ def test_colcon_build_from_a_fresh_clone_and_run_through_the_ament_index(tmp_pat
                                                                          ) -> None:
     colcon = _colcon()
     if not (REPO / '.git').exists():
-        skip_unless_ci(f'{REPO} is not a git checkout: a fresh clone cannot be made')
+        require_tool(f'{REPO} is not a git checkout: a fresh clone cannot be made')
     ws = tmp_path / 'ws'
     subprocess.run(['git', 'clone', '-q', str(REPO), str(ws / 'src' / 'umd_rpm')], check=True)
     env = dict(os.environ, PATH=f'{BIN}{os.pathsep}{os.environ.get("PATH", "")}')

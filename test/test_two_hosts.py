@@ -36,7 +36,7 @@ import pytest
 
 from rpm_sim.pacing import MAX_BACKLOG_S
 
-from conftest import DOMAIN_ID, REPO, skip_unless_ci
+from conftest import DOMAIN_ID, REPO, require_tool
 
 from fakes.hosts import Hosts, netns_unavailable
 
@@ -51,7 +51,7 @@ PLAYER = str(REPO / 'test' / 'fakes' / 'station_player.py')
 def hosts(tmp_path: Path) -> Iterator[Hosts]:
     why = netns_unavailable()
     if why:
-        skip_unless_ci(why)
+        require_tool(why)
     h = Hosts(['station', 'motor'], tmp_path)
     try:
         h.up()

@@ -33,7 +33,7 @@ metrics use the TRUE position:
 from __future__ import annotations
 
 import argparse
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -142,7 +142,6 @@ def draw_cells(base: Any, gap: float, n: int, seed: int, *, mismatch: bool) -> l
     """Per-step truth and belief: the start unknown within +-PRIOR_HALF, the gap to +-GAP_ERROR
     and (``mismatch``) the physics to BELIEF_SIGMA; otherwise the belief is the truth but for
     the start."""
-    from dataclasses import replace
     from umd_run.experiments.acquisition import draw_run
     cells = []
     for i in range(n):
@@ -231,7 +230,6 @@ def run(ctx: Context) -> dict[str, Any]:
     cells = draw_cells(ctx.params, gap, len(steps), ctx.seed, mismatch=ctx.mismatch)
     opts = ctx.sim_options
     if ctx.mismatch:
-        from dataclasses import replace
         from umd_run.experiments.acquisition import TRUTH_EFFECTS
         opts = replace(common.mismatch_drive(opts), **TRUTH_EFFECTS)
     tasks = []
