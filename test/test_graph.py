@@ -138,7 +138,8 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
     assert s['nan_published'] == 0
     if processes:   # the children stopped cleanly on SIGINT
         assert s['exit_codes'] == dict.fromkeys(
-            ('rpm_observer', 'umd_localizer', 'umd_controller', 'rpm_sim'), 0), s['exit_codes']
+            ('rpm_observer', 'umd_localizer', 'umd_controller', 'rpm_sim'), 0), (
+                s['exit_codes'], s.get('unclean_exit_logs'))
     # nothing lost at the start: the driver waited for every joint-state reader, this test's
     # own listener included (a once-seen CI failure: the observer missed the first 1.1 s)
     n_js, n_tq = s['counts'][JOINT_STATES], s['counts'][DISTURBANCE_TORQUE]

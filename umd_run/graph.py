@@ -648,6 +648,7 @@ def run(argv: Sequence[str]) -> int:
     kids: list[tuple[str, subprocess.Popen[bytes]]] = []
     nodes: list[Node] = []
     code = 0
+    keep_logs = False
     use_dds_profile()
     rclpy.init(args=['umd_graph', *ros])
     t_start = time.monotonic()
@@ -714,6 +715,12 @@ def run(argv: Sequence[str]) -> int:
         kids = []
         if codes:
             summary['exit_codes'] = codes
+            # a child that did not stop cleanly: its log's tail goes into the summary (the
+            # logs directory is kept too), so a failed run can be read without a rerun
+            unclean = {n: _log_tail(n, 25) for n, c in codes.items() if c != 0}
+            if unclean:
+                summary['unclean_exit_logs'] = unclean
+                keep_logs = True
         print(json.dumps(summary, indent=1) if args.json else format_summary(summary))
         sys.stdout.flush()
     except ParameterError as exc:
@@ -726,7 +733,7 @@ def run(argv: Sequence[str]) -> int:
         for n in nodes:
             n.destroy_node()
         rclpy.try_shutdown()
-        if code == 0:
+        if code == 0 and not keep_logs:
             shutil.rmtree(tmpdir, ignore_errors=True)
         else:
             print(f'parameter files and child logs kept in {tmpdir}', file=sys.stderr)
