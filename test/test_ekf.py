@@ -1,8 +1,11 @@
-"""The default localizer (EKF): convergence, calibrated error bars, step-out, and the CRLB.
+"""The EKF: convergence from a start it is not given, calibrated error bars, step-out, the CRLB.
 
-Scored on a simulator with effects the estimator does not model (issue 4's mismatch: the
-estimator's rpm_moment, umd_moment, fluid_viscosity and slip_factor 5 % below the truth, plus
-an unmodelled cogging torque), at the default sensing (3 mA, 2000 counts/rev, 500 Hz).
+Scored on a simulator with effects the estimator does not model (the estimator's rpm_moment,
+umd_moment, fluid_viscosity and slip_factor 5 % below the truth, plus an unmodelled cogging
+torque), at the default sensing (3 mA, 2000 counts/rev, 500 Hz). The EKF starts 3-4 mm off the
+true start and its gap 2-3 mm off the true gap (a local prior; finding the roller from a wide
+one is the acquire bank's, ``test_acquire.py``). Tests that give it the true start say so in
+their names.
 """
 from __future__ import annotations
 
@@ -23,13 +26,20 @@ pytestmark = pytest.mark.unit
 
 CELLS = [(0.10, 1.0), (0.16, 2.0), (0.20, 0.5), (0.12, 4.0), (0.20, 4.0)]   # last: steps out
 STEPOUT = len(CELLS) - 1
+#: the EKF does not start at the truth: its start is off by these (m), its gap (2-D) by GAP_OFF,
+#: and it is told so (sigma_p0, sigma_gap0); a local prior: a wider one is the acquire bank's job
+START_OFF = (4e-3, -4e-3, 3e-3, -3e-3, 4e-3)
+GAP_OFF = (3e-3, -3e-3, 2e-3, -2e-3, 3e-3)
+PRIOR = {'sigma_p0': 4e-3, 'sigma_gap0': 4e-3}
 
 
 def _run(mode: str) -> Trace:
-    belief = [PhysicalParams(gap=g) for g, _ in CELLS]
+    nominal = [PhysicalParams(gap=g) for g, _ in CELLS]
     truth = [p.replace(rpm_moment=p.rpm_moment * 1.05, umd_moment=p.umd_moment * 1.05,
                        fluid_viscosity=p.fluid_viscosity * 1.05,
-                       slip_factor=p.slip_factor * 1.05) for p in belief]
+                       slip_factor=p.slip_factor * 1.05) for p in nominal]
+    belief = [p.replace(umd_initial_position=dy, gap=p.gap + dz)
+              for p, dy, dz in zip(nominal, START_OFF, GAP_OFF)]
     w = np.array([2.0 * math.pi * f for _, f in CELLS])
 
     def schedule(t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -37,7 +47,7 @@ def _run(mode: str) -> Trace:
 
     return run_pipeline(truth=truth, belief=belief, schedule=schedule, duration=32.0,
                         sim_options=SimOptions(cogging_torque=2e-5, seed=7), estimator='ekf',
-                        estimator_options={'mode': mode}, record_every=5)
+                        estimator_options={'mode': mode, **PRIOR}, record_every=5)
 
 
 @pytest.fixture(scope='module', params=['1d', '2d'])
@@ -88,8 +98,9 @@ def test_stepout_flagged_and_estimate_stays_sane(trace: tuple[str, Trace]) -> No
     assert np.all(np.isfinite(tr.p_est[i]))
 
 
-def test_ekf_matches_thesis_baseline_by_far() -> None:
-    """Same input, same cell: the EKF's error is a fraction of the thesis estimator's."""
+def test_known_start_ekf_beats_thesis_baseline_by_far() -> None:
+    """Same input, same cell, both given the true start: the EKF's error is a fraction of the
+    thesis estimator's."""
     prm = PhysicalParams(gap=0.12)
     w = 2.0 * math.pi * 2.0
 
@@ -129,7 +140,7 @@ def test_nan_torque_is_a_prediction_only_step() -> None:
     assert np.all(np.isfinite(out.p)) and np.all(np.isfinite(out.cov))
 
 
-def test_acceleration_residual_of_the_dob_is_learned_not_read_as_position() -> None:
+def test_known_start_dob_acceleration_residual_is_learned_not_position() -> None:
     """A +-90 deg, 4 s magnet dither off the axis (gap 100 mm, p_y = 100 mm), ideal sensors:
     the DOB's output then carries a term proportional to the shaft acceleration (-0.17 J with
     the simulator's 5 kHz velocity loop). The EKF's j state learns it and the estimate stays on
