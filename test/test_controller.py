@@ -421,7 +421,7 @@ def test_closed_loop_reaches_goal_without_stepout_truth_fed() -> None:
     assert r['slips'][1] > 0
 
 
-def test_closed_loop_with_ekf_never_exceeds_true_stepout() -> None:
+def test_closed_loop_with_ekf_known_start_never_exceeds_true_stepout() -> None:
     """With the EKF in the loop (mismatch, cogging, default noise): never steps out, moves to
     the goal. The step-out limit is checked against the truth at the true position."""
     r = _closed_loop(estimator='ekf', steps=(0.05, 0.01), gap=0.12, duration=25.0)

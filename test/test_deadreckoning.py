@@ -27,7 +27,7 @@ def test_registered_and_follows_the_angle() -> None:
 
 
 @pytest.mark.parametrize('slip_error', [0.0, 0.08])
-def test_on_the_simulator_its_error_is_the_slip_error(slip_error: float) -> None:
+def test_known_start_on_the_simulator_its_error_is_the_slip_error(slip_error: float) -> None:
     truth = PhysicalParams(gap=0.12)
     belief = truth.replace(slip_factor=truth.slip_factor * (1 + slip_error))
     sim = Simulator(truth, SimOptions(seed=1))

@@ -61,6 +61,33 @@ def test_thesis_grid_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert {'fig11_bubbles_thesis.png', 'fig8_trajectories.png'} <= set(data['figures'])
     out = capsys.readouterr().out
     assert 'MAE mm' in out and 'thesis (Fig. 11)' in out
+    # nobody told the estimator the start or the gap: each cell's prior is drawn off the truth
+    assert data['start'] == {'prior_half': 0.02, 'gap_error': 0.002}
+    assert 'start: unknown' in out
+    for r in rows:
+        assert 0.0 < abs(r['start_error']) <= 0.02 and 0.0 < abs(r['gap_error']) <= 0.002
+    assert len({r['start_error'] for r in rows}) == 3
+
+
+def test_thesis_grid_known_start_is_labelled(tmp_path: Path) -> None:
+    data = _run('thesis-grid', tmp_path, '--known-start', '--no-crlb', '--duration', '1.0')
+    assert data['start'] == 'known'
+    assert all(r['start_error'] == 0.0 and r['gap_error'] == 0.0 for r in data['rows'])
+
+
+def test_thesis_grid_acquire_finds_the_roller_and_beats_dead_reckoning(tmp_path: Path) -> None:
+    """The bank, told only its prior (+-20 mm), finds the roller at 100 mm / 2 Hz under the
+    mismatch; dead reckoning from the same prior carries the start error all along."""
+    data = _run('thesis-grid', tmp_path, '--mismatch', '--no-crlb', '--estimator',
+                'acquire:initial_position_sigma=0.02+deadreckoning:sigma_p0=0.012')
+    acq, dr = ({(r['gap'], r['omega_hz']): r for r in data['rows'] if r['estimator'] == lab}
+               for lab in ('acquire:initial_position_sigma=0.02',
+                           'deadreckoning:sigma_p0=0.012'))
+    cell = (0.1, 2.0)
+    assert abs(acq[cell]['start_error']) > 5e-3       # the seed's draw: a real offset
+    assert acq[cell]['handover_s'] is not None and acq[cell]['handover_s'] < 5.0
+    assert acq[cell]['mae_after_handover'] < 1e-3
+    assert acq[cell]['mae'] < dr[cell]['mae'] / 3.0
 
 
 def test_torque_estimation_quick(tmp_path: Path) -> None:
@@ -83,6 +110,10 @@ def test_tuning_quick(tmp_path: Path) -> None:
     assert {'observer_cutoff', 'span', 'mae'} <= set(best)
     assert best['mae'] == min(r['mae'] for r in data['rows'])
     assert data['figures'] == ['fig4_tuning.png']
+    # the prior is 5 mm off the truth, and dead reckoning from it (ideal belief otherwise)
+    # carries exactly that offset
+    assert data['start'] == {'prior_offset': 0.005}
+    assert data['deadreckoning']['mae'] == pytest.approx(0.005, abs=2e-4)
 
 
 def test_pid_steps_quick(tmp_path: Path) -> None:

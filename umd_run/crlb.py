@@ -16,7 +16,7 @@ from rpm_sim.model import SimOptions, Simulator
 from umd_localizer.ekf import _D, _NL, IDX, EkfLocalizer
 from umd_run.scenarios import triangle_command
 
-__all__ = ['BOUNDS', 'ekf_crlb', 'ekf_crlb_series']
+__all__ = ['BOUNDS', 'acquire_crlb', 'ekf_crlb', 'ekf_crlb_series']
 
 Array = NDArray[np.float64]
 
@@ -139,5 +139,19 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
     return t_b, np.sqrt(np.maximum(var, 0.0))
 
 
+def acquire_crlb(params: PhysicalParams, *, omega: float, mode: str = '1d',
+                 **options: Any) -> Array:
+    """The bound for the ``acquire`` bank: the EKF's model and noise, with the bank's prior
+    (``initial_position_sigma`` on p_y, ``gap_sigma`` on the gap) as the prior information."""
+    from umd_localizer.acquire import AcquireOptions
+    d = AcquireOptions()
+    rest = {k: v for k, v in options.items()
+            if k not in ('initial_position_sigma', 'gap_sigma', 'sigma_p0', 'sigma_gap0')}
+    return ekf_crlb(params, omega=omega, mode=mode,
+                    sigma_p0=float(options.get('initial_position_sigma',
+                                               d.initial_position_sigma)),
+                    sigma_gap0=float(options.get('gap_sigma', d.gap_sigma)), **rest)
+
+
 #: estimator name -> bound function ``f(params, *, omega, duration, sim_options, flips, **opts)``
-BOUNDS: dict[str, Callable[..., Array]] = {'ekf': ekf_crlb}
+BOUNDS: dict[str, Callable[..., Array]] = {'ekf': ekf_crlb, 'acquire': acquire_crlb}

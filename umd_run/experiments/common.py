@@ -65,6 +65,7 @@ __all__ = [
     'split', 'mismatch_belief', 'coupling_amplitude', 'stepout_limit', 'crlb_hook',
     'write_results', 'format_table', 'parse_estimators', 'plt', 'MISMATCH', 'MISMATCH_DRIVE',
     'mismatch_drive', 'drive_calibration', 'RunOptions', 'run_options', 'ChunkStore',
+    'unknown_start',
 ]
 
 Array = NDArray[np.float64]
@@ -217,6 +218,22 @@ def make_cell(truth: PhysicalParams, index: int, *, mismatch: bool) -> CellSpec:
         return CellSpec(truth, truth, 0.0, index)
     return CellSpec(truth, mismatch_belief(truth), MISMATCH_COGGING * coupling_amplitude(truth),
                     index)
+
+
+def unknown_start(cell: CellSpec, seed: int, *, prior_half: float, gap_error: float
+                  ) -> CellSpec:
+    """``cell`` with the belief's start (the prior's centre) off the true start by an offset
+    drawn uniform within +-``prior_half``, and the believed gap off the true gap by one within
+    +-``gap_error``; the truth is unchanged. The draw depends only on ``seed`` and the cell's
+    index, so it is the same however the cells are batched."""
+    if prior_half == 0.0 and gap_error == 0.0:
+        return cell
+    rng = np.random.default_rng([seed, 16, cell.index])
+    dy = float(rng.uniform(-prior_half, prior_half))
+    dz = float(rng.uniform(-gap_error, gap_error))
+    belief = cell.belief.replace(umd_initial_position=cell.truth.umd_initial_position + dy,
+                                 gap=cell.truth.gap + dz)
+    return replace(cell, belief=belief)
 
 
 def stepout_limit(prm: PhysicalParams, p: Sequence[float] | Array) -> float | None:

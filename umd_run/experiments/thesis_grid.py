@@ -2,7 +2,11 @@
 
 The magnet spins at +Omega, flips to -Omega at 8 s and back at 24 s, so the roller traces one
 triangle and returns. Every cell runs open loop; the errors are |p_y - p_y_hat| over the whole
-run (the estimator starts at the known initial position). All cells run in one batched
+run. Nobody knows the start: each cell's believed start (the prior's centre) is off the true
+start by an offset drawn uniform within +-``--prior-half`` (default 20 mm) and the believed gap
+by one within +-``--gap-error`` (2 mm); tell the estimator its prior (e.g.
+``acquire:initial_position_sigma=0.02``). ``--known-start`` gives the estimator the true start
+and gap instead, as the thesis did; its results say so (``start``). All cells run in one batched
 Simulator per ``--jobs`` chunk; all estimators given with ``--estimator a+b`` see the same
 simulation.
 """
@@ -30,12 +34,16 @@ QUICK_CELLS = ((0.10, 2.0), (0.20, 2.0), (0.20, 4.0))
 QUICK_DURATION, QUICK_FLIPS = 8.0, (2.0, 6.0)
 THESIS = {'sim_mae_mm': 3.4, 'sim_std_mm': 3.3, 'exp_mae_mm': 6.6, 'exp_std_mm': 4.5}
 KEEP = 800  #: trajectory points kept per cell for the figures
+PRIOR_HALF = 0.02   #: m, default half-width of the uniform prior on the start
+GAP_ERROR = 0.002   #: m, default half-width of the believed gap's error
 
 COLUMNS = [('estimator', 'estimator', 1), ('gap', 'gap mm', 1e3), ('omega_hz', 'Hz', 1),
            ('coupled', 'coupled', 1), ('v_over_omega', 'v/Omega 1e-4 m', 1e4),
            ('mae', 'MAE mm', 1e3), ('std', 'std mm', 1e3), ('max', 'max mm', 1e3),
            ('mae_z', 'gap MAE mm', 1e3), ('coverage_2sigma', 'in 2sigma', 1),
-           ('crlb', 'CRLB mm', 1e3), ('mae_over_crlb', 'MAE/CRLB', 1)]
+           ('crlb', 'CRLB mm', 1e3), ('mae_over_crlb', 'MAE/CRLB', 1),
+           ('start_error', 'start off mm', 1e3), ('handover_s', 'acquired s', 1),
+           ('mae_after_handover', 'MAE after mm', 1e3)]
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -43,6 +51,15 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help='issue 4 mismatch scenario: rpm_moment, umd_moment, fluid_viscosity, '
                         'slip_factor off by 5 %% in the belief, cogging 2 %% of the coupling')
     p.add_argument('--duration', type=float, default=None, help='override the run length, s')
+    p.add_argument('--prior-half', type=float, default=PRIOR_HALF,
+                   help="the true start is within +-this of the estimator's prior centre, m "
+                        '(default %(default)s)')
+    p.add_argument('--gap-error', type=float, default=GAP_ERROR,
+                   help='the believed gap is within +-this of the true gap, m (default '
+                        '%(default)s)')
+    p.add_argument('--known-start', action='store_true',
+                   help='give the estimator the true start and gap (the thesis\'s set-up; '
+                        'the results are labelled start: known)')
     p.add_argument('--no-crlb', action='store_true',
                    help="skip the Cramer-Rao bounds (estimators whose module has crlb())")
 
@@ -88,15 +105,25 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
             err = np.abs(py - pe[:, 1])
             mae, std, mx = _metrics(c.truth.gap, err, valid)
             z_est = pe[valid, 2]
-            two_d = z_est.size > 0 and np.ptp(z_est) > 0.0
+            two_d = z_est.size > 0 and spec.options.get('mode') == '2d'
             mae_z = float(np.abs(run.p_true[i, valid, 2] - z_est).mean()) if two_d else None
             sig = np.sqrt(np.maximum(run.var[lab][i, valid, 1], 0.0))
             cover = float(np.mean(err[valid] <= 2.0 * sig)) if sig.size else None
+            # an estimator that acquires: when it first says so, and its error from then on
+            acq = run.acquired.get(lab)
+            first = np.nonzero(acq[i])[0] if acq is not None else np.zeros(0, int)
+            handover = float(run.t[first[0]]) if first.size else None
+            after = valid & (np.arange(err.size) >= first[0]) if first.size else None
+            mae_acq = (float(err[after].mean()) if after is not None and after.any()
+                       else None)
             rows.append({
                 'gap': c.truth.gap, 'omega_hz': task.omegas[i] / (2.0 * math.pi),
                 'coupled': bool(run.slips[i] == 0), 'v_over_omega': path / turn if turn else None,
                 'mae': mae, 'std': std, 'max': mx, 'estimator': lab, 'mae_z': mae_z,
                 'coverage_2sigma': cover, 'slips': int(run.slips[i]),
+                'start_error': c.belief.umd_initial_position - c.truth.umd_initial_position,
+                'gap_error': c.belief.gap - c.truth.gap,
+                'handover_s': handover, 'mae_after_handover': mae_acq,
                 'coupled_est_fraction': float(np.mean(run.coupled_est[lab][i])),
                 'cell': c.index})
     for spec in task.estimators:
@@ -126,6 +153,10 @@ def cells_for(ctx: Context) -> tuple[list[CellSpec], list[float], float, tuple[f
     dur = float(ctx.extra.get('duration') or dur)
     cells = [common.make_cell(base.replace(gap=g), i, mismatch=ctx.mismatch)
              for i, (g, _) in enumerate(pairs)]
+    start = _start_of(ctx)
+    if start != 'known':
+        cells = [common.unknown_start(c, ctx.seed, prior_half=start['prior_half'],
+                                      gap_error=start['gap_error']) for c in cells]
     return cells, [2.0 * math.pi * f for _, f in pairs], dur, flips
 
 
@@ -146,6 +177,8 @@ def run(ctx: Context) -> dict[str, Any]:
         stds = np.array([r['std'] for r in sel])
         zs = [r['mae_z'] for r in sel if r['mae_z'] is not None]
         cov = [r['coverage_2sigma'] for r in sel if r['coverage_2sigma'] is not None]
+        acq = [r['mae_after_handover'] for r in sel if r['mae_after_handover'] is not None]
+        hand = [r['handover_s'] for r in sel if r['handover_s'] is not None]
         summary[spec.label] = {
             'coupled_cells': len(sel), 'mean_mae': float(maes.mean()) if sel else None,
             'std_of_mae': float(maes.std()) if sel else None,
@@ -153,6 +186,11 @@ def run(ctx: Context) -> dict[str, Any]:
             'max_cell_mae': float(maes.max()) if sel else None,
             'mean_mae_z': float(np.mean(zs)) if zs else None,
             'mean_coverage_2sigma': float(np.mean(cov)) if cov else None,
+            'mean_mae_after_handover': float(np.mean(acq)) if acq else None,
+            'handover_s_median': float(np.median(hand)) if hand else None,
+            'handover_s_max': float(np.max(hand)) if hand else None,
+            'never_handed_over': (sum(r['handover_s'] is None for r in sel)
+                                  if any(r['handover_s'] is not None for r in sel) else None),
             'stepped_out_cells': [(r['gap'], r['omega_hz']) for r in rows
                                   if r['estimator'] == spec.label and not r['coupled']]}
     traces = {'t': parts[0]['traces']['t'],
@@ -162,11 +200,21 @@ def run(ctx: Context) -> dict[str, Any]:
     return {'rows': rows, 'summary': summary, 'thesis': THESIS, '_traces': traces,
             '_cells': [(c.truth.gap, w / (2 * math.pi)) for c, w in zip(cells, omegas)],
             'duration': dur, 'flips': flips, 'mismatch': ctx.mismatch,
+            'start': _start_of(ctx),
             'mismatch_definition': ({'belief_relative_error': common.MISMATCH,
                                      'cogging_fraction': common.MISMATCH_COGGING}
                                     if ctx.mismatch else None),
             'cpu_s': sum(p['cpu_s'] for p in parts),
             'sim_seconds': sum(p['sim_seconds'] for p in parts)}
+
+
+def _start_of(ctx: Context) -> Any:
+    """'known', or the prior the cells were drawn from (see :func:`cells_for`)."""
+    if ctx.extra.get('known_start'):
+        return 'known'
+    half, gerr = ctx.extra.get('prior_half'), ctx.extra.get('gap_error')
+    return {'prior_half': PRIOR_HALF if half is None else float(half),
+            'gap_error': GAP_ERROR if gerr is None else float(gerr)}
 
 
 def _slug(label: str) -> str:
@@ -239,6 +287,11 @@ def plot(res: dict[str, Any], ctx: Context) -> list[str]:
 def summary_text(payload: dict[str, Any]) -> str:
     lines = [f"thesis (Fig. 11): sim MAE {THESIS['sim_mae_mm']} +- {THESIS['sim_std_mm']} mm, "
              f"experiment {THESIS['exp_mae_mm']} +- {THESIS['exp_std_mm']} mm"]
+    st = payload.get('start')
+    lines.append('start: known (the estimators were given the true start and gap)'
+                 if st == 'known' or st is None else
+                 f"start: unknown, true start within +-{st['prior_half'] * 1e3:g} mm of the "
+                 f"prior's centre, believed gap within +-{st['gap_error'] * 1e3:g} mm")
     for lab, s in payload['summary'].items():
         if s['mean_mae'] is None:
             continue
@@ -246,4 +299,8 @@ def summary_text(payload: dict[str, Any]) -> str:
         lines.append(f"{lab}: MAE {s['mean_mae'] * 1e3:.2f} +- {s['mean_std'] * 1e3:.2f} mm "
                      f"(mean over {s['coupled_cells']} coupled cells of per-cell MAE +- std; "
                      f"worst cell {s['max_cell_mae'] * 1e3:.2f} mm){z}")
+        if s.get('mean_mae_after_handover') is not None:
+            lines.append(f"  {lab}: acquired after {s['handover_s_median']:.1f} s median "
+                         f"(max {s['handover_s_max']:.1f} s, never in {s['never_handed_over']} "
+                         f"cells); MAE after it {s['mean_mae_after_handover'] * 1e3:.2f} mm")
     return '\n'.join(lines)

@@ -4,13 +4,16 @@ The 32 s triangle at 100 mm / 2 Hz is simulated once (the observer is passive, s
 sees the same measurements). The recorded samples are then passed through the DOB at each g
 (offline ``run``, identical to the recursive update) and into one batched estimator per span n,
 whose cells are the g values. The error is the MAE of |p_y - p_y_hat| over the run; the best
-(g, n) goes into the JSON.
+(g, n) goes into the JSON. The estimator is not given the true start: its prior centre is
+``--prior-offset`` (default 5 mm) off it; dead reckoning from the same prior on the same data
+(``deadreckoning``) stands beside it. ``--prior-offset 0`` is the thesis's known start, and the
+results say so (``start``).
 """
 from __future__ import annotations
 
 import argparse
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -30,12 +33,17 @@ SPANS = (10, 30, 100, 300, 1000, 3000)
 QUICK_CUTOFFS, QUICK_SPANS, QUICK_DURATION, QUICK_FLIPS = (20.0, 50.0), (50, 500), 8.0, (2.0,
                                                                                          6.0)
 
+PRIOR_OFFSET = 0.005   #: m, default believed start minus true start
+
 COLUMNS = [('observer_cutoff', 'g rad/s', 1), ('span', 'span n', 1), ('mae', 'MAE mm', 1e3),
            ('std', 'std mm', 1e3), ('max', 'max mm', 1e3)]
 
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument('--mismatch', action='store_true', help='the mismatch scenario')
+    p.add_argument('--prior-offset', type=float, default=PRIOR_OFFSET,
+                   help="the estimator's prior start minus the true start, m (default "
+                        "%(default)s; 0: the known start)")
     p.add_argument('--cutoffs', type=lambda s: [float(v) for v in s.split(',')], default=None,
                    help='comma-separated g values, rad/s')
     p.add_argument('--spans', type=lambda s: [int(v) for v in s.split(',')], default=None,
@@ -78,6 +86,10 @@ def run(ctx: Context) -> dict[str, Any]:
     spans = ctx.extra.get('spans') or (QUICK_SPANS if ctx.quick else SPANS)
     dur, flips = (QUICK_DURATION, QUICK_FLIPS) if ctx.quick else (DURATION, FLIPS)
     cell = common.make_cell(ctx.params.replace(gap=GAP), 0, mismatch=ctx.mismatch)
+    off = ctx.extra.get('prior_offset')
+    off = PRIOR_OFFSET if off is None else float(off)
+    cell = replace(cell, belief=cell.belief.replace(
+        umd_initial_position=cell.truth.umd_initial_position + off))
     w = 2.0 * math.pi * OMEGA_HZ
     bar = common.Progress(NAME, enabled=ctx.progress)
     run_ = common.run_cells([cell], duration=dur, sim_options=ctx.sim_options, seed=ctx.seed,
@@ -99,10 +111,18 @@ def run(ctx: Context) -> dict[str, Any]:
     bar.close()
     rows = [r for p in parts for r in p]
     best = min(rows, key=lambda r: r['mae'])
+    # the baseline: dead reckoning from the same prior on the same samples
+    dr = make_estimator('deadreckoning', [cell.belief], 1)
+    p_dr = np.array([dr.update(th, om, np.zeros(1)).p[0, 1]
+                     for th, om in zip(raw['theta'][0], raw['omega'][0])])
+    e_dr = np.abs(p_dr - run_.p_true[0, :, 1])
     return {'rows': rows, 'best': {'observer_cutoff': best['observer_cutoff'],
                                    'span': best['span'], 'mae': best['mae']},
             'gap': GAP, 'omega_hz': OMEGA_HZ, 'duration': dur, 'estimator': spec.label,
             'cutoffs': list(cut), 'spans': list(spans), 'cpu_s': run_.cpu_s,
+            'start': 'known' if off == 0.0 else {'prior_offset': off},
+            'deadreckoning': {'mae': float(e_dr.mean()), 'std': float(e_dr.std()),
+                              'max': float(e_dr.max())},
             'sim_seconds': dur}
 
 
@@ -136,5 +156,11 @@ def plot(res: dict[str, Any], ctx: Context) -> list[str]:
 
 def summary_text(payload: dict[str, Any]) -> str:
     b = payload['best']
-    return (f"best: g = {b['observer_cutoff']:g} rad/s, n = {b['span']}, "
-            f"MAE {b['mae'] * 1e3:.2f} mm")
+    st = payload.get('start')
+    start = ('known start' if st in ('known', None) else
+             f"prior start {st['prior_offset'] * 1e3:+g} mm off the truth")
+    dr = payload.get('deadreckoning')
+    base = (f"; dead reckoning from the same prior: MAE {dr['mae'] * 1e3:.2f} mm"
+            if dr else '')
+    return (f"{start}; best: g = {b['observer_cutoff']:g} rad/s, n = {b['span']}, "
+            f"MAE {b['mae'] * 1e3:.2f} mm{base}")
