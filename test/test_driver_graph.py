@@ -109,8 +109,10 @@ def test_adapter_refuses_invalid_parameters_at_start(procs: Procs) -> None:
         assert name in procs.log(f'bad_{name}')
 
 
-def _vendor_chain(procs: Procs, *, extra_adapter: tuple[str, ...] = ()) -> None:
-    procs.start('rpm_sim', '--ros-args', '-r', 'rpm/joint_states:=sim/joint_states',
+def _vendor_chain(procs: Procs, *, extra_adapter: tuple[str, ...] = (),
+                  start: float = 0.0) -> None:
+    procs.start('rpm_sim', '--ros-args', '-p', f'umd_initial_position:={start}',
+                '-r', 'rpm/joint_states:=sim/joint_states',
                 '-r', 'rpm/velocity_command:=sim/velocity_command')
     procs.start(PY, VENDOR, name='vendor')
     procs.start('rpm_driver_adapter', '--ros-args',
@@ -224,8 +226,9 @@ def test_adapter_converts_both_ways_and_validates_at_run_time(procs: Procs, rclp
 
 # ---------------------------------------------------------------------------------- HIL
 def test_hil_vendor_driver_through_adapter_reaches_goal(procs: Procs, rclpy_node: Any) -> None:
-    """Open-loop triangle, then closed loop to +20 mm (the 'short' scenario), all through the
-    vendor driver and the adapter; the observer/localizer/controller are unchanged."""
+    """Open-loop triangle, then closed loop to +20 mm (the 'short' scenario: the roller 20 mm
+    off the localizer's prior centre), all through the vendor driver and the adapter; the
+    observer/localizer/controller are unchanged."""
     from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped
     from std_msgs.msg import Float64MultiArray
 
@@ -234,10 +237,11 @@ def test_hil_vendor_driver_through_adapter_reaches_goal(procs: Procs, rclpy_node
     from umd_run.scenarios import get_scenario
 
     sc = get_scenario('short')
-    _vendor_chain(procs)
+    _vendor_chain(procs, start=sc.start)     # the roller 20 mm off the localizer's prior centre
     procs.start('rpm_observer')
-    procs.start('umd_localizer')
-    procs.start('umd_controller')
+    believed = ('--ros-args', '-p', f'gap:={sc.gap + sc.belief_gap_error}')   # a measured gap
+    procs.start('umd_localizer', *believed)
+    procs.start('umd_controller', *believed)
     node = rclpy_node
     truth: dict[int, float] = {}
     est: dict[int, float] = {}

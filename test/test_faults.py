@@ -120,14 +120,23 @@ def _start_graph(procs: Procs, *nodes: str) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------- SIGKILL
 def test_observer_killed_and_restarted_localizer_recovers(procs: Procs, rclpy_node: Any) -> None:
+    """The localizer is not told the start: the roller is 15 mm off its prior's centre."""
     node = rclpy_node
-    pr = _start_graph(procs, 'rpm_sim', 'rpm_observer', 'umd_localizer')
+    pr = {'rpm_sim': procs.start('rpm_sim', '--ros-args', '-p', 'umd_initial_position:=0.015'),
+          'rpm_observer': procs.start('rpm_observer'),
+          'umd_localizer': procs.start('umd_localizer', '--ros-args', '-p',
+                                       'acquire.initial_position_sigma:=0.02')}
     probe = Probe(node)
     wait_nodes(node, ('rpm_sim', 'rpm_observer', 'umd_localizer'))
     probe.listen('truth')
     probe.listen('est')
-    probe.drive(OMEGA, 5.0)       # warm up and converge while moving
+    # find the roller: one reversal separates the lag from the bearing
+    probe.drive(OMEGA, 4.0)
+    probe.drive(-OMEGA, 4.0)
+    probe.drive(OMEGA, 2.0)
     assert probe.est, 'no estimates before the fault'
+    d = probe.last_diag('umd_localizer')
+    assert d is not None and d[3]['acquired'] == 'True', d
     base = probe.errors(lo_ns=max(probe.est) - 2_000_000_000)
     assert len(base) > 100, f'only {len(base)} paired estimates before the fault'
     # 'normal error': twice the worst error of the last 2 s, but at least 3 mm (about the

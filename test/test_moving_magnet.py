@@ -47,11 +47,12 @@ def test_ekf_follows_the_roller_relative_to_a_moving_magnet_known_start() -> Non
     assert np.abs(blind[late, 1] - true_b[late, 1]).max() > 0.015
 
 
-def test_deadreckoning_and_the_bank_take_the_magnet_motion_too() -> None:
+def test_deadreckoning_known_start_and_the_bank_unknown_take_the_magnet_motion() -> None:
     dr, true = _run('deadreckoning', True)
     assert np.abs(dr[:, 1] - true[:, 1]).max() < 1e-3
-    # the bank from an unknown start: the prior's centre 20 mm off the truth
-    bank, true = _run('acquire', True, PRM.replace(umd_initial_position=0.02))
+    # the bank from an unknown start: the prior's centre 25 mm off the truth (between two of
+    # its hypotheses, which sit 10 mm apart about the centre)
+    bank, true = _run('acquire', True, PRM.replace(umd_initial_position=0.025))
     assert abs(bank[0, 1] - true[0, 1]) > 0.01                 # it did not start at the truth
     tail = slice(len(true) // 2, None)
     assert np.abs(bank[tail, 1] - true[tail, 1]).mean() < 1.5e-3

@@ -99,7 +99,7 @@ def _identify(prm: PhysicalParams, estimator: str, w: float, flips: tuple[float,
     in the first segment the probe received, given the flips. Rounded to whole samples.
     """
     nominal = [H, *flips]
-    off = _offline(prm, estimator, nominal, w, duration, prm.umd_initial_position)
+    off = _offline(prm, estimator, nominal, w, duration, prm.umd_initial_position, prm.gap)
     times = list(nominal)
     for i, f in enumerate(flips):
         sign = -1.0 if i == 0 else 1.0
@@ -107,7 +107,8 @@ def _identify(prm: PhysicalParams, estimator: str, w: float, flips: tuple[float,
         t_on, seen = _first_new_sign(t_live, om_live, f - 0.5, sign)
         assert seen, f'the probe missed the samples around the flip at {f} s'
         times[1 + i] = t_on - (t_off - f)
-    off = _offline(prm, estimator, [H, *times[1:]], w, duration, prm.umd_initial_position)
+    off = _offline(prm, estimator, [H, *times[1:]], w, duration, prm.umd_initial_position,
+                   prm.gap)
     bounds = [(0.3, times[1] - 0.05), (times[1] + 0.3, times[2] - 0.05),
               (times[2] + 0.3, duration - 0.05)]
     for lo, hi in bounds:
@@ -134,14 +135,15 @@ def _command(times: list[float], w: float, t: float) -> float:
 
 
 def _offline(prm: PhysicalParams, estimator: str, times: list[float], w: float,
-             duration: float, prior_centre: float) -> dict[str, np.ndarray]:
+             duration: float, prior_centre: float, belief_gap: float
+             ) -> dict[str, np.ndarray]:
     """The offline cores, sample-synchronous as in umd_run.pipeline.run_pipeline, but with the
     command of the FIRST interval free too (the live player may have spoken before the
     simulator's first step; run_pipeline always starts at 0)."""
     sim = Simulator(prm, SimOptions())
     dob = DisturbanceObserver(DobConfig.from_params(prm), 1)
-    est = make_estimator(estimator, prm.replace(umd_initial_position=prior_centre), 1,
-                         mode='1d')
+    est = make_estimator(estimator, prm.replace(umd_initial_position=prior_centre,
+                                                gap=belief_gap), 1, mode='1d')
     k = int(round(duration / H))
     out = {key: np.zeros(k) for key in ('t', 'theta', 'omega', 'p_true', 'p_est')}
     cmd = _command(times, w, 0.0)
@@ -216,7 +218,8 @@ def test_offline_and_live_agree(rclpy_node: object, tmp_path: Path) -> None:
                         th_live[sel], om_live[sel])
     print(f'live command changes took effect at {live_sw} s (nominal {[H, *scen.flips]})')
 
-    tr = _offline(prm, estimator, list(live_sw), w, scen.open_loop, scen.prior_centre)
+    tr = _offline(prm, estimator, list(live_sw), w, scen.open_loop, scen.prior_centre,
+                  scen.gap + scen.belief_gap_error)
     j = k_live[sel] - 1                                         # offline index of t = k h
     assert np.all(np.abs(tr['t'][j] - t_live[sel]) < 1e-9)
     assert np.array_equal(tr['omega'][j], om_live[sel]), 'the measured velocities differ'

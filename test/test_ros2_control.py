@@ -24,6 +24,7 @@ from msg_defs.ros_io import PUB_QOS, SUB_QOS
 #: Same as test_graph.GOAL_BOUND (m).
 GOAL_BOUND = 5e-3
 GOAL_Y = 0.02
+START_Y = -0.015   #: the true start (m); the localizer is told only its prior, centred on 0
 GAP = 0.12
 #: The graph's side of docs/real-motor.md's recipe (## ros2_control).
 OBSERVER_ARGS = ('--ros-args', '-r', 'rpm/joint_states:=/joint_states',
@@ -59,7 +60,9 @@ def test_loop_closes_through_a_ros2_control_system(procs: Procs, rclpy_node: Any
                     and node.count_subscribers('hw/joint_states') >= 1
                     and node.count_publishers('/velocity_controller/commands') >= 1
                     and goal_pub.get_subscription_count() >= 1)
+    # the roller is not where the localizer's prior is centred (0): nobody knows the start
     procs.start('rpm_sim', '--ros-args', '--params-file', cfg,
+                '-p', f'umd_initial_position:={START_Y}',
                 '-r', 'rpm/joint_states:=hw/joint_states',
                 '-r', 'rpm/velocity_command:=hw/velocity_command',
                 '-p', 'start_subscribers:=1')

@@ -44,6 +44,7 @@ SAMPLE_RATE = 500.0
 COMMAND_TIMEOUT = 0.5
 CUT_S = 2.0
 GOAL_OFFSET = 0.01
+START_Y = 0.015    #: m, the true start; the localizer's prior is centred on 0
 PLAYER = str(REPO / 'test' / 'fakes' / 'station_player.py')
 
 
@@ -121,7 +122,9 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     motor_bag, station_bag = tmp_path / 'motor_bag', tmp_path / 'station_bag'
     dom = {'ROS_DOMAIN_ID': str(DOMAIN_ID)}
     start = hosts.start
-    start('motor', ['rpm_sim', '--ros-args', '-p', 'start_subscribers:=5'], name='rpm_sim',
+    # the roller START_Y off the localizer's prior centre (0): nobody tells it the start
+    start('motor', ['rpm_sim', '--ros-args', '-p', 'start_subscribers:=5',
+                    '-p', f'umd_initial_position:={START_Y}'], name='rpm_sim',
           env=hosts.env('motor', **dom))
     start('motor', ['rpm_observer'], name='rpm_observer', env=hosts.env('motor', **dom))
     start('motor', ['umd_bag_record', str(motor_bag)], name='motor_record',
@@ -133,6 +136,7 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
           env=hosts.env('station', **dom))
     start('station', [sys.executable, PLAYER, '--status', str(status), '--open-loop', '8',
                       '--flips', '2,6', '--hold', '30', '--goal-offset', str(GOAL_OFFSET),
+                      '--start', str(START_Y),
                       '--timeout', '150'],
           name='player', env=hosts.env('station', **dom))
     procs = list(hosts.procs)
@@ -193,7 +197,7 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     # ---- recovery and goal
     resumed = min(((t - t_up) * 1e-9 for t, _ in est if t > t_up), default=None)
     true_y = mo['umd/pose_true'][-1][1].pose.position.y
-    final_err = abs(true_y - GOAL_OFFSET)
+    final_err = abs(true_y - (START_Y + GOAL_OFFSET))
     # ---- bag intact: an independent reader decodes every message the project reader found
     counts = _independent_counts(station_bag)
     print(f'\nexit codes on SIGINT: {codes}; load average {os.getloadavg()}')

@@ -553,8 +553,11 @@ def _param_files(args: argparse.Namespace, scen: Scenario, tmp: Path) -> list[Pa
     base = tmp / 'scenario.yaml'
     _write_yaml(base, {'/**': {'gap': scen.gap, 'umd_initial_position': scen.start,
                                **scen.params},
-                       # the truth is the simulator's; the localizer gets only its prior's centre
-                       'umd_localizer': {'umd_initial_position': scen.prior_centre}})
+                       # the truth is the simulator's; the localizer gets only its prior's
+                       # centre, and it and the controller a measured gap, not the true one
+                       'umd_localizer': {'umd_initial_position': scen.prior_centre,
+                                         'gap': scen.gap + scen.belief_gap_error},
+                       'umd_controller': {'gap': scen.gap + scen.belief_gap_error}})
     files = [base]
     if args.params_file:
         files.append(Path(args.params_file))

@@ -32,6 +32,9 @@ class Scenario:
     gap: float = 0.12
     start: float = 0.0
     belief_start: float | None = None
+    #: the believed gap minus the true gap (m): the localizer and the controller are told
+    #: gap + this; the simulator has the true gap
+    belief_gap_error: float = 0.0
     omega_hz: float = 2.0
     open_loop: float = 32.0
     flips: tuple[float, float] = (8.0, 24.0)
@@ -60,19 +63,25 @@ class Scenario:
 
 
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
-    Scenario('default', start=0.03, belief_start=0.0,
-             description='the roller 30 mm from where the localizer is told (its prior is '
-             '+-80 mm); thesis Fig. 7 triangle at 120 mm, 2 Hz, for 32 s; then closed loop to a '
-             'goal 20 mm further, held'),
-    Scenario('short', start=0.02, belief_start=0.0, open_loop=8.0, flips=(2.0, 6.0), hold=17.0,
-             description='the roller 20 mm off the prior centre; 8 s triangle (flips at 2 s and '
-             '6 s), then closed loop to +20 mm from it; the graph tests use it'),
-    Scenario('search', start=-0.04, belief_start=0.0, open_loop=0.0, goal_offset=0.06,
-             hold=30.0, description='no open loop: a goal at once, the roller 40 mm off the '
-             'prior centre; the controller searches until the localizer has acquired, then '
-             'drives to p_y = +20 mm'),
-    Scenario('triangle', start=0.0, belief_start=0.0, hold=0.0,
-             description='open-loop triangle only (thesis Fig. 7), the roller at the prior centre'),
+    # The true starts lie between the acquisition bank's hypotheses (10 mm apart about the
+    # prior's centre), so no hypothesis starts at the truth; the gap is "measured" 1-1.5 mm off.
+    Scenario('default', start=0.035, belief_start=0.0, belief_gap_error=0.0015,
+             description='the roller 35 mm from where the localizer is told (its prior is '
+             '+-80 mm), the gap believed 1.5 mm too large; thesis Fig. 7 triangle at 120 mm, '
+             '2 Hz, for 32 s; then closed loop to a goal 20 mm further, held'),
+    Scenario('short', start=0.025, belief_start=0.0, belief_gap_error=-0.001, open_loop=8.0,
+             flips=(2.0, 6.0), hold=17.0,
+             description='the roller 25 mm off the prior centre, the gap believed 1 mm too '
+             'small; 8 s triangle (flips at 2 s and 6 s), then closed loop to +20 mm from it; '
+             'the graph tests use it'),
+    Scenario('search', start=-0.045, belief_start=0.0, belief_gap_error=0.001, open_loop=0.0,
+             goal_offset=0.06, hold=30.0,
+             description='no open loop: a goal at once, the roller 45 mm off the prior centre, '
+             'the gap believed 1 mm too large; the controller searches until the localizer has '
+             'acquired, then drives to p_y = +15 mm'),
+    Scenario('triangle', start=0.015, belief_start=0.0, belief_gap_error=0.0015, hold=0.0,
+             description='open-loop triangle only (thesis Fig. 7), the roller 15 mm off the '
+             'prior centre, the gap believed 1.5 mm too large'),
 )}
 
 

@@ -40,7 +40,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--status', type=Path, default=None)
     args, ros = ap.parse_known_args(argv)
     a, b = (float(v) for v in args.flips.split(','))
-    scen = Scenario('station', gap=args.gap, start=args.start, open_loop=args.open_loop,
+    scen = Scenario('station', gap=args.gap, start=args.start, belief_start=0.0,
+                    open_loop=args.open_loop,
                     flips=(a, b), goal_offset=args.goal_offset, hold=args.hold)
     use_dds_profile()
     rclpy.init(args=['station_player', *ros])
