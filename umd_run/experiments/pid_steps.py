@@ -5,7 +5,7 @@ roller starts at rest somewhere within +-20 mm of the centre of the localizer's 
 cell), the gap is believed to +-2 mm, and with ``--mismatch`` the truth has the real drive, the
 varying slip, the tilted tube and the finite magnet, and the belief's |M|, |m|, eta, a, J, B, K_t
 are each off by 5 % (the acquisition experiment's draw). Without ``--mismatch`` the belief is
-the truth except the start. The goal is ``true start + step`` from t = 0. Until the localizer
+the truth except the start and the gap. The goal is ``true start + step`` from t = 0. Until the localizer
 is acquired, the cell runs the search motion (the controller node's rule); the hand-over to
 the controller is the first acquired sample, and every timing below is counted from it.
 ``--controller safe+thesis`` (the default) runs the step-out-limited controller and the
@@ -141,15 +141,15 @@ def minimum_time(truth: Any, start: float, goal: float) -> float:
 def draw_cells(base: Any, gap: float, n: int, seed: int, *, mismatch: bool) -> list[CellSpec]:
     """Per-step truth and belief: the start unknown within +-PRIOR_HALF, the gap to +-GAP_ERROR
     and (``mismatch``) the physics to BELIEF_SIGMA; otherwise the belief is the truth but for
-    the start."""
+    the start and the gap."""
     from umd_run.experiments.acquisition import draw_run
     cells = []
     for i in range(n):
         c = draw_run(base, gap, i, seed, prior_half=PRIOR_HALF, gap_error=GAP_ERROR,
                      belief_sigma=BELIEF_SIGMA if mismatch else 0.0)
-        if not mismatch:
+        if not mismatch:   # the physics right; the start and the gap still unknown
             c = replace(c, belief=c.truth.replace(
-                umd_initial_position=base.umd_initial_position), cogging=0.0)
+                umd_initial_position=base.umd_initial_position, gap=c.belief.gap), cogging=0.0)
         cells.append(c)
     return cells
 
