@@ -112,7 +112,7 @@ def test_tuning_quick(tmp_path: Path) -> None:
     assert data['figures'] == ['fig4_tuning.png']
     # the prior is 5 mm off the truth, and dead reckoning from it (ideal belief otherwise)
     # carries exactly that offset
-    assert data['start'] == {'prior_offset': 0.005}
+    assert data['start'] == {'prior_offset': 0.005, 'gap_error': 0.001}
     assert data['deadreckoning']['mae'] == pytest.approx(0.005, abs=2e-4)
 
 

@@ -120,12 +120,14 @@ def _start_graph(procs: Procs, *nodes: str) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------------- SIGKILL
 def test_observer_killed_and_restarted_localizer_recovers(procs: Procs, rclpy_node: Any) -> None:
-    """The localizer is not told the start: the roller is 15 mm off its prior's centre."""
+    """The localizer is not told the start (the roller is 15 mm off its prior's centre) nor the
+    true gap."""
     node = rclpy_node
     pr = {'rpm_sim': procs.start('rpm_sim', '--ros-args', '-p', 'umd_initial_position:=0.015'),
           'rpm_observer': procs.start('rpm_observer'),
           'umd_localizer': procs.start('umd_localizer', '--ros-args', '-p',
-                                       'acquire.initial_position_sigma:=0.02')}
+                                       'acquire.initial_position_sigma:=0.02',
+                                       '-p', 'gap:=0.1215')}   # the gap measured 1.5 mm off
     probe = Probe(node)
     wait_nodes(node, ('rpm_sim', 'rpm_observer', 'umd_localizer'))
     probe.listen('truth')

@@ -52,8 +52,9 @@ def test_loop_closes_through_a_ros2_control_system(procs: Procs, rclpy_node: Any
     goal_pub = node.create_publisher(PointStamped, 'umd/goal', PUB_QOS)
     cfg = str(REPO / 'config' / 'default.yaml')
     procs.start('rpm_observer', *OBSERVER_ARGS, '--params-file', cfg)
-    procs.start('umd_localizer', *LOCALIZER_ARGS, '--params-file', cfg)
-    procs.start('umd_controller', *CONTROLLER_ARGS, '--params-file', cfg)
+    believed = ('-p', f'gap:={GAP + 0.0015}')     # a measured gap, 1.5 mm off the truth
+    procs.start('umd_localizer', *LOCALIZER_ARGS, '--params-file', cfg, *believed)
+    procs.start('umd_controller', *CONTROLLER_ARGS, '--params-file', cfg, *believed)
     procs.start(sys.executable, str(Path(__file__).parent / 'fakes' / 'fake_ros2_control.py'),
                 name='controller_manager')
     assert spin_for(node, 60.0, lambda: node.count_subscribers('/joint_states') >= 2

@@ -45,6 +45,7 @@ COMMAND_TIMEOUT = 0.5
 CUT_S = 2.0
 GOAL_OFFSET = 0.01
 START_Y = 0.015    #: m, the true start; the localizer's prior is centred on 0
+GAP_ERROR = 0.001  #: m, the station's believed gap minus the true gap
 PLAYER = str(REPO / 'test' / 'fakes' / 'station_player.py')
 
 
@@ -129,8 +130,11 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     start('motor', ['rpm_observer'], name='rpm_observer', env=hosts.env('motor', **dom))
     start('motor', ['umd_bag_record', str(motor_bag)], name='motor_record',
           env=hosts.env('motor', **dom))
-    start('station', ['umd_localizer'], name='umd_localizer', env=hosts.env('station', **dom))
-    start('station', ['umd_controller'], name='umd_controller',
+    # the station is told a measured gap, 1 mm off the true 120 mm
+    believed = ['--ros-args', '-p', f'gap:={0.12 + GAP_ERROR}']
+    start('station', ['umd_localizer', *believed], name='umd_localizer',
+          env=hosts.env('station', **dom))
+    start('station', ['umd_controller', *believed], name='umd_controller',
           env=hosts.env('station', **dom))
     start('station', ['umd_bag_record', str(station_bag)], name='station_record',
           env=hosts.env('station', **dom))

@@ -5,9 +5,10 @@ sees the same measurements). The recorded samples are then passed through the DO
 (offline ``run``, identical to the recursive update) and into one batched estimator per span n,
 whose cells are the g values. The error is the MAE of |p_y - p_y_hat| over the run; the best
 (g, n) goes into the JSON. The estimator is not given the true start: its prior centre is
-``--prior-offset`` (default 5 mm) off it; dead reckoning from the same prior on the same data
-(``deadreckoning``) stands beside it. ``--prior-offset 0`` is the thesis's known start, and the
-results say so (``start``).
+``--prior-offset`` (default 5 mm) off it, and its gap ``--gap-error`` (default 1 mm) off the
+true gap; dead reckoning from the same prior on the same data (``deadreckoning``) stands beside
+it. ``--prior-offset 0 --gap-error 0`` is the thesis's known start, and the results say so
+(``start``).
 """
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ QUICK_CUTOFFS, QUICK_SPANS, QUICK_DURATION, QUICK_FLIPS = (20.0, 50.0), (50, 500
                                                                                          6.0)
 
 PRIOR_OFFSET = 0.005   #: m, default believed start minus true start
+GAP_ERROR = 0.001      #: m, default believed gap minus true gap
 
 COLUMNS = [('observer_cutoff', 'g rad/s', 1), ('span', 'span n', 1), ('mae', 'MAE mm', 1e3),
            ('std', 'std mm', 1e3), ('max', 'max mm', 1e3)]
@@ -44,6 +46,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument('--prior-offset', type=float, default=PRIOR_OFFSET,
                    help="the estimator's prior start minus the true start, m (default "
                         "%(default)s; 0: the known start)")
+    p.add_argument('--gap-error', type=float, default=GAP_ERROR,
+                   help="the estimator's believed gap minus the true gap, m (default "
+                        "%(default)s)")
     p.add_argument('--cutoffs', type=lambda s: [float(v) for v in s.split(',')], default=None,
                    help='comma-separated g values, rad/s')
     p.add_argument('--spans', type=lambda s: [int(v) for v in s.split(',')], default=None,
@@ -88,8 +93,11 @@ def run(ctx: Context) -> dict[str, Any]:
     cell = common.make_cell(ctx.params.replace(gap=GAP), 0, mismatch=ctx.mismatch)
     off = ctx.extra.get('prior_offset')
     off = PRIOR_OFFSET if off is None else float(off)
+    gerr = ctx.extra.get('gap_error')
+    gerr = GAP_ERROR if gerr is None else float(gerr)
     cell = replace(cell, belief=cell.belief.replace(
-        umd_initial_position=cell.truth.umd_initial_position + off))
+        umd_initial_position=cell.truth.umd_initial_position + off,
+        gap=cell.truth.gap + gerr))
     w = 2.0 * math.pi * OMEGA_HZ
     bar = common.Progress(NAME, enabled=ctx.progress)
     run_ = common.run_cells([cell], duration=dur, sim_options=ctx.sim_options, seed=ctx.seed,
@@ -120,7 +128,8 @@ def run(ctx: Context) -> dict[str, Any]:
                                    'span': best['span'], 'mae': best['mae']},
             'gap': GAP, 'omega_hz': OMEGA_HZ, 'duration': dur, 'estimator': spec.label,
             'cutoffs': list(cut), 'spans': list(spans), 'cpu_s': run_.cpu_s,
-            'start': 'known' if off == 0.0 else {'prior_offset': off},
+            'start': ('known' if off == 0.0 and gerr == 0.0 else
+                      {'prior_offset': off, 'gap_error': gerr}),
             'deadreckoning': {'mae': float(e_dr.mean()), 'std': float(e_dr.std()),
                               'max': float(e_dr.max())},
             'sim_seconds': dur}
@@ -158,7 +167,8 @@ def summary_text(payload: dict[str, Any]) -> str:
     b = payload['best']
     st = payload.get('start')
     start = ('known start' if st in ('known', None) else
-             f"prior start {st['prior_offset'] * 1e3:+g} mm off the truth")
+             f"prior start {st['prior_offset'] * 1e3:+g} mm off the truth, gap "
+             f"{st.get('gap_error', 0.0) * 1e3:+g} mm")
     dr = payload.get('deadreckoning')
     base = (f"; dead reckoning from the same prior: MAE {dr['mae'] * 1e3:.2f} mm"
             if dr else '')
