@@ -1,7 +1,7 @@
 """The live graph without the start: ``umd_graph`` with its real entry points, DDS and the
 default estimator (``acquire``), on scenarios whose roller is not where the localizer is told.
 
-* ``search``: a goal from the first second, the roller 40 mm off the prior's centre; the
+* ``search``: a goal from the first second, the roller 45 mm off the prior's centre; the
   controller runs the search motion until the localizer has acquired, then reaches the goal.
 * ``short`` with a step of uncalibrated Coulomb friction at 12 s (``fault_friction``): the
   localizer reports ``lost``, the controller stops driving toward the goal and searches, the
@@ -38,7 +38,7 @@ def test_search_then_goal(tmp_path: Path) -> None:
     assert acq is not None and acq < 8.0, acq
     e = s['error_after_acquired']
     assert e['n'] > 1000 and e['max'] < 5e-3, e
-    # the dead reckoning from the prior's centre is 40 mm off all along: the torque found it
+    # the dead reckoning from the prior's centre is 45 mm off all along: the torque found it
     assert s['deadreckoning_all']['mean'] > 0.03
     assert abs(s['final_error']) < 3e-3, s['final_error']
 

@@ -226,7 +226,7 @@ def test_adapter_converts_both_ways_and_validates_at_run_time(procs: Procs, rclp
 
 # ---------------------------------------------------------------------------------- HIL
 def test_hil_vendor_driver_through_adapter_reaches_goal(procs: Procs, rclpy_node: Any) -> None:
-    """Open-loop triangle, then closed loop to +20 mm (the 'short' scenario: the roller 20 mm
+    """Open-loop triangle, then closed loop 20 mm further (the 'short' scenario: the roller 25 mm
     off the localizer's prior centre), all through the vendor driver and the adapter; the
     observer/localizer/controller are unchanged."""
     from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped
@@ -237,7 +237,7 @@ def test_hil_vendor_driver_through_adapter_reaches_goal(procs: Procs, rclpy_node
     from umd_run.scenarios import get_scenario
 
     sc = get_scenario('short')
-    _vendor_chain(procs, start=sc.start)     # the roller 20 mm off the localizer's prior centre
+    _vendor_chain(procs, start=sc.start)     # the roller 25 mm off the localizer's prior centre
     procs.start('rpm_observer')
     believed = ('--ros-args', '-p', f'gap:={sc.gap + sc.belief_gap_error}')   # a measured gap
     procs.start('umd_localizer', *believed)

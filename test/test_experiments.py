@@ -73,6 +73,15 @@ def test_thesis_grid_known_start_is_labelled(tmp_path: Path) -> None:
     data = _run('thesis-grid', tmp_path, '--known-start', '--no-crlb', '--duration', '1.0')
     assert data['start'] == 'known'
     assert all(r['start_error'] == 0.0 and r['gap_error'] == 0.0 for r in data['rows'])
+    # a zero prior is the known start too, and says so
+    data = _run('thesis-grid', tmp_path / 'zero', '--prior-half', '0', '--gap-error', '0',
+                '--no-crlb', '--duration', '1.0')
+    assert data['start'] == 'known'
+    # contradictory or negative priors are refused, with the parameters named
+    for bad in (['--known-start', '--prior-half', '0.01'], ['--prior-half', '-0.01']):
+        rc = experiments.main(['thesis-grid', '--out', str(tmp_path / 'bad'), '--quick',
+                               '--no-progress', '--no-figures', *bad])
+        assert rc == 2, bad
 
 
 def test_thesis_grid_acquire_finds_the_roller_and_beats_dead_reckoning(tmp_path: Path) -> None:

@@ -144,7 +144,7 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
     # own listener included (a once-seen CI failure: the observer missed the first 1.1 s)
     n_js, n_tq = s['counts'][JOINT_STATES], s['counts'][DISTURBANCE_TORQUE]
     assert n_tq >= 0.99 * n_js, (n_tq, n_js)
-    # the roller starts 20 mm off the prior's centre: acquired within 5 s, then accurate
+    # the roller starts 25 mm off the prior's centre: acquired within 5 s, then accurate
     assert s['acquired_after_s'] is not None and s['acquired_after_s'] < 5.0, s['acquired_after_s']
     e = s['error_open_loop_after_acquired']
     assert e['n'] > 1000
@@ -370,6 +370,36 @@ def test_monitor_raw_decoding_matches_rclpy() -> None:
     ns, p, c = g._parse_pose_cov(cdr(convert.pose_estimate_msg(8, [0.0, 0.02, -0.12], cov)))
     assert (ns, p) == (8, (0.0, 0.02, -0.12))
     assert np.array_equal(np.reshape(c, (6, 6))[:3, :3], cov)
+
+
+def test_scenario_tells_the_localizer_a_prior_and_a_measured_gap(tmp_path: Path) -> None:
+    """The simulator gets the truth; the localizer only the prior's centre, and it and the
+    controller the gap with the scenario's error; a gap in the user's file wins for every node,
+    without the error."""
+    import argparse
+
+    from msg_defs.params import load_params_file
+    from umd_run import graph as g
+    from umd_run.scenarios import get_scenario
+
+    sc = get_scenario('default')
+    assert sc.belief_gap_error != 0.0 and sc.prior_centre != sc.start
+
+    def merged(user: Path | None) -> dict[str, dict]:
+        args = argparse.Namespace(params_file=str(user) if user else None, estimator=None,
+                                  mode=None)
+        files = g._param_files(args, sc, tmp_path)
+        return {n: g._merged(files, [], n) for n in g.NODE_NAMES}
+    m = merged(None)
+    assert m['rpm_sim']['gap'] == sc.gap and m['rpm_sim']['umd_initial_position'] == sc.start
+    assert m['umd_localizer']['umd_initial_position'] == sc.prior_centre
+    for n in ('umd_localizer', 'umd_controller'):
+        assert m[n]['gap'] == pytest.approx(sc.gap + sc.belief_gap_error)
+    user = tmp_path / 'user.yaml'
+    user.write_text('/**:\n  ros__parameters:\n    gap: 0.15\n')
+    assert 'gap' in load_params_file(user, 'umd_localizer')
+    m = merged(user)
+    assert {m[n]['gap'] for n in g.NODE_NAMES} == {0.15}
 
 
 def test_default_yaml_is_the_shared_defaults() -> None:

@@ -79,7 +79,11 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
     for k in range(1, k_total + 1):
         s = sim.step(float(command(k * h)))
         th[k], w[k] = s.theta_true[0], s.omega_true[0]
-    names = [0, 1, 5, 6, 7, 8] if mode == '2d' else [0, 5, 6, 7, 8]   # x indices
+    prior_sd = {0: est._sigma_p0, 1: est._sigma_gap0, 5: 0.15, 6: 0.3,
+                7: 0.1 * params.slip_factor, 8: est._sigma_b0}
+    # a parameter with a zero prior sigma is known: it is not an unknown of the bound
+    names = [i for i in ([0, 1, 5, 6, 7, 8] if mode == '2d' else [0, 5, 6, 7, 8])
+             if float(np.max(prior_sd[i])) > 0.0]   # x indices
     eps = {0: 1e-6, 1: 1e-6, 5: 1e-5, 6: 1e-5, 7: 1e-8, 8: 1e-8}
     kk = len(names) + 1
     x0 = np.zeros(_D)
@@ -122,8 +126,6 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
             gz = (X[0, 1:, IDX['pz']] - X[0, 0, IDX['pz']]) / np.array([eps[i] for i in names])
             grads.append(np.stack([gp, gz]))
     jac = np.array(sens)
-    prior_sd = {0: est._sigma_p0, 1: est._sigma_gap0, 5: 0.15, 6: 0.3,
-                7: 0.1 * params.slip_factor, 8: est._sigma_b0}
     prior = np.diag([1.0 / prior_sd[i] ** 2 for i in names])
     g = np.array(grads)                                  # (blocks, 2, params)
     if not causal:

@@ -549,15 +549,21 @@ def _exe(name: str) -> list[str]:
 
 
 def _param_files(args: argparse.Namespace, scen: Scenario, tmp: Path) -> list[Path]:
-    """Scenario defaults < the user's --params-file < --estimator/--mode."""
+    """Scenario defaults < the user's --params-file < --estimator/--mode.
+
+    The truth is the simulator's; the localizer gets only its prior's centre, and it and the
+    controller a measured gap, the scenario's ``belief_gap_error`` off the true one. A gap in
+    the user's file (for any node) replaces the scenario's for every node, without that error:
+    a node-specific block here would otherwise shadow the user's ``/**`` value.
+    """
+    user_gap = args.params_file and any(
+        'gap' in load_params_file(args.params_file, n) for n in NODE_NAMES)
+    believed = {} if user_gap else {'gap': scen.gap + scen.belief_gap_error}
     base = tmp / 'scenario.yaml'
     _write_yaml(base, {'/**': {'gap': scen.gap, 'umd_initial_position': scen.start,
                                **scen.params},
-                       # the truth is the simulator's; the localizer gets only its prior's
-                       # centre, and it and the controller a measured gap, not the true one
-                       'umd_localizer': {'umd_initial_position': scen.prior_centre,
-                                         'gap': scen.gap + scen.belief_gap_error},
-                       'umd_controller': {'gap': scen.gap + scen.belief_gap_error}})
+                       'umd_localizer': {'umd_initial_position': scen.prior_centre, **believed},
+                       'umd_controller': believed})
     files = [base]
     if args.params_file:
         files.append(Path(args.params_file))

@@ -228,7 +228,9 @@ def unknown_start(cell: CellSpec, seed: int, *, prior_half: float, gap_error: fl
     index, so it is the same however the cells are batched."""
     if prior_half == 0.0 and gap_error == 0.0:
         return cell
-    rng = np.random.default_rng([seed, 16, cell.index])
+    # its own stream: a spawn key cannot collide with the [seed, cell] noise streams (a
+    # trailing 0 in a seed list is dropped, so [seed, 16, 0] would equal cell 16's [seed, 16])
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(16, cell.index)))
     dy = float(rng.uniform(-prior_half, prior_half))
     dz = float(rng.uniform(-gap_error, gap_error))
     belief = cell.belief.replace(umd_initial_position=cell.truth.umd_initial_position + dy,

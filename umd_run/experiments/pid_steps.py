@@ -4,9 +4,9 @@ Each step is one cell of one batched run. Nobody tells the localizer where the r
 roller starts at rest somewhere within +-20 mm of the centre of the localizer's prior (drawn per
 cell), the gap is believed to +-2 mm, and with ``--mismatch`` the truth has the real drive, the
 varying slip, the tilted tube and the finite magnet, and the belief's |M|, |m|, eta, a, J, B, K_t
-are each off by 5 % (the acquisition experiment's draw). Without ``--mismatch`` the belief is
-the truth except the start and the gap. The goal is ``true start + step`` from t = 0. Until the localizer
-is acquired, the cell runs the search motion (the controller node's rule); the hand-over to
+are each off by 5 % (the acquisition experiment's draw). Without ``--mismatch`` the belief
+is the truth except the start and the gap. The goal is ``true start + step`` from t = 0.
+Until the localizer is acquired, the cell runs the search motion (the controller node's rule); the hand-over to
 the controller is the first acquired sample, and every timing below is counted from it.
 ``--controller safe+thesis`` (the default) runs the step-out-limited controller and the
 thesis's unclamped PID (kp = 0.3, the gain that reproduces Fig. 13) on the same steps. The

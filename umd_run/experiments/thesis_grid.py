@@ -21,6 +21,7 @@ from typing import Any, Callable
 import numpy as np
 
 from umd_run.experiments import common
+from msg_defs.errors import ParameterError
 from umd_run.experiments.common import CellSpec, Context, EstimatorSpec
 from rpm_sim.model import SimOptions
 
@@ -51,12 +52,12 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help='issue 4 mismatch scenario: rpm_moment, umd_moment, fluid_viscosity, '
                         'slip_factor off by 5 %% in the belief, cogging 2 %% of the coupling')
     p.add_argument('--duration', type=float, default=None, help='override the run length, s')
-    p.add_argument('--prior-half', type=float, default=PRIOR_HALF,
+    p.add_argument('--prior-half', type=float, default=None,
                    help="the true start is within +-this of the estimator's prior centre, m "
-                        '(default %(default)s)')
-    p.add_argument('--gap-error', type=float, default=GAP_ERROR,
+                        f'(default {PRIOR_HALF})')
+    p.add_argument('--gap-error', type=float, default=None,
                    help='the believed gap is within +-this of the true gap, m (default '
-                        '%(default)s)')
+                        f'{GAP_ERROR})')
     p.add_argument('--known-start', action='store_true',
                    help='give the estimator the true start and gap (the thesis\'s set-up; '
                         'the results are labelled start: known)')
@@ -105,7 +106,10 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
             err = np.abs(py - pe[:, 1])
             mae, std, mx = _metrics(c.truth.gap, err, valid)
             z_est = pe[valid, 2]
-            two_d = z_est.size > 0 and spec.options.get('mode') == '2d'
+            # the gap is estimated (2-D mode, or an estimator whose gap moves); a 1-D bank's
+            # mixture of equal gaps is not
+            two_d = z_est.size > 0 and (spec.options.get('mode') == '2d' or (
+                spec.name != 'acquire' and float(np.ptp(z_est)) > 0.0))
             mae_z = float(np.abs(run.p_true[i, valid, 2] - z_est).mean()) if two_d else None
             sig = np.sqrt(np.maximum(run.var[lab][i, valid, 1], 0.0))
             cover = float(np.mean(err[valid] <= 2.0 * sig)) if sig.size else None
@@ -210,11 +214,20 @@ def run(ctx: Context) -> dict[str, Any]:
 
 def _start_of(ctx: Context) -> Any:
     """'known', or the prior the cells were drawn from (see :func:`cells_for`)."""
-    if ctx.extra.get('known_start'):
-        return 'known'
     half, gerr = ctx.extra.get('prior_half'), ctx.extra.get('gap_error')
-    return {'prior_half': PRIOR_HALF if half is None else float(half),
-            'gap_error': GAP_ERROR if gerr is None else float(gerr)}
+    if ctx.extra.get('known_start'):
+        if half is not None or gerr is not None:
+            msg = 'parameter --known-start excludes --prior-half and --gap-error'
+            raise ParameterError(msg)
+        return 'known'
+    half = PRIOR_HALF if half is None else float(half)
+    gerr = GAP_ERROR if gerr is None else float(gerr)
+    if not (half >= 0.0 and gerr >= 0.0):
+        msg = f'parameters --prior-half and --gap-error must be >= 0, got {half}, {gerr}'
+        raise ParameterError(msg)
+    if half == 0.0 and gerr == 0.0:
+        return 'known'
+    return {'prior_half': half, 'gap_error': gerr}
 
 
 def _slug(label: str) -> str:

@@ -45,7 +45,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument('--mismatch', action='store_true', help='the mismatch scenario')
     p.add_argument('--prior-offset', type=float, default=PRIOR_OFFSET,
                    help="the estimator's prior start minus the true start, m (default "
-                        "%(default)s; 0: the known start)")
+                        "%(default)s; 0 with --gap-error 0: the known start)")
     p.add_argument('--gap-error', type=float, default=GAP_ERROR,
                    help="the estimator's believed gap minus the true gap, m (default "
                         "%(default)s)")
