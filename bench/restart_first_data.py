@@ -1,14 +1,16 @@
 """When does a restarted localizer get its first data, after a SIGKILLed or a cleanly stopped
 predecessor? Measured inside the restarted process, so the probe's own discovery is out of it.
 
-    python bench/restart_first_data.py [--rounds 8] [--exit kill|clean]
+    python bench/restart_first_data.py [--rounds 8] [--exit kill|clean] [--placeholder]
 
 Starts rpm_sim and rpm_observer, then ROUNDS times runs an instrumented ``umd_localizer`` (this
 file with ``--child``) that prints, in seconds from its spawn: the end of its imports, the end
 of its constructor, its first joint state, its first torque and its first estimate. It then
 ends by ``--exit``: ``kill`` (SIGKILL itself, as a crashed node: its peers keep its
 participant until the lease runs out) or ``clean`` (a normal shutdown, which announces the
-participant's end). Run it in a private network namespace, e.g.::
+participant's end). ``--placeholder``: after each round a bare participant starts (and lives
+until the end) before the next round, so it, not the next localizer, takes the participant id
+(and the ports) that the ended one freed. Run it in a private network namespace, e.g.::
 
     unshare -n sh -c 'ip link set lo up; export ROS_DOMAIN_ID=73 \\
       ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; .venv/bin/python bench/restart_first_data.py'
@@ -78,6 +80,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument('--rounds', type=int, default=8)
     ap.add_argument('--exit', choices=('kill', 'clean'), default='kill')
+    ap.add_argument('--placeholder', action='store_true',
+                    help='a bare participant takes each freed participant id')
     ap.add_argument('--child', type=float, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.child is not None:
@@ -87,14 +91,22 @@ def main() -> int:
     peers = [subprocess.Popen([str(BIN / n)], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL, env=env)
              for n in ('rpm_sim', 'rpm_observer')]
+    holder = ('import time, rclpy\ntry:\n    rclpy.init(); n = rclpy.create_node("placeholder"); '
+              'time.sleep(600)\nexcept KeyboardInterrupt:\n    pass')
     try:
         time.sleep(4.0)
-        print(f'localizer restarts, predecessor ended by {a.exit}; seconds from spawn:')
+        print(f'localizer restarts, predecessor ended by {a.exit}'
+              f'{", a placeholder takes its id" if a.placeholder else ""}; seconds from spawn:')
         for _ in range(a.rounds):
             r = subprocess.run([sys.executable, __file__, '--exit', a.exit, '--child',
                                 repr(time.time())], capture_output=True, text=True, env=env)
             lines = [ln for ln in r.stdout.splitlines() if ln.startswith('imports')]
             print('  ' + (lines[0] if lines else f'no report (exit {r.returncode})'))
+            if a.placeholder:
+                peers.append(subprocess.Popen([sys.executable, '-c', holder],
+                                              stdout=subprocess.DEVNULL,
+                                              stderr=subprocess.DEVNULL, env=env))
+                time.sleep(0.8)
             time.sleep(0.5)
     finally:
         for p in peers:
