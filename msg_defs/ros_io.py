@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import math
 import sys
+import time
+import traceback
 from typing import Any, Callable, Iterable, Sequence
 
 import rclpy
@@ -33,6 +35,8 @@ __all__ = ['PUB_QOS', 'SUB_QOS', 'SENSOR_QOS', 'LATCHED_QOS', 'declare_specs',
 EXECUTORS = ('events', 'single')
 #: Executor of the graph's own nodes unless their ``executor`` parameter says otherwise.
 DEFAULT_EXECUTOR = 'events'
+#: s, how long an exception during a stop may precede the end of the context (run_nodes)
+SHUTDOWN_RACE_S = 1.0
 #: The parameter every node declares (through :class:`NodeHelper`), read at start-up.
 EXECUTOR_SPEC = ParamSpec('executor', DEFAULT_EXECUTOR, '', 'executor the node spins on, at '
                           'start-up: events | single', choices=EXECUTORS)
@@ -206,10 +210,20 @@ def run_nodes(factories: Sequence[Callable[[], Node]], args: list[str] | None = 
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception:
+        # A callback, or the EventsExecutor's own dispatch, raced the shutdown: e.g. a publish
+        # on a context SIGINT had just invalidated, or spin_once raising "Unable to convert
+        # call argument '0' to Python object" (seen 1 in 16 four-process runs). rclpy's signal
+        # handler ends the context from its own thread, so rclpy.ok() can still be True for a
+        # moment: wait briefly for it. A stop is a normal stop, not a failure of the node; an
+        # exception with the context still up after that is one, and propagates.
+        end = time.monotonic() + SHUTDOWN_RACE_S
+        while rclpy.ok() and time.monotonic() < end:
+            time.sleep(0.01)
         if rclpy.ok():
             raise
-        # a callback raced the shutdown (e.g. published on a context SIGINT had just
-        # invalidated): that is a normal stop, not a failure of the node
+        traceback.print_exc()
+        print('(raised while the node was being stopped; treated as a normal stop)',
+              file=sys.stderr)
     finally:
         for n in nodes:
             closer = getattr(n, 'close', None)
