@@ -65,7 +65,7 @@ __all__ = [
     'split', 'mismatch_belief', 'coupling_amplitude', 'stepout_limit', 'crlb_hook',
     'write_results', 'format_table', 'parse_estimators', 'plt', 'MISMATCH', 'MISMATCH_DRIVE',
     'mismatch_drive', 'drive_calibration', 'RunOptions', 'run_options', 'ChunkStore',
-    'unknown_start',
+    'unknown_start', 'first_acquired',
 ]
 
 Array = NDArray[np.float64]
@@ -236,6 +236,14 @@ def unknown_start(cell: CellSpec, seed: int, *, prior_half: float, gap_error: fl
     belief = cell.belief.replace(umd_initial_position=cell.truth.umd_initial_position + dy,
                                  gap=cell.truth.gap + dz)
     return replace(cell, belief=belief)
+
+
+def first_acquired(run: CellRun, label: str, i: int) -> int | None:
+    """The first sample of cell ``i`` at which estimator ``label`` reports acquired (the
+    hand-over), or None: it never does, or it does not acquire."""
+    acq = run.acquired.get(label)
+    idx = np.nonzero(acq[i])[0] if acq is not None else ()
+    return int(idx[0]) if len(idx) else None
 
 
 def stepout_limit(prm: PhysicalParams, p: Sequence[float] | Array) -> float | None:

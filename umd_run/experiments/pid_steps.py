@@ -6,8 +6,9 @@ cell), the gap is believed to +-2 mm, and with ``--mismatch`` the truth has the 
 varying slip, the tilted tube and the finite magnet, and the belief's |M|, |m|, eta, a, J, B, K_t
 are each off by 5 % (the acquisition experiment's draw). Without ``--mismatch`` the belief
 is the truth except the start and the gap. The goal is ``true start + step`` from t = 0.
-Until the localizer is acquired, the cell runs the search motion (the controller node's rule); the hand-over to
-the controller is the first acquired sample, and every timing below is counted from it.
+Until the localizer is acquired, the cell runs the search motion (the controller node's rule);
+the hand-over to the controller is the first acquired sample, and every timing below is
+counted from it.
 ``--controller safe+thesis`` (the default) runs the step-out-limited controller and the
 thesis's unclamped PID (kp = 0.3, the gain that reproduces Fig. 13) on the same steps. The
 metrics use the TRUE position:
@@ -155,13 +156,12 @@ def draw_cells(base: Any, gap: float, n: int, seed: int, *, mismatch: bool) -> l
 
 
 def handover_index(run: Any, label: str, i: int) -> int:
-    """The first sample of cell ``i`` at which estimator ``label`` reports acquired (0 for an
-    estimator that does not acquire; the last sample if it never does)."""
-    acq = run.acquired.get(label)
-    if acq is None:
+    """:func:`common.first_acquired`, or 0 for an estimator that does not acquire and the last
+    sample if it never does."""
+    if label not in run.acquired:
         return 0
-    idx = np.nonzero(acq[i])[0]
-    return int(idx[0]) if idx.size else run.t.size - 1
+    first = common.first_acquired(run, label, i)
+    return run.t.size - 1 if first is None else first
 
 
 def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:

@@ -114,10 +114,9 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
             sig = np.sqrt(np.maximum(run.var[lab][i, valid, 1], 0.0))
             cover = float(np.mean(err[valid] <= 2.0 * sig)) if sig.size else None
             # an estimator that acquires: when it first says so, and its error from then on
-            acq = run.acquired.get(lab)
-            first = np.nonzero(acq[i])[0] if acq is not None else np.zeros(0, int)
-            handover = float(run.t[first[0]]) if first.size else None
-            after = valid & (np.arange(err.size) >= first[0]) if first.size else None
+            first = common.first_acquired(run, lab, i)
+            handover = None if first is None else float(run.t[first])
+            after = None if first is None else valid & (np.arange(err.size) >= first)
             mae_acq = (float(err[after].mean()) if after is not None and after.any()
                        else None)
             rows.append({
