@@ -5,7 +5,9 @@
 
   Transports: UDPv4 only, shared memory off. Use it where the data must cross the network
   path even between processes of one machine (the two-host test's network namespaces share
-  /dev/shm, so Fast DDS would otherwise use shared memory between them).
+  /dev/shm, so Fast DDS would otherwise use shared memory between them). Not with
+  ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: there rmw_fastrtps adds its own shared-memory and
+  UDPv4 transports to the profile's.
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
