@@ -1,7 +1,7 @@
 """When does a restarted localizer get its first data, after a SIGKILLed or a cleanly stopped
 predecessor? Measured inside the restarted process, so the probe's own discovery is out of it.
 
-    python bench/restart_first_data.py [--rounds 8] [--exit kill|clean] [--placeholder]
+    python bench/restart_first_data.py [--rounds 8] [--exit kill|clean] [--wait S] [--placeholder]
 
 Starts rpm_sim and rpm_observer, then ROUNDS times runs an instrumented ``umd_localizer`` (this
 file with ``--child``) that prints, in seconds from its spawn: the end of its imports, the end
@@ -10,7 +10,8 @@ ends by ``--exit``: ``kill`` (SIGKILL itself, as a crashed node: its peers keep 
 participant until the lease runs out) or ``clean`` (a normal shutdown, which announces the
 participant's end). ``--placeholder``: after each round a bare participant starts (and lives
 until the end) before the next round, so it, not the next localizer, takes the participant id
-(and the ports) that the ended one freed. Run it in a private network namespace, e.g.::
+(and the ports) that the ended one freed. ``--wait``: seconds between the end of a round and
+the next start (0.5 by default). Run it in a private network namespace, e.g.::
 
     unshare -n sh -c 'ip link set lo up; export ROS_DOMAIN_ID=73 \\
       ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; .venv/bin/python bench/restart_first_data.py'
@@ -80,6 +81,8 @@ def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument('--rounds', type=int, default=8)
     ap.add_argument('--exit', choices=('kill', 'clean'), default='kill')
+    ap.add_argument('--wait', type=float, default=0.5,
+                    help='seconds between the end of a round and the next start')
     ap.add_argument('--placeholder', action='store_true',
                     help='a bare participant takes each freed participant id')
     ap.add_argument('--child', type=float, default=None, help=argparse.SUPPRESS)
@@ -107,7 +110,7 @@ def main() -> int:
                                               stdout=subprocess.DEVNULL,
                                               stderr=subprocess.DEVNULL, env=env))
                 time.sleep(0.8)
-            time.sleep(0.5)
+            time.sleep(a.wait)
     finally:
         for p in peers:
             p.send_signal(signal.SIGINT)
