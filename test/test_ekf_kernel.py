@@ -7,6 +7,8 @@ angle-jump dead-reckoning).
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -46,6 +48,11 @@ def run() -> dict[str, np.ndarray]:
     return {'th': th[keep], 'w': w[keep], 'tq': tq[keep], 'gaps': gaps[keep]}
 
 
+def _numpy(mode: str = '1d', prm: PhysicalParams | None = None) -> Any:
+    """The reference: the numpy filter (per-sample updates not through the kernel)."""
+    return make_estimator('ekf', prm or PhysicalParams(gap=GAP), 1, mode=mode, compiled=False)
+
+
 def test_kernel_is_compiled() -> None:
     # numba is a runtime dependency; without it run_sequence silently takes the slow loop
     assert ekf_kernel.AVAILABLE
@@ -53,7 +60,7 @@ def test_kernel_is_compiled() -> None:
 
 @pytest.mark.parametrize('mode', ['1d', '2d'])
 def test_kernel_matches_numpy_filter(run: dict[str, np.ndarray], mode: str) -> None:
-    a = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode=mode)
+    a = _numpy(mode)
     b = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode=mode)
     ref = a._run_loop(run['th'], run['w'], run['tq'], run['gaps'])
     got = b.run_sequence(run['th'], run['w'], run['tq'], run['gaps'])
@@ -72,8 +79,8 @@ def test_kernel_matches_numpy_filter(run: dict[str, np.ndarray], mode: str) -> N
 
 def test_kernel_and_update_can_be_mixed(run: dict[str, np.ndarray]) -> None:
     """run_sequence leaves the numpy object in the state update() would have left it in."""
-    a = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
-    b = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
+    a = _numpy()
+    b = _numpy()
     half = 2503                                      # not a block boundary
     args = [run[k] for k in ('th', 'w', 'tq', 'gaps')]
     ref = a._run_loop(*args)
@@ -110,8 +117,8 @@ def test_thesis_kernel_matches_numpy_estimator(run: dict[str, np.ndarray]) -> No
 
 def test_numpy_state_continues_in_the_kernel(run: dict[str, np.ndarray]) -> None:
     """The other direction: a filter run by update() is packed into the kernel mid-block."""
-    a = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode='2d')
-    b = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode='2d')
+    a = _numpy('2d')
+    b = _numpy('2d')
     half = 3211
     args = [run[k] for k in ('th', 'w', 'tq', 'gaps')]
     ref = a._run_loop(*args)
@@ -125,7 +132,7 @@ def test_kernel_follows_numpy_through_degenerate_arithmetic() -> None:
     """A NaN angle and a roller at the magnet's centre (division by zero): the kernel gives
     what numpy gives (inf / NaN, flagged invalid), it does not raise."""
     for th_bad in (np.nan,):
-        a = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
+        a = _numpy()
         b = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
         th = np.linspace(0.0, 3.0, 60)
         th[30] = th_bad
@@ -136,10 +143,75 @@ def test_kernel_follows_numpy_through_degenerate_arithmetic() -> None:
         np.testing.assert_array_equal(got.valid, ref.valid)
         assert not ref.valid[-1]
     prm = PhysicalParams(gap=1e-300, umd_initial_position=0.0)
-    c, d = make_estimator('ekf', prm, 1), make_estimator('ekf', prm, 1)
+    c, d = make_estimator('ekf', prm, 1), _numpy(prm=prm)
     seq = (np.linspace(0.0, 1.0, 20), np.full(20, 5.0), np.full(20, 1e-3), np.zeros(20))
     with np.errstate(all='ignore'):
         ref = d._run_loop(*seq)
     out = c.run_sequence(*seq)
     np.testing.assert_array_equal(out.valid, ref.valid)
     assert not out.valid[1:].any()
+
+
+@pytest.mark.parametrize('mode', ['1d', '2d'])
+def test_compiled_update_matches_numpy_update(run: dict[str, np.ndarray], mode: str) -> None:
+    """The live path: update() of a one-cell filter through the kernel, sample by sample,
+    against the numpy update(): the output, the block flag and the last update's y, S and
+    whether it was applied (what the acquisition bank reads at each block end)."""
+    a = _numpy(mode)
+    b = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode=mode)
+    n_blocks = n_applied = 0
+    for j in range(run['th'].size):
+        if run['gaps'][j] > 0.0:
+            a.notify_gap(np.ones(1, bool), float(run['gaps'][j]))
+            b.notify_gap(np.ones(1, bool), float(run['gaps'][j]))
+        ra = a.update(run['th'][j], run['w'][j], run['tq'][j])
+        rb = b.update(run['th'][j], run['w'][j], run['tq'][j])
+        assert abs(rb.p[0, 1] - ra.p[0, 1]) < 1e-8 and rb.coupled[0] == ra.coupled[0]
+        assert rb.valid[0] == ra.valid[0] and b.block_done == a.block_done
+        if a.block_done:
+            n_blocks += 1
+            n_applied += int(a.updated[0])
+            assert b.updated[0] == a.updated[0]
+            assert abs(b.y[0] - a.y[0]) <= 1e-6 * abs(a.y[0]) + 1e-12
+            assert abs(b.S[0] - a.S[0]) <= 1e-6 * a.S[0]
+            assert abs(b.nis[0] - a.nis[0]) <= 1e-6 * a.nis[0]
+    # the comparison covers updates applied and withheld (gates, step-out)
+    assert n_applied > 100 and n_blocks - n_applied > 20
+    assert np.max(np.abs(a.P - b.P)) < 1e-6 * np.max(np.abs(a.P))
+
+
+def test_compiled_update_with_a_moving_magnet(run: dict[str, np.ndarray]) -> None:
+    """A carried magnet: shift_magnet between samples, and the tube's bounds move with it
+    (a short tube, so that the roller's estimate meets its end)."""
+    b = make_estimator('ekf', PhysicalParams(gap=GAP), 1, tube_half_length=0.006)
+    a = make_estimator('ekf', PhysicalParams(gap=GAP), 1, tube_half_length=0.006,
+                       compiled=False)
+    k = 4000
+    step = np.array([0.0, 0.06 / k, 0.0])        # 60 mm along y over the run
+    pa, pb = np.zeros(k), np.zeros(k)
+    for j in range(k):
+        a.shift_magnet(step)
+        b.shift_magnet(step)
+        pa[j] = a.update(run['th'][j], run['w'][j], run['tq'][j]).p[0, 1]
+        pb[j] = b.update(run['th'][j], run['w'][j], run['tq'][j]).p[0, 1]
+    world = pa + step[1] * np.arange(1, k + 1)    # the tube's ends are fixed in world
+    assert (np.abs(np.abs(world) - 0.006) < 1e-9).sum() > 10     # the moving bound acted
+    assert np.max(np.abs(pa - pb)) < 1e-8
+
+
+def test_acquisition_bank_compiled_matches_numpy(run: dict[str, np.ndarray]) -> None:
+    """The bank becomes one EKF once acquired; from then on its per-sample path is the
+    kernel's. Its outputs and decisions match the bank on the numpy path."""
+    prm = PhysicalParams(gap=GAP, umd_initial_position=0.0)
+    k = 5000
+    outs = []
+    for compiled in (False, True):
+        bank = make_estimator('acquire', prm, 1, compiled=compiled)
+        o = [bank.update(run['th'][j], run['w'][j], run['tq'][j]) for j in range(k)]
+        outs.append((np.array([x.p[0, 1] for x in o]), np.array([x.acquired[0] for x in o]),
+                     np.array([x.hypotheses[0] for x in o])))
+    (pa, acq_a, hyp_a), (pb, acq_b, hyp_b) = outs
+    assert acq_a.any() and (hyp_a == 1).sum() > 1000    # it compacted: the kernel ran
+    np.testing.assert_array_equal(acq_b, acq_a)
+    np.testing.assert_array_equal(hyp_b, hyp_a)
+    assert np.max(np.abs(pb - pa)) < 1e-8

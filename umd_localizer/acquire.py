@@ -172,7 +172,10 @@ class AcquiringLocalizer:
 
         def rep(v: ArrayLike) -> Array:
             return np.repeat(np.broadcast_to(np.asarray(v, dtype=float), (n,)), H)
-        out = self.ekf.update(rep(theta), rep(omega), rep(torque))
+        if n * H == 1:     # the lone EKF (acquired): no copies to make
+            out = self.ekf.update(theta, omega, torque)
+        else:
+            out = self.ekf.update(rep(theta), rep(omega), rep(torque))
         if self.ekf.block_done:
             self._after_block()
             out = self.ekf._output()
@@ -391,10 +394,10 @@ class AcquiringLocalizer:
 
     def _mix(self, out: LocalizerOutput) -> LocalizerOutput:
         if self.H == 1:         # one EKF: its estimate is the mixture (weight 1, no spread)
-            mean, cov = out.p, out.cov
+            mean, cov, valid = out.p, out.cov, out.valid
         else:
             mean, cov = self._mixture(out)
-        valid = np.isfinite(mean).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
+            valid = np.isfinite(mean).all(axis=1) & np.isfinite(cov).all(axis=(1, 2))
         return LocalizerOutput(p=mean, cov=cov, coupled=self.coupled, valid=valid,
                                acquired=self.acquired.copy(), lost=self.lost.copy(),
                                hypotheses=self.hypotheses, nis=self.nis.copy())

@@ -35,6 +35,7 @@ returns.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -107,6 +108,9 @@ class EkfOptions:
     bias_model: str = param('constant', '', "the torque bias b: 'constant', or 'direction' "
                             '(b sign(Omega): a Coulomb friction error, which flips with the '
                             'direction)', choices=('constant', 'direction'))
+    compiled: bool = param(True, '', 'a one-cell filter runs each per-sample update through '
+                           'the compiled kernel (numba; the same filter to rounding, ~6x less '
+                           'CPU); false: the numpy path')
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -115,6 +119,29 @@ class EkfOptions:
     def from_options(cls, options: dict[str, Any]) -> EkfOptions:
         """From estimator options; keys that are not EKF options are ignored."""
         return cls(**known_fields(cls, options))
+
+
+def _kernel_available() -> bool:
+    """Whether numba compiled :mod:`umd_localizer.ekf_kernel` (imported on first use: numba's
+    own import costs ~0.4 s, which batched users of the numpy path never pay)."""
+    from umd_localizer import ekf_kernel
+    return ekf_kernel.AVAILABLE
+
+
+def warm_up_kernel_in_background(options: dict[str, Any]) -> threading.Thread | None:
+    """Where the estimator's ``options`` have ``compiled`` on (an EKF or a bank of them),
+    import numba and load (or compile) the kernel in a daemon thread. A node calls this at
+    start-up, so that the ~1 s it takes overlaps its first samples instead of delaying them
+    (the kernel's first call then finds it loaded)."""
+    if not options.get('compiled'):
+        return None
+
+    def load() -> None:
+        from umd_localizer import ekf_kernel
+        ekf_kernel.warm_up()
+    t = threading.Thread(target=load, name='ekf_kernel.warm_up', daemon=True)
+    t.start()
+    return t
 
 
 def magnet_steps(current: Array, magnet: ArrayLike | None, k: int) -> Array | None:
@@ -248,6 +275,8 @@ class EkfLocalizer:
         self.x = np.zeros((n, _D))
         self.P = np.zeros((n, _D, _D))
         self._th_prev: Array | None = None
+        #: the compiled kernel's configuration vector (built on first use, _kernel_pack)
+        self._kc: Array | None = None
         self._have_y = np.zeros(n, dtype=bool)
         self._count = 0
         self.amp = np.full(n, np.nan)
@@ -359,6 +388,8 @@ class EkfLocalizer:
         self._have_y[m] = False
 
     def update(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike) -> LocalizerOutput:
+        if self.n == 1 and self.options.compiled and _kernel_available():
+            return self._update_compiled(theta, omega, torque)
         n = self.n
         th = np.broadcast_to(np.asarray(theta, dtype=float), (n,)).copy()
         tau = np.broadcast_to(np.asarray(torque, dtype=float), (n,)).copy()
@@ -393,6 +424,19 @@ class EkfLocalizer:
             self._correct()
             self._begin_block()
         return self._output()
+
+    def _update_compiled(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike
+                         ) -> LocalizerOutput:
+        """:meth:`update` of one cell through the compiled kernel: pack, one sample, unpack."""
+        from umd_localizer import ekf_kernel as kern
+        started = self._th_prev is not None
+        c, s, X = self._kernel_pack()
+        x, P = self.x[0].copy(), self.P[0].copy()
+        one = (np.asarray(v, dtype=float).reshape(1) for v in (theta, omega, torque))
+        p, cov, coupled, valid, _ = kern.run_kernel(c, s, x, P, X, *one, np.zeros(1))
+        self._kernel_unpack(s, x, P, X)
+        self.block_done = started and self._count % self.block == 0
+        return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid)
 
     def _jump(self, mask: Array, th0: Array, th1: Array) -> None:
         """The angle jumped (samples were lost): dead-reckon across the gap.
@@ -565,7 +609,7 @@ class EkfLocalizer:
         self.P = np.where(mask[:, None, None], pj, self.P)
 
     #: per-cell arrays whose first axis is not the cell axis
-    _NOT_CELLS = frozenset({'_Qc'})
+    _NOT_CELLS = frozenset({'_Qc', '_kc'})
 
     def select(self, idx: ArrayLike) -> None:
         """Keep the cells ``idx`` (indices; repeats copy a cell): every per-cell array of the
@@ -656,47 +700,55 @@ class EkfLocalizer:
 
     def _kernel_pack(self) -> tuple[Array, Array, Array]:
         from umd_localizer import ekf_kernel as K
-        c = np.zeros(K.C_LEN)
-        c[[K.C_H, K.C_ALPHA, K.C_SUB, K.C_BLOCK, K.C_2D]] = (
-            self.h, self._alpha, self.substeps, self.block, float(self.mode == '2d'))
-        c[[K.C_KAPPA0, K.C_MM, K.C_GAP, K.C_A0, K.C_PY0]] = (
-            self._kappa0[0], self._Mm[0], self._gap[0], self._a0[0], self._py0[0])
-        c[[K.C_RNOISE, K.C_MODEL_ERR, K.C_SIG_P0, K.C_SIG_GAP0, K.C_SIG_B0, K.C_SIG_J0]] = (
-            self._r_noise, self._model_error, float(np.ravel(self._sigma_p0)[0]),
-            float(np.ravel(self._sigma_gap0)[0]),
-            self._sigma_b0, self._sigma_j0)
+        c = self._kc
+        if c is None:      # the constants, once (set in __init__ only)
+            c = self._kc = np.zeros(K.C_LEN)
+            c[[K.C_H, K.C_ALPHA, K.C_SUB, K.C_BLOCK, K.C_2D]] = (
+                self.h, self._alpha, self.substeps, self.block, float(self.mode == '2d'))
+            c[[K.C_RNOISE, K.C_MODEL_ERR, K.C_SIG_B0, K.C_SIG_J0]] = (
+                self._r_noise, self._model_error, self._sigma_b0, self._sigma_j0)
+            mon = self.monitor
+            c[[K.C_ACC_BETA, K.C_SIG_ACC, K.C_COH_BB, K.C_COH_LO, K.C_COH_HI, K.C_MEAN_BB,
+               K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, mon.blk_beta, mon.low,
+                                 mon.high, mon.mean_blk_beta, mon.HOLDOFF)
+            c[[K.C_ACC_GATE, K.C_OMEGA_MIN, K.C_TUBE, K.C_MAX_STEP, K.C_HOLDOFF, K.C_STEPOUT,
+               K.C_NIS_BETA, K.C_BIAS_DIR]] = (
+                self._accel_gate, self._omega_min, self._tube, self._max_step, self._holdoff,
+                float(mon.enabled), self._nis_beta, float(self._bias_dir))
+            c[K.C_QC:K.C_QC + _D] = self._Qc
+        # the per-cell values (select() may have changed them) and the magnet's position
+        c[K.C_KAPPA0] = self._kappa0[0]
+        c[K.C_MM] = self._Mm[0]
+        c[K.C_GAP] = self._gap[0]
+        c[K.C_A0] = self._a0[0]
+        c[K.C_PY0] = self._py0[0]
+        c[K.C_SIG_P0] = np.ravel(self._sigma_p0)[0]
+        c[K.C_SIG_GAP0] = np.ravel(self._sigma_gap0)[0]
+        c[K.C_MAGY] = self.magnet[0, 1]
         mon = self.monitor
-        c[[K.C_ACC_BETA, K.C_SIG_ACC, K.C_COH_BB, K.C_COH_LO, K.C_COH_HI, K.C_MEAN_BB,
-           K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, mon.blk_beta, mon.low, mon.high,
-                             mon.mean_blk_beta, mon.HOLDOFF)
-        c[[K.C_ACC_GATE, K.C_OMEGA_MIN, K.C_TUBE, K.C_MAX_STEP, K.C_HOLDOFF, K.C_STEPOUT,
-           K.C_NIS_BETA, K.C_BIAS_DIR]] = (
-            self._accel_gate, self._omega_min, self._tube, self._max_step, self._holdoff,
-            float(mon.enabled), self._nis_beta, float(self._bias_dir))
-        c[K.C_QC:K.C_QC + _D] = self._Qc
         s = np.zeros(K.S_LEN)
         started = self._th_prev is not None
         s[K.S_STARTED] = float(started)
         s[K.S_TH_PREV] = self._th_prev[0] if started else 0.0
         for i, z in ((K.S_C2R, mon.c2[0]), (K.S_DSR, mon.dsum[0]), (K.S_ESR, mon.esum[0])):
             s[i], s[i + 1] = z.real, z.imag
-        for i, v in self._kernel_scalars().items():
-            s[i] = float(v[0])
+        idx, arrays = self._kernel_scalars()
+        s[idx] = [v[0] for v in arrays]
         s[K.S_COUNT] = self._count
         s[K.S_RESYNC] = float(bool(getattr(self, '_resync', np.zeros(1, bool))[0]))
         X = self._X[0].copy() if hasattr(self, '_X') else np.zeros((len(_PERT) + 1, _D))
         return c, s, X
 
-    def _kernel_scalars(self) -> dict[int, Array]:
+    def _kernel_scalars(self) -> tuple[list[int], list[Array]]:
+        """The scalar state's indices in the kernel's ``s`` and the per-cell arrays they mirror
+        (in that order)."""
         from umd_localizer import ekf_kernel as K
         mon = self.monitor
-        return {K.S_W_LP: self._w_lp, K.S_SINCE_GATE: self._since_gate,
-                K.S_TMEAN: mon.tmean, K.S_TVAR: mon.tvar, K.S_COH_N: mon.n_blocks,
-                K.S_COH: mon.coherence, K.S_WABS: self._wabs, K.S_T_OUT: self._t_out,
-                K.S_WSUM: self._wsum, K.S_WPREV: self._wprev, K.S_GATE: self._gate,
-                K.S_ZSUM: self._zsum, K.S_ZCNT: self._zcnt, K.S_ZLAST: self._zlast,
-                K.S_HAVE_Y: self._have_y, K.S_COUPLED: self.coupled, K.S_AMP: self.amp,
-                K.S_NIS: self.nis}
+        return K.S_MIRRORED, [
+            self._w_lp, self._since_gate, mon.tmean, mon.tvar, mon.n_blocks, mon.coherence,
+            self._wabs, self._t_out, self._wsum, self._wprev, self._gate, self._zsum,
+            self._zcnt, self._zlast, self._have_y, self.coupled, self.amp, self.nis, self.y,
+            self.S, self.updated]
 
     def _kernel_unpack(self, s: Array, x: Array, P: Array, X: Array) -> None:
         from umd_localizer import ekf_kernel as K
@@ -707,8 +759,9 @@ class EkfLocalizer:
         mon.c2 = np.array([complex(s[K.S_C2R], s[K.S_C2I])])
         mon.dsum = np.array([complex(s[K.S_DSR], s[K.S_DSI])])
         mon.esum = np.array([complex(s[K.S_ESR], s[K.S_ESI])])
-        for i, v in self._kernel_scalars().items():
-            v[0] = bool(s[i] > 0.5) if v.dtype == bool else s[i]
+        idx, arrays = self._kernel_scalars()
+        for v, value in zip(arrays, s[idx].tolist()):
+            v[0] = value > 0.5 if v.dtype == bool else value
         self._count = int(s[K.S_COUNT])
         self._resync = np.array([s[K.S_RESYNC] > 0.5])
         self.x[0], self.P[0] = x, P

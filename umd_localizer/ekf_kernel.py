@@ -3,10 +3,13 @@
 Why a second implementation: the batched numpy filter costs ~150 us per sample for one cell,
 almost all of it numpy's per-call overhead on (1, 9)-sized arrays, which caps offline
 re-estimation of a bag (``umd_reestimate``) at ~10x real time. The same arithmetic as scalar
-loops, compiled, costs ~1-2 us per sample. The live node and the batched experiments keep the
-numpy class; this kernel is used by :meth:`EkfLocalizer.run_sequence` when numba is importable
-and ``n == 1``, and ``test_ekf_kernel.py`` checks it against the numpy class sample by sample
-(step-out, lost samples, NaN torques and gaps included).
+loops, compiled, costs ~1-2 us per sample. Where numba is importable and ``n == 1`` it is used
+by :meth:`EkfLocalizer.run_sequence` over whole sequences and, with the EKF's ``compiled``
+option (the default), by :meth:`EkfLocalizer.update` for each sample (the live node's path:
+the state is packed, advanced by one sample and unpacked, ~6x cheaper than the numpy path).
+Batches of cells (``n > 1``: the experiments, the acquisition bank's hypotheses) keep the
+numpy class. ``test_ekf_kernel.py`` checks the kernel against the numpy class sample by sample
+(step-out, lost samples, NaN torques, gaps and a moving magnet included).
 
 This is a line-by-line port of ``EkfLocalizer.update`` and its helpers for ``n = 1``; when one
 changes, the other must too (the equivalence test fails otherwise). The filter state travels
@@ -23,7 +26,7 @@ import numpy as np
 
 from umd_physics.dipole import field_yz
 
-__all__ = ['AVAILABLE', 'run_kernel', 'C_LEN', 'S_LEN']
+__all__ = ['AVAILABLE', 'run_kernel', 'warm_up', 'C_LEN', 'S_LEN']
 
 _field_yz = field_yz          # compiled by _compile() where numba is there
 
@@ -32,12 +35,19 @@ _field_yz = field_yz          # compiled by _compile() where numba is there
  C_SIG_P0, C_SIG_GAP0, C_SIG_B0, C_SIG_J0, C_ACC_BETA, C_SIG_ACC, C_COH_BB, C_COH_LO,
  C_COH_HI, C_MEAN_BB, C_COH_HOLD, C_ACC_GATE, C_OMEGA_MIN, C_TUBE, C_MAX_STEP, C_HOLDOFF,
  C_STEPOUT, C_A0, C_PY0, C_NIS_BETA, C_BIAS_DIR, C_QC) = range(32)
-C_LEN = C_QC + 10
-# scalar state vector s
+C_MAGY = C_QC + 10          # the magnet's displacement along y in world (tube bounds)
+C_LEN = C_MAGY + 1
+# scalar state vector s (S_Y, S_S, S_UPD: the last update's innovation, its variance, and
+# whether it was applied, as EkfLocalizer.y, .S and .updated)
 (S_STARTED, S_TH_PREV, S_W_LP, S_SINCE_GATE, S_C2R, S_C2I, S_DSR, S_DSI, S_ESR, S_ESI,
  S_TMEAN, S_TVAR, S_COH_N, S_COH, S_WABS, S_T_OUT, S_WSUM, S_WPREV, S_GATE, S_ZSUM, S_ZCNT,
- S_ZLAST, S_HAVE_Y, S_COUNT, S_COUPLED, S_AMP, S_RESYNC, S_NIS) = range(28)
-S_LEN = 28
+ S_ZLAST, S_HAVE_Y, S_COUNT, S_COUPLED, S_AMP, S_RESYNC, S_NIS, S_Y, S_S, S_UPD) = range(31)
+S_LEN = 31
+#: the entries of s that mirror one per-cell array each of the numpy class, in the order of
+#: EkfLocalizer._kernel_scalars
+S_MIRRORED = [S_W_LP, S_SINCE_GATE, S_TMEAN, S_TVAR, S_COH_N, S_COH, S_WABS, S_T_OUT, S_WSUM,
+              S_WPREV, S_GATE, S_ZSUM, S_ZCNT, S_ZLAST, S_HAVE_Y, S_COUPLED, S_AMP, S_NIS, S_Y,
+              S_S, S_UPD]
 
 # state indices (as umd_localizer.ekf.IDX)
 PY, PZ, PSI, Y, A, LS, LC, AA, B, J = range(10)
@@ -88,7 +98,7 @@ def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float, sgn: float) -> No
     dt = 1.0 / ns
     hdt = h * dt
     al = c[C_ALPHA]
-    lim = c[C_TUBE]
+    lo, hi = -c[C_TUBE] - c[C_MAGY], c[C_TUBE] - c[C_MAGY]
     coupled = s[S_COUPLED] > 0.5
     is2d = c[C_2D] > 0.5
     my_, mz_ = math.cos(th1), math.sin(th1)
@@ -113,7 +123,7 @@ def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float, sgn: float) -> No
         if not coupled:
             py = X[k, PY] + 0.5 * X[k, AA] * (th1 - th0)
             pz = X[k, PZ]
-        py = _clip(py, -lim, lim)
+        py = _clip(py, lo, hi)
         X[k, PY], X[k, PZ], X[k, PSI] = py, pz, psi
         y = al * X[k, Y] + (1.0 - al) * (t + X[k, B] * sgn)
         X[k, Y] = y
@@ -301,6 +311,7 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
                 P[k, PSI] = 0.0
             P[PSI, PSI] = 0.3
     use = live and spinning and s[S_COUPLED] > 0.5
+    s[S_Y], s[S_S], s[S_UPD] = innov, sv, 1.0 if use else 0.0
     gain = np.zeros(_D)
     for i in range(_D):
         gain[i] = pa[i] / sv
@@ -335,9 +346,9 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
 
 def _jump(c: Any, s: Any, P: Any, X: Any, th0: float, th1: float) -> None:
     d = th1 - th0
-    lim = c[C_TUBE]
+    lo, hi = -c[C_TUBE] - c[C_MAGY], c[C_TUBE] - c[C_MAGY]
     for k in range(_K):
-        X[k, PY] = _clip(X[k, PY] + X[k, AA] * d, -lim, lim)
+        X[k, PY] = _clip(X[k, PY] + X[k, AA] * d, lo, hi)
     eq = _eq_angle(th1, X[0, PY], X[0, PZ])
     for k in range(_K):
         X[k, PSI] = eq
@@ -444,6 +455,15 @@ def _compile() -> tuple[bool, Callable[..., None]]:
 
 #: True when numba compiled the kernel (else :func:`run_kernel` is plain, slow Python)
 AVAILABLE, _RUN = _compile()
+
+
+def warm_up() -> None:
+    """Compile the kernel, or load it from numba's cache (~0.7 s; ~6 s the first time on a
+    machine), so that the first call on the live path does not pay for it."""
+    if AVAILABLE:
+        one = np.zeros(1)
+        run_kernel(np.zeros(C_LEN), np.zeros(S_LEN), np.zeros(_D), np.zeros((_D, _D)),
+                   np.zeros((_K, _D)), one, one, one, one)
 
 
 def run_kernel(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque: Any,

@@ -1,13 +1,12 @@
 """``umd_localizer``: (rpm/joint_states, rpm/disturbance_torque[, rpm/pose]) -> umd/pose_estimate,
-umd/estimate_state (and umd/pose_estimate_world once a magnet pose arrived); wiring around
-:class:`umd_localizer.stream.LocalizerStream` (every per-sample rule) and the estimator."""
+umd/estimate_state[, umd/pose_estimate_world]; wiring around :class:`LocalizerStream`."""
 from __future__ import annotations
 
 import time
 from typing import Any
 
 from rclpy.node import Node
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped as PoseCov, WrenchStamped
 from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8
 
@@ -16,6 +15,7 @@ from msg_defs.liveness import Liveness
 from msg_defs.ros_io import LATCHED_QOS, PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for
 from msg_defs.topics import (DISTURBANCE_TORQUE, ESTIMATE_STATE, FRAME_WORLD, JOINT_STATES,
                              MAGNET_POSE, POSE_ESTIMATE, POSE_ESTIMATE_WORLD, EstimateState)
+from umd_localizer.ekf import warm_up_kernel_in_background
 from umd_localizer.settings import LocalizerSettings, localizer_specs
 from umd_localizer.stream import Estimate, LocalizerStream
 
@@ -34,11 +34,11 @@ class LocalizerNode(Node):
         self.stream = LocalizerStream(self.settings.build(), joint_name=self.settings.joint_name,
                                       sample_rate=self.settings.params.sample_rate,
                                       pose_timeout=self.settings.pose_timeout)
+        warm_up_kernel_in_background(self.settings.estimator_options())   # if it will be used
         self.live = Liveness(self.settings.stall_timeout, time.monotonic())
         self.helper.add_validator(self._on_params)
-        self._pub = self.create_publisher(PoseWithCovarianceStamped, POSE_ESTIMATE, PUB_QOS)
-        self._pub_w = self.create_publisher(PoseWithCovarianceStamped, POSE_ESTIMATE_WORLD,
-                                            PUB_QOS)
+        self._pub = self.create_publisher(PoseCov, POSE_ESTIMATE, PUB_QOS)
+        self._pub_w = self.create_publisher(PoseCov, POSE_ESTIMATE_WORLD, PUB_QOS)
         self.create_subscription(PoseStamped, MAGNET_POSE, self._on_pose, SUB_QOS)
         self._state_pub = self.create_publisher(UInt8, ESTIMATE_STATE, LATCHED_QOS)
         self._state: EstimateState | None = None
@@ -58,7 +58,7 @@ class LocalizerNode(Node):
         self.settings, self.stream.sample_rate = new, new.params.sample_rate
         self.stream.joint_name, self.stream.magnet.timeout = new.joint_name, new.pose_timeout
         self.live.stall_timeout = new.stall_timeout
-        return None
+        return None         # accepted
 
     def _on_joint_state(self, msg: JointState) -> None:
         before = self.stream.last_joint
