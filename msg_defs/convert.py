@@ -98,7 +98,7 @@ def pose_estimate_msg(stamp_ns: int, p: Sequence[float], cov: NDArray[np.float64
     if cov is not None:
         c[:3, :3] = cov
     c[3, 3] = c[4, 4] = c[5, 5] = UNKNOWN_ORIENTATION_VARIANCE
-    msg.pose.covariance = [float(v) for v in c.ravel()]
+    msg.pose.covariance = c.ravel()      # a float64 array of 36: no per-element check (~10 us)
     return msg
 
 

@@ -132,6 +132,8 @@ class AcquiringLocalizer:
         ekf_opts.update(cell_sigma_p0=self._sig_y, cell_sigma_gap0=self._sig_g,
                         nis_window=o.nis_window, bias_model=o.bias_model)
         self.ekf = EkfLocalizer(inner, mode=mode, **ekf_opts)
+        if n == 1:      # one cell's hypotheses: few enough for the kernel's per-sample path
+            self.ekf.kernel_max_cells = H
         self.block = self.ekf.block
         t_b = self.block / p0.sample_rate
         self._lam = math.exp(-t_b / o.weight_memory)

@@ -121,6 +121,12 @@ class EkfOptions:
         return cls(**known_fields(cls, options))
 
 
+def _per_cell(v: ArrayLike, n: int) -> Array:
+    """A scalar or a per-cell value as a float array of shape (n,)."""
+    a = np.asarray(v, dtype=float).reshape(-1)
+    return a if a.size == n else np.full(n, a[0])
+
+
 def _kernel_available() -> bool:
     """Whether numba compiled :mod:`umd_localizer.ekf_kernel` (imported on first use: numba's
     own import costs ~0.4 s, which batched users of the numpy path never pay)."""
@@ -277,6 +283,10 @@ class EkfLocalizer:
         self._th_prev: Array | None = None
         #: the compiled kernel's configuration vector (built on first use, _kernel_pack)
         self._kc: Array | None = None
+        #: update() runs the compiled kernel for at most this many cells (1: a lone filter;
+        #: the acquisition bank of one cell sets its number of hypotheses); larger batches,
+        #: the experiments', keep the numpy path
+        self.kernel_max_cells = 1
         self._have_y = np.zeros(n, dtype=bool)
         self._count = 0
         self.amp = np.full(n, np.nan)
@@ -388,7 +398,7 @@ class EkfLocalizer:
         self._have_y[m] = False
 
     def update(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike) -> LocalizerOutput:
-        if self.n == 1 and self.options.compiled and _kernel_available():
+        if self.n <= self.kernel_max_cells and self.options.compiled and _kernel_available():
             return self._update_compiled(theta, omega, torque)
         n = self.n
         th = np.broadcast_to(np.asarray(theta, dtype=float), (n,)).copy()
@@ -427,16 +437,18 @@ class EkfLocalizer:
 
     def _update_compiled(self, theta: ArrayLike, omega: ArrayLike, torque: ArrayLike
                          ) -> LocalizerOutput:
-        """:meth:`update` of one cell through the compiled kernel: pack, one sample, unpack."""
+        """:meth:`update` through the compiled kernel: pack, one sample per cell, unpack."""
         from umd_localizer import ekf_kernel as kern
+        n = self.n
         started = self._th_prev is not None
-        c, s, X = self._kernel_pack()
-        x, P = self.x[0].copy(), self.P[0].copy()
-        one = (np.asarray(v, dtype=float).reshape(1) for v in (theta, omega, torque))
-        p, cov, coupled, valid, _ = kern.run_kernel(c, s, x, P, X, *one, np.zeros(1))
+        c, s, x, P, X = self._kernel_pack()
+        one = [_per_cell(v, n).reshape(n, 1) for v in (theta, omega, torque)]
+        p, cov, coupled, valid, _ = kern.run_kernel_cells(c, s, x, P, X, *one,
+                                                          np.zeros((n, 1)))
         self._kernel_unpack(s, x, P, X)
         self.block_done = started and self._count % self.block == 0
-        return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid)
+        return LocalizerOutput(p=p[:, 0], cov=cov[:, 0], coupled=coupled[:, 0],
+                               valid=valid[:, 0])
 
     def _jump(self, mask: Array, th0: Array, th1: Array) -> None:
         """The angle jumped (samples were lost): dead-reckon across the gap.
@@ -677,9 +689,9 @@ class EkfLocalizer:
         steps = magnet_steps(self.magnet, magnet, th.size)
         if self.n != 1 or not kern.AVAILABLE or steps is not None:
             return self._run_loop(th, w, tq, gaps, steps)
-        c, s, X = self._kernel_pack()
-        x, P = self.x[0].copy(), self.P[0].copy()
-        p, cov, coupled, valid, nis = kern.run_kernel(c, s, x, P, X, th, w, tq, gaps)
+        c, s, x, P, X = self._kernel_pack()
+        p, cov, coupled, valid, nis = kern.run_kernel(c[0], s[0], x[0], P[0], X[0], th, w, tq,
+                                                      gaps)
         self._kernel_unpack(s, x, P, X)
         return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid, nis=nis)
 
@@ -698,46 +710,47 @@ class EkfLocalizer:
             p[j], cov[j], coupled[j], valid[j] = o.p[0], o.cov[0], o.coupled[0], o.valid[0]
         return LocalizerOutput(p=p, cov=cov, coupled=coupled, valid=valid)
 
-    def _kernel_pack(self) -> tuple[Array, Array, Array]:
+    def _kernel_pack(self) -> tuple[Array, Array, Array, Array, Array]:
+        """The filter as the kernel's arrays, the cell axis first: c (n, C_LEN), s (n, S_LEN),
+        x (n, 10), P (n, 10, 10), X (n, 9, 10) (copies; :meth:`_kernel_unpack` takes them back)."""
         from umd_localizer import ekf_kernel as K
-        c = self._kc
-        if c is None:      # the constants, once (set in __init__ only)
-            c = self._kc = np.zeros(K.C_LEN)
-            c[[K.C_H, K.C_ALPHA, K.C_SUB, K.C_BLOCK, K.C_2D]] = (
+        n = self.n
+        if self._kc is None:      # the constants, once (set in __init__ only)
+            k0 = np.zeros(K.C_LEN)
+            k0[[K.C_H, K.C_ALPHA, K.C_SUB, K.C_BLOCK, K.C_2D]] = (
                 self.h, self._alpha, self.substeps, self.block, float(self.mode == '2d'))
-            c[[K.C_RNOISE, K.C_MODEL_ERR, K.C_SIG_B0, K.C_SIG_J0]] = (
+            k0[[K.C_RNOISE, K.C_MODEL_ERR, K.C_SIG_B0, K.C_SIG_J0]] = (
                 self._r_noise, self._model_error, self._sigma_b0, self._sigma_j0)
             mon = self.monitor
-            c[[K.C_ACC_BETA, K.C_SIG_ACC, K.C_COH_BB, K.C_COH_LO, K.C_COH_HI, K.C_MEAN_BB,
-               K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, mon.blk_beta, mon.low,
-                                 mon.high, mon.mean_blk_beta, mon.HOLDOFF)
-            c[[K.C_ACC_GATE, K.C_OMEGA_MIN, K.C_TUBE, K.C_MAX_STEP, K.C_HOLDOFF, K.C_STEPOUT,
-               K.C_NIS_BETA, K.C_BIAS_DIR]] = (
+            k0[[K.C_ACC_BETA, K.C_SIG_ACC, K.C_COH_BB, K.C_COH_LO, K.C_COH_HI, K.C_MEAN_BB,
+                K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, mon.blk_beta, mon.low,
+                                  mon.high, mon.mean_blk_beta, mon.HOLDOFF)
+            k0[[K.C_ACC_GATE, K.C_OMEGA_MIN, K.C_TUBE, K.C_MAX_STEP, K.C_HOLDOFF, K.C_STEPOUT,
+                K.C_NIS_BETA, K.C_BIAS_DIR]] = (
                 self._accel_gate, self._omega_min, self._tube, self._max_step, self._holdoff,
                 float(mon.enabled), self._nis_beta, float(self._bias_dir))
-            c[K.C_QC:K.C_QC + _D] = self._Qc
+            k0[K.C_QC:K.C_QC + _D] = self._Qc
+            self._kc = k0
+        c = np.repeat(self._kc[None, :], n, axis=0)
         # the per-cell values (select() may have changed them) and the magnet's position
-        c[K.C_KAPPA0] = self._kappa0[0]
-        c[K.C_MM] = self._Mm[0]
-        c[K.C_GAP] = self._gap[0]
-        c[K.C_A0] = self._a0[0]
-        c[K.C_PY0] = self._py0[0]
-        c[K.C_SIG_P0] = np.ravel(self._sigma_p0)[0]
-        c[K.C_SIG_GAP0] = np.ravel(self._sigma_gap0)[0]
-        c[K.C_MAGY] = self.magnet[0, 1]
+        c[:, K.C_PER_CELL] = np.array(
+            [self._kappa0, self._Mm, self._gap, self._a0, self._py0,
+             _per_cell(self._sigma_p0, n), _per_cell(self._sigma_gap0, n),
+             self.magnet[:, 1]]).T
         mon = self.monitor
-        s = np.zeros(K.S_LEN)
+        s = np.zeros((n, K.S_LEN))
         started = self._th_prev is not None
-        s[K.S_STARTED] = float(started)
-        s[K.S_TH_PREV] = self._th_prev[0] if started else 0.0
-        for i, z in ((K.S_C2R, mon.c2[0]), (K.S_DSR, mon.dsum[0]), (K.S_ESR, mon.esum[0])):
-            s[i], s[i + 1] = z.real, z.imag
+        s[:, K.S_STARTED] = float(started)
+        if started:
+            s[:, K.S_TH_PREV] = self._th_prev
+        for i, z in ((K.S_C2R, mon.c2), (K.S_DSR, mon.dsum), (K.S_ESR, mon.esum)):
+            s[:, i], s[:, i + 1] = z.real, z.imag
         idx, arrays = self._kernel_scalars()
-        s[idx] = [v[0] for v in arrays]
-        s[K.S_COUNT] = self._count
-        s[K.S_RESYNC] = float(bool(getattr(self, '_resync', np.zeros(1, bool))[0]))
-        X = self._X[0].copy() if hasattr(self, '_X') else np.zeros((len(_PERT) + 1, _D))
-        return c, s, X
+        s[:, idx] = np.array(arrays, dtype=float).T
+        s[:, K.S_COUNT] = self._count
+        s[:, K.S_RESYNC] = getattr(self, '_resync', np.zeros(n, bool))
+        X = self._X.copy() if hasattr(self, '_X') else np.zeros((n, len(_PERT) + 1, _D))
+        return c, s, self.x.copy(), self.P.copy(), X
 
     def _kernel_scalars(self) -> tuple[list[int], list[Array]]:
         """The scalar state's indices in the kernel's ``s`` and the per-cell arrays they mirror
@@ -752,20 +765,24 @@ class EkfLocalizer:
 
     def _kernel_unpack(self, s: Array, x: Array, P: Array, X: Array) -> None:
         from umd_localizer import ekf_kernel as K
-        if s[K.S_STARTED] < 0.5:
+        if s[0, K.S_STARTED] < 0.5:
             return
-        self._th_prev = np.array([s[K.S_TH_PREV]])
+        self._th_prev = s[:, K.S_TH_PREV].copy()
         mon = self.monitor
-        mon.c2 = np.array([complex(s[K.S_C2R], s[K.S_C2I])])
-        mon.dsum = np.array([complex(s[K.S_DSR], s[K.S_DSI])])
-        mon.esum = np.array([complex(s[K.S_ESR], s[K.S_ESI])])
+        mon.c2 = s[:, K.S_C2R] + 1j * s[:, K.S_C2I]
+        mon.dsum = s[:, K.S_DSR] + 1j * s[:, K.S_DSI]
+        mon.esum = s[:, K.S_ESR] + 1j * s[:, K.S_ESI]
         idx, arrays = self._kernel_scalars()
-        for v, value in zip(arrays, s[idx].tolist()):
-            v[0] = value > 0.5 if v.dtype == bool else value
-        self._count = int(s[K.S_COUNT])
-        self._resync = np.array([s[K.S_RESYNC] > 0.5])
-        self.x[0], self.P[0] = x, P
-        self._X = X[None].copy()
+        rows = s[:, idx].T                 # the kernel stores flags as 0.0 / 1.0
+        if self.n == 1:                    # (item assignment: ~10x cheaper than a slice's)
+            for v, value in zip(arrays, rows[:, 0].tolist()):
+                v[0] = value
+        else:
+            for v, row in zip(arrays, rows):
+                v[:] = row
+        self._count = int(s[0, K.S_COUNT])
+        self._resync = s[:, K.S_RESYNC] > 0.5
+        self.x, self.P, self._X = x, P, X
 
     def _output(self) -> LocalizerOutput:
         n = self.n

@@ -26,7 +26,7 @@ import numpy as np
 
 from umd_physics.dipole import field_yz
 
-__all__ = ['AVAILABLE', 'run_kernel', 'warm_up', 'C_LEN', 'S_LEN']
+__all__ = ['AVAILABLE', 'run_kernel', 'run_kernel_cells', 'warm_up', 'C_LEN', 'S_LEN']
 
 _field_yz = field_yz          # compiled by _compile() where numba is there
 
@@ -37,6 +37,8 @@ _field_yz = field_yz          # compiled by _compile() where numba is there
  C_STEPOUT, C_A0, C_PY0, C_NIS_BETA, C_BIAS_DIR, C_QC) = range(32)
 C_MAGY = C_QC + 10          # the magnet's displacement along y in world (tube bounds)
 C_LEN = C_MAGY + 1
+#: the entries of c that differ between cells, in the order EkfLocalizer._kernel_pack sets them
+C_PER_CELL = [C_KAPPA0, C_MM, C_GAP, C_A0, C_PY0, C_SIG_P0, C_SIG_GAP0, C_MAGY]
 # scalar state vector s (S_Y, S_S, S_UPD: the last update's innovation, its variance, and
 # whether it was applied, as EkfLocalizer.y, .S and .updated)
 (S_STARTED, S_TH_PREV, S_W_LP, S_SINCE_GATE, S_C2R, S_C2I, S_DSR, S_DSI, S_ESR, S_ESI,
@@ -436,11 +438,21 @@ def _run(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque:
         out_nis[j] = s[S_NIS]
 
 
-def _compile() -> tuple[bool, Callable[..., None]]:
+def _run_cells(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque: Any,
+               gap_s: Any, out_p: Any, out_cov: Any, out_coupled: Any, out_valid: Any,
+               out_nis: Any) -> None:
+    """:func:`_run` for each cell i of a batch: every argument has the cell axis first
+    (c (n, C_LEN), s (n, S_LEN), x (n, 10), P (n, 10, 10), X (n, 9, 10), theta (n, k), ...)."""
+    for i in range(c.shape[0]):
+        _run(c[i], s[i], x[i], P[i], X[i], theta[i], omega[i], torque[i], gap_s[i], out_p[i],
+             out_cov[i], out_coupled[i], out_valid[i], out_nis[i])
+
+
+def _compile() -> tuple[bool, Callable[..., None], Callable[..., None]]:
     try:
         import numba
     except ImportError:
-        return False, _run
+        return False, _run, _run_cells
     # error_model='numpy': a division by zero gives inf / NaN as in the numpy class, not an
     # exception
     jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model='numpy')
@@ -448,13 +460,13 @@ def _compile() -> tuple[bool, Callable[..., None]]:
     g['_field_yz'] = jit(field_yz)
     for name in ('_maximum', '_clip', '_inverse_powers', '_unit_field', '_eq_angle',
                  '_propagate', '_start', '_begin_block', '_sandwich', '_end_block', '_correct',
-                 '_jump', '_output'):
+                 '_jump', '_output', '_run'):
         g[name] = jit(g[name])
-    return True, jit(_run)
+    return True, g['_run'], jit(_run_cells)
 
 
 #: True when numba compiled the kernel (else :func:`run_kernel` is plain, slow Python)
-AVAILABLE, _RUN = _compile()
+AVAILABLE, _RUN, _RUN_CELLS = _compile()
 
 
 def warm_up() -> None:
@@ -464,6 +476,27 @@ def warm_up() -> None:
         one = np.zeros(1)
         run_kernel(np.zeros(C_LEN), np.zeros(S_LEN), np.zeros(_D), np.zeros((_D, _D)),
                    np.zeros((_K, _D)), one, one, one, one)
+        one = np.zeros((1, 1))
+        run_kernel_cells(np.zeros((1, C_LEN)), np.zeros((1, S_LEN)), np.zeros((1, _D)),
+                         np.zeros((1, _D, _D)), np.zeros((1, _K, _D)), one, one, one, one)
+
+
+def run_kernel_cells(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any,
+                     torque: Any, gap_s: Any) -> tuple[Any, Any, Any, Any, Any]:
+    """:func:`run_kernel` for a batch of n cells, each with its own state and its own k
+    samples (theta, omega, torque, gap_s: (n, k)); the state arrays (cell axis first) are
+    updated in place. Returns (p (n, k, 3), cov (n, k, 3, 3), coupled, valid, nis (n, k))."""
+    n, k = theta.shape
+    out_p = np.zeros((n, k, 3))
+    out_cov = np.zeros((n, k, 3, 3))
+    out_c = np.zeros((n, k), dtype=np.bool_)
+    out_v = np.zeros((n, k), dtype=np.bool_)
+    out_n = np.zeros((n, k))
+    f64 = np.float64
+    _RUN_CELLS(c, s, x, P, X, np.ascontiguousarray(theta, dtype=f64),
+               np.ascontiguousarray(omega, dtype=f64), np.ascontiguousarray(torque, dtype=f64),
+               np.ascontiguousarray(gap_s, dtype=f64), out_p, out_cov, out_c, out_v, out_n)
+    return out_p, out_cov, out_c, out_v, out_n
 
 
 def run_kernel(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque: Any,
