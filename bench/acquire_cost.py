@@ -4,9 +4,11 @@
 
 One simulated recording (120 mm, 2 Hz search motion, the roller 30 mm off the prior's centre,
 the mismatch truth), fed sample by sample as the live node does (``update``) and as a whole
-recording as ``umd_reestimate`` does (``run_sequence``), to ``ekf`` (the baseline) and
-``acquire``. Prints the CPU per sample and its ratio to the EKF's per-sample path, and the
-share of one core at the sample rate. Ratios, not wall-clock bounds: a figure, not a test.
+recording as ``umd_reestimate`` does (``run_sequence``), to ``ekf`` and ``acquire``, each
+per sample on its numpy path (``compiled=False``, the baseline) and through the compiled
+kernel (the default). Prints the CPU per sample, its ratio to the numpy EKF's per-sample path
+and the share of one core at the sample rate. Ratios, not wall-clock bounds: a figure, not a
+test.
 """
 from __future__ import annotations
 
@@ -38,21 +40,34 @@ def main(argv: list[str] | None = None) -> int:
     th, om, tq = run.raw['theta'][0], run.raw['omega'][0], run.torque_est[0]
     rate = cell.belief.sample_rate
     rows = {}
-    for name in ('ekf', 'acquire'):
-        for path in ('update', 'run_sequence'):
+    for name, compiled in (('ekf', False), ('ekf', True), ('acquire', False), ('acquire', True)):
+        paths = ('update',) if not compiled else ('update', 'run_sequence')
+        for path in paths:
             make_estimator(name, [cell.belief], 1).run_sequence(th[:50], om[:50], tq[:50])
-            est = make_estimator(name, [cell.belief], 1)
+            est = make_estimator(name, [cell.belief], 1, compiled=compiled)
+            label = path if path == 'run_sequence' else (
+                'update' if compiled else 'update (numpy)')
             t0 = time.process_time()
             if path == 'update':
+                split = {False: [0.0, 0], True: [0.0, 0]}     # acquiring / acquired
                 for j in range(th.size):
-                    est.update([th[j]], [om[j]], [tq[j]])
+                    t1 = time.process_time()
+                    o = est.update([th[j]], [om[j]], [tq[j]])
+                    acc = split[o.acquired is None or bool(o.acquired[0])]
+                    acc[0] += time.process_time() - t1
+                    acc[1] += 1
+                if name == 'acquire':
+                    for key, (c, k) in split.items():
+                        if k:
+                            sub = f"{label}, {'acquired' if key else 'acquiring'}"
+                            rows[(name, sub)] = c / k
             else:
                 est.run_sequence(th, om, tq)
-            rows[(name, path)] = (time.process_time() - t0) / th.size
-    base = rows[('ekf', 'update')]
+            rows[(name, label)] = (time.process_time() - t0) / th.size
+    base = rows[('ekf', 'update (numpy)')]
     for (name, path), c in rows.items():
-        print(f'{name:8s} {path:13s} {c * 1e6:8.1f} us/sample  x{c / base:5.2f} of ekf update  '
-              f'{100 * c * rate:5.1f} % of a core at {rate:g} Hz  '
+        print(f'{name:8s} {path:26s} {c * 1e6:8.1f} us/sample  x{c / base:5.2f} of the numpy '
+              f'ekf update  {100 * c * rate:5.1f} % of a core at {rate:g} Hz  '
               f'{1.0 / (c * rate):7.0f}x real time')
     return 0
 

@@ -215,3 +215,35 @@ def test_acquisition_bank_compiled_matches_numpy(run: dict[str, np.ndarray]) -> 
     np.testing.assert_array_equal(acq_b, acq_a)
     np.testing.assert_array_equal(hyp_b, hyp_a)
     assert np.max(np.abs(pb - pa)) < 1e-8
+
+
+def test_numpy_path_while_the_kernel_loads_in_the_background(run: dict[str, np.ndarray]
+                                                             ) -> None:
+    """A node warms the kernel up in a thread; meanwhile update() takes the numpy path, then
+    the kernel, and the estimate does not notice the switch."""
+    from umd_localizer import ekf as ekf_mod
+
+    ref = _numpy()
+    est = make_estimator('ekf', PhysicalParams(gap=GAP), 1)
+    ekf_mod._WARMING.set()           # as while the warm-up thread runs
+    try:
+        assert not ekf_mod._kernel_available()
+        for j in range(600):
+            assert abs(est.update(run['th'][j], run['w'][j], run['tq'][j]).p[0, 1]
+                       - ref.update(run['th'][j], run['w'][j], run['tq'][j]).p[0, 1]) < 1e-8
+    finally:
+        ekf_mod._WARMING.clear()
+    assert ekf_mod._kernel_available()
+    for j in range(600, 3000):
+        assert abs(est.update(run['th'][j], run['w'][j], run['tq'][j]).p[0, 1]
+                   - ref.update(run['th'][j], run['w'][j], run['tq'][j]).p[0, 1]) < 1e-8
+
+
+def test_background_warm_up_ends_and_clears_its_flag() -> None:
+    from umd_localizer import ekf as ekf_mod
+
+    assert ekf_mod.warm_up_kernel_in_background({'compiled': False}) is None
+    t = ekf_mod.warm_up_kernel_in_background({'compiled': True})
+    assert t is not None
+    t.join(120.0)
+    assert not t.is_alive() and not ekf_mod._WARMING.is_set() and ekf_mod._kernel_available()

@@ -128,23 +128,35 @@ def _per_cell(v: ArrayLike, n: int) -> Array:
 
 
 def _kernel_available() -> bool:
-    """Whether numba compiled :mod:`umd_localizer.ekf_kernel` (imported on first use: numba's
-    own import costs ~0.4 s, which batched users of the numpy path never pay)."""
+    """Whether numba compiled :mod:`umd_localizer.ekf_kernel` and no background warm-up is
+    still loading it (imported on first use: numba's own import costs ~0.4 s, which batched
+    users of the numpy path never pay)."""
+    if _WARMING.is_set():
+        return False
     from umd_localizer import ekf_kernel
     return ekf_kernel.AVAILABLE
+
+
+#: set while a background warm-up loads the kernel: update() keeps the numpy path meanwhile
+#: (the same filter to rounding) instead of waiting for numba's compile lock
+_WARMING = threading.Event()
 
 
 def warm_up_kernel_in_background(options: dict[str, Any]) -> threading.Thread | None:
     """Where the estimator's ``options`` have ``compiled`` on (an EKF or a bank of them),
     import numba and load (or compile) the kernel in a daemon thread. A node calls this at
-    start-up, so that the ~1 s it takes overlaps its first samples instead of delaying them
-    (the kernel's first call then finds it loaded)."""
+    start-up, so that the ~1 s it takes (~6 s the first time after an install) overlaps its
+    first samples instead of delaying them; until it is done, updates take the numpy path."""
     if not options.get('compiled'):
         return None
 
     def load() -> None:
-        from umd_localizer import ekf_kernel
-        ekf_kernel.warm_up()
+        try:
+            from umd_localizer import ekf_kernel
+            ekf_kernel.warm_up()
+        finally:
+            _WARMING.clear()
+    _WARMING.set()
     t = threading.Thread(target=load, name='ekf_kernel.warm_up', daemon=True)
     t.start()
     return t
