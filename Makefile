@@ -18,6 +18,8 @@ $(STAMP): setup.py package.xml requirements-dev.txt
 	$(BIN)/pip install -q "ros-jazzy-rclpy[fastrtps]" ros-jazzy-common-interfaces
 	$(BIN)/pip install -q -r requirements-dev.txt
 	$(BIN)/pip install -q -e .
+	# numba compiles the EKF's kernel into its cache now, not in the first graph's process
+	$(BIN)/python -c 'from umd_localizer import ekf_kernel; ekf_kernel.warm_up()'
 	touch $(STAMP)
 
 venv: $(STAMP)
