@@ -101,6 +101,8 @@ class EstimatorSpec:
 
 
 def _value(text: str) -> Any:
+    if text.lower() in ('true', 'false'):     # a switch, as in a ROS parameter file
+        return text.lower() == 'true'
     for conv in (int, float):
         try:
             return conv(text)
