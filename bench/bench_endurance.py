@@ -14,7 +14,7 @@ process listens to the contract topics. At the end it prints:
 * the latency from a joint state's stamp to the arrival of the estimate with that stamp (p50, p99,
   max), and to its torque.
 
-Run: ``.venv/bin/python test/bench_endurance.py --minutes 10`` (``--json`` for JSON). Uses
+Run: ``.venv/bin/python bench/bench_endurance.py --minutes 10`` (``--json`` for JSON). Uses
 ROS_DOMAIN_ID from the environment (default 30) and LOCALHOST discovery.
 """
 from __future__ import annotations

@@ -8,7 +8,9 @@ dropped and the stamps jump: a data gap the consumers can see. Stamps are
 """
 from __future__ import annotations
 
-__all__ = ['MAX_CATCH_UP', 'MAX_BACKLOG_S', 'Pacer']
+from typing import Iterable
+
+__all__ = ['MAX_CATCH_UP', 'MAX_BACKLOG_S', 'Delivery', 'Pacer']
 
 #: Most samples stepped in one timer callback.
 MAX_CATCH_UP = 50
@@ -58,3 +60,56 @@ class Pacer:
         """Count one stepped sample and return its stamp (ns)."""
         self.k += 1
         return t0_ns + round((self.k + self.skipped) * 1e9 * self.period)
+
+
+class Delivery:
+    """What a reader of the paced stream received, told apart from what the driver dropped.
+
+    The pacer drops a backlog only when it is more than :data:`MAX_BACKLOG_S` behind, so a stamp
+    step longer than that is the driver's own backlog drop (its process was starved of CPU: a
+    property of the machine's load). Any shorter gap is samples the driver published and the
+    reader did not get: transport loss. ``delivered`` is the received fraction of what the
+    driver published; ``rate`` (from the stamps) counts both.
+
+    Feed it the stamps as a reader receives them (:meth:`add`), or all at once (:meth:`of`).
+    """
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self.n = 0
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.backlog_drops = 0      #: stamp steps longer than MAX_BACKLOG_S
+        self.backlog_missing = 0    #: samples inside those steps
+
+    def add(self, stamp_ns: int) -> None:
+        if self.last_ns is not None and stamp_ns > self.last_ns:
+            step = (stamp_ns - self.last_ns) * 1e-9
+            if step > MAX_BACKLOG_S:
+                self.backlog_drops += 1
+                self.backlog_missing += round(step / self.period) - 1
+        if self.first_ns is None:
+            self.first_ns = stamp_ns
+        if self.last_ns is None or stamp_ns > self.last_ns:
+            self.last_ns = stamp_ns
+        self.n += 1
+
+    @classmethod
+    def of(cls, stamps_ns: Iterable[int], period: float) -> 'Delivery':
+        d = cls(period)
+        for s in stamps_ns:
+            d.add(int(s))
+        return d
+
+    @property
+    def published(self) -> int:
+        """Samples the driver published from the first stamp to the last."""
+        if self.first_ns is None or self.last_ns is None:
+            return 0
+        return round((self.last_ns - self.first_ns) * 1e-9 / self.period) + 1 \
+            - self.backlog_missing
+
+    @property
+    def delivered(self) -> float | None:
+        """Received / published (None before two samples)."""
+        return self.n / self.published if self.n > 1 and self.published > 0 else None

@@ -275,6 +275,17 @@ def test_hil_vendor_driver_through_adapter_reaches_goal(procs: Procs, rclpy_node
             node.create_subscription(Float64MultiArray, 'vendor/velocity_command',
                                      lambda m: cmds.append(float(m.data[0])), SUB_QOS)
         spin_for(node, 0.05)
+    # on a loaded machine the chain (vendor, adapter, observer, localizer: four hops, each with
+    # a deep reliable queue) can run seconds behind the truth; accuracy is judged on the same
+    # stamps, so wait until the estimates reach the last true stamp heard (latency is measured
+    # elsewhere: test_two_hosts, make run)
+    t_end = max(truth, default=0)
+    lag_end = time.monotonic() + 30.0
+    while est and max(est) < t_end and time.monotonic() < lag_end:
+        goal.publish(goal_msg(node.get_clock().now().nanoseconds, [0.0, goal_y, -sc.gap]))
+        spin_for(node, 0.05)
+    print(f'HIL: the estimates reached the last true stamp heard '
+          f'{(time.monotonic() - lag_end + 30.0):.2f} s after the scenario ended')
     assert est, 'no estimates came out of the localizer'
     # the vendor saw the controller's commands in turns/s: |Omega| <= omega_max = 4 pi rad/s
     assert cmds and max(abs(c) for c in cmds) <= 2.0 + 1e-9

@@ -223,8 +223,15 @@ def test_driver_stall_reported_controller_stops_and_graph_recovers(procs: Procs,
     finally:
         pr['rpm_sim'].send_signal(signal.SIGCONT)
     t_cont = time.monotonic()
-    lat = {n: _stall_report(probe, n, t_stop_epoch) for n in ('rpm_observer', 'umd_localizer')}
-    lat['umd_controller'] = _stall_report(probe, 'umd_controller', t_stop_epoch, 'stale')
+
+    def reports() -> dict[str, float | None]:
+        r = {n: _stall_report(probe, n, t_stop_epoch) for n in ('rpm_observer', 'umd_localizer')}
+        r['umd_controller'] = _stall_report(probe, 'umd_controller', t_stop_epoch, 'stale')
+        return r
+    # a report published during the stall can reach the probe after it (a loaded machine):
+    # wait for it; the latency is read from the report's own stamp
+    spin_for(node, 10.0, until=lambda: None not in reports().values())
+    lat = reports()
     during = [c for c in probe.cmds if t_stop <= c[0] < t_cont]
     zero_at = next((c[0] - t_stop for c in during if c[1] == 0.0), None)
     print('stall reported (diagnostics stamp) after SIGSTOP: ' + ', '.join(
@@ -291,8 +298,10 @@ def test_bad_messages_counted_rejected_and_no_nan_out(procs: Procs, rclpy_node: 
     for w in ('est', 'torque', 'cmd'):
         probe.listen(w)
     spin_for(node, 1.0)
-    base = {n: int(probe.last_diag(n)[3].get('rejected_total', 0)) for n in
-            ('rpm_observer', 'umd_localizer', 'rpm_sim', 'umd_controller')}
+    four = ('rpm_observer', 'umd_localizer', 'rpm_sim', 'umd_controller')
+    assert spin_for(node, 30.0, until=lambda: all(probe.last_diag(n) for n in four)), \
+        [n for n in four if not probe.last_diag(n)]
+    base = {n: int(probe.last_diag(n)[3].get('rejected_total', 0)) for n in four}
 
     def bad(kind: str) -> JointState:
         src = last[-1]
@@ -339,6 +348,13 @@ def test_bad_messages_counted_rejected_and_no_nan_out(procs: Procs, rclpy_node: 
     node.destroy_subscription(js_sub)
     probe.listen('cmd')
     spin_for(node, 3.0)
+    t_inj = time.monotonic()
+
+    def counted() -> bool:      # diagnostics come at 1 Hz and may lag on a loaded machine
+        return all(probe.last_diag(n)[0] > t_inj for n in base) and all(
+            int(probe.last_diag(n)[3].get('rejected_total', 0)) - base[n] >= per * len(kinds)
+            for n in ('rpm_observer', 'umd_localizer'))
+    spin_for(node, 20.0, until=counted)
     got = {n: int(probe.last_diag(n)[3].get('rejected_total', 0)) - base[n] for n in base}
     print(f'injected {per * len(kinds)} bad joint states, 3 NaN commands, 3 Inf goals; '
           f'rejections counted: {got}')

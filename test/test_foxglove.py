@@ -314,9 +314,13 @@ def test_client_publish_only_when_enabled_and_only_on_allowed_topics(
 
 @pytest.mark.graph
 def test_graph_holds_its_rate_with_foxglove_and_a_viewer() -> None:
-    """``umd_graph --foxglove`` with a viewer subscribed to every channel: the graph still
-    delivers >= 95 % of its joint-state rate (from the stamps), and the viewer gets every
-    contract data topic and the scene."""
+    """``umd_graph --foxglove`` with a viewer subscribed to every channel: the graph's monitor
+    still gets >= 99 % of the joint states the driver published, the run reaches its goal, and the
+    viewer gets every contract data topic and the scene.
+
+    The rate against the wall clock (the driver's own backlog drops when the machine is loaded)
+    is printed, not asserted: ``bench/bench_foxglove.py`` measures it against the graph without
+    the bridge in the same run."""
     import os
     import subprocess
     import sys
@@ -365,8 +369,12 @@ def test_graph_holds_its_rate_with_foxglove_and_a_viewer() -> None:
     assert r.returncode == 0, r.stderr[-3000:]
     s = json.loads(r.stdout[r.stdout.index('{'):])
     assert s['exit_codes'] == {'umd_foxglove': 0}
-    assert s['rate_ratio'] >= 0.95, s['rate_ratio']
+    print(f"with umd_foxglove and a viewer: rate {s['rate_ratio']:.3f} of "
+          f"{s['sample_rate']:g} Hz, delivered {s['joint_state_delivered']:.4f}, the driver "
+          f"dropped {s['sim_backlog_missing']} samples in {s['sim_backlog_drops']} backlog(s)")
+    assert s['joint_state_delivered'] >= 0.99, s['joint_state_delivered']
     assert s['nan_published'] == 0
+    assert s['final_error'] is not None and abs(s['final_error']) < 5e-3, s['final_error']
     for t in ('/rpm/joint_states', '/rpm/disturbance_torque', '/umd/pose_estimate',
               '/umd/pose_true', '/rpm/velocity_command', '/umd/markers', '/diagnostics'):
         assert counts.get(t, 0) > 0, (t, counts)

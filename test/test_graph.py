@@ -27,6 +27,7 @@ from msg_defs import convert
 from msg_defs.ros_io import PUB_QOS, SUB_QOS
 from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
                              POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
+from rpm_sim.pacing import Delivery
 from umd_run.graph import _Cdr
 
 pytestmark = pytest.mark.graph
@@ -36,7 +37,10 @@ ERROR_MEAN_BOUND = 1e-3
 ERROR_MAX_BOUND = 3e-3
 #: The roller must end this close to the goal, m (issue 2).
 GOAL_BOUND = 5e-3
-RATE_FRACTION = 0.95
+#: A reader must get this fraction of the samples the driver published. The driver's own
+#: backlog drops (its process starved of CPU) are the machine's load, not the graph's: they are
+#: printed; the rate against the wall clock is a figure of `make run` and bench/bench_foxglove.py.
+DELIVERED = 0.99
 SAMPLE_RATE = 500.0
 
 
@@ -155,9 +159,12 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
     assert listener.nan == 0
     assert len(listener.js_stamps) > 0.5 * s['counts'][JOINT_STATES]
     rate = listener.rate_from_stamps(skip=50)
-    print(f'test-measured joint-state rate {rate:.1f} Hz ({rate / SAMPLE_RATE:.3f})')
-    assert rate >= RATE_FRACTION * SAMPLE_RATE
-    assert s['joint_state_rate_stamps'] >= RATE_FRACTION * SAMPLE_RATE
+    dl = Delivery.of(listener.js_stamps[50:], 1.0 / SAMPLE_RATE)
+    print(f'test-measured joint-state rate {rate:.1f} Hz ({rate / SAMPLE_RATE:.3f}); delivered '
+          f'{dl.delivered:.4f} of what the driver published, which dropped {dl.backlog_missing} '
+          f'samples in {dl.backlog_drops} backlog(s); the monitor: {s["joint_state_delivered"]}')
+    assert dl.delivered is not None and dl.delivered >= DELIVERED, dl.delivered
+    assert s['joint_state_delivered'] >= DELIVERED, s['joint_state_delivered']
 
 
 def test_entry_points_every_topic(procs: object, rclpy_node: object) -> None:

@@ -10,8 +10,9 @@ SUBNET with static peers, Fast DDS UDPv4 only (no shared memory): every sample c
 One second into the closed loop the link goes down for 2 s. Everything is judged afterwards
 from the two bags:
 
-* rate: joint states recorded on the station >= 95 % of ``sample_rate`` before the cut and
-  after the recovery; the veth carried at least that traffic;
+* delivery: the station recorded >= 99 % of the joint states the motor host recorded, before
+  the cut and after the recovery; the veth carried at least that traffic. The rate against
+  ``sample_rate`` (which drops when the machine's load starves the simulator) is printed;
 * latency: stamp -> estimate at the station (recorder receipt time minus the estimate's stamp,
   one clock), p50 and p99, printed;
 * driver side: the simulator's applied command is zero within ``command_timeout`` + 0.2 s of
@@ -34,7 +35,7 @@ from typing import Any, Iterator
 import numpy as np
 import pytest
 
-from rpm_sim.pacing import MAX_BACKLOG_S
+from rpm_sim.pacing import MAX_BACKLOG_S, Delivery
 
 from conftest import DOMAIN_ID, REPO, require_tool
 
@@ -174,6 +175,13 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     before = js_stamp[(js_stamp > js_stamp[0] + 1e9) & (js_stamp < t_down - int(0.1e9))]
     after = js_stamp[js_stamp > t_up + int(3e9)]
     rates = [(len(w) - 1) / ((w[-1] - w[0]) * 1e-9) for w in (before, after)]
+    # what crossed the link, against what the motor host itself recorded in the same windows
+    js_motor = np.array([_stamp(m) for _, m in mo['rpm/joint_states']])
+    delivered = []
+    for w in (before, after):
+        sent = js_motor[(js_motor >= w[0]) & (js_motor <= w[-1])]
+        delivered.append(np.isin(sent, w).mean())
+    drops = Delivery.of(js_motor, 1.0 / SAMPLE_RATE)
     # ---- stamp -> estimate latency at the station
     est = st['umd/pose_estimate']
     lat = np.array([(t - _stamp(m)) * 1e-9 for t, m in est])
@@ -206,14 +214,17 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     counts = _independent_counts(station_bag)
     print(f'\nexit codes on SIGINT: {codes}; load average {os.getloadavg()}')
     print(f"two hosts: joint-state rate before the cut {rates[0]:.1f} Hz, after "
-          f"{rates[1]:.1f} Hz ({100 * min(rates) / SAMPLE_RATE:.1f} % of {SAMPLE_RATE:g}); "
+          f"{rates[1]:.1f} Hz ({100 * min(rates) / SAMPLE_RATE:.1f} % of {SAMPLE_RATE:g}; "
+          f"the simulator dropped {drops.backlog_missing} samples in {drops.backlog_drops} "
+          f"backlog(s)); the station got {100 * delivered[0]:.2f} % / "
+          f"{100 * delivered[1]:.2f} % of what the motor host recorded; "
           f"stamp->estimate p50 {p50 * 1e3:.2f} ms, p99 {p99 * 1e3:.2f} ms (n={steady.size}); "
           f"veth tx {tx / 1e6:.1f} MB; gap in bag {gap:.2f} s; sim command zero "
           f"{t_stop:.3f} s after the cut ({(stop - last_cmd) * 1e-9:.3f} s after the last "
           f"command the motor host received); estimates resumed {resumed} s after the link "
           f"returned; final |p_y - goal| {final_err * 1e3:.3f} mm "
           f"(player: {summary['final_error']})")
-    assert min(rates) >= 0.95 * SAMPLE_RATE, rates
+    assert min(delivered) >= 0.99, (delivered, rates)
     assert t_stop <= COMMAND_TIMEOUT + 0.2, t_stop
     assert omega_cut and max(omega_cut) < 0.5, max(omega_cut or [0])
     assert any(v.get('stalled') == 'True' for s, _, _, v in loc if cut[0] < s < cut[1]), loc

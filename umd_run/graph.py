@@ -49,6 +49,7 @@ from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, ESTIMATE_ST
                              EstimateState)
 from rpm_observer.node import ObserverNode
 from rpm_sim.node import SimNode
+from rpm_sim.pacing import Delivery
 from umd_controller.node import ControllerNode
 from umd_localizer.node import LocalizerNode
 from umd_run.scenarios import SCENARIOS, Scenario, get_scenario
@@ -242,6 +243,7 @@ class MonitorNode(Node):
         self.last_js: int | None = None
         self.first_js_wall = 0.0
         self.last_js_wall = 0.0
+        self.js_stamps: list[int] = []
         self._js_wall: OrderedDict[int, float] = OrderedDict()
         self._truth: OrderedDict[int, tuple[float, float]] = OrderedDict()
         self.latency: list[float] = []
@@ -319,6 +321,7 @@ class MonitorNode(Node):
         elif self.h == 0.0 and ns > self.first_js:
             self.h = (ns - self.first_js) * 1e-9
         self.last_js, self.last_js_wall = ns, now
+        self.js_stamps.append(ns)
         t = (ns - self.first_js) * 1e-9 + self.h
         for fn in self.time_listeners:
             fn(t)
@@ -414,6 +417,8 @@ def summarise(mon: MonitorNode, *, mode: str, wall_s: float, sample_rate: float
         rate = (n_js - 1) / span if span > 0 else None
         wspan = mon.last_js_wall - mon.first_js_wall
         rate_wall = (n_js - 1) / wspan if wspan > 0 else None
+    # received / what the driver published (its own backlog drops are the machine's load)
+    dl = Delivery.of(mon.js_stamps, 1.0 / sample_rate)
     lat = np.asarray(mon.latency)
     final = None
     if mon.final_true is not None and mon.scenario.goal is not None:
@@ -425,6 +430,8 @@ def summarise(mon: MonitorNode, *, mode: str, wall_s: float, sample_rate: float
         'sample_rate': sample_rate,
         'joint_state_rate_stamps': rate, 'joint_state_rate_wall': rate_wall,
         'rate_ratio': None if rate is None else rate / sample_rate,
+        'joint_state_delivered': dl.delivered, 'sim_backlog_drops': dl.backlog_drops,
+        'sim_backlog_missing': dl.backlog_missing,
         'error_open_loop': mon.err_open.as_dict(), 'error_all': mon.err_all.as_dict(),
         'error_z_all': mon.err_z.as_dict(),
         'acquired_after_s': None if mon.acquired_ns is None or mon.first_js is None else
@@ -462,6 +469,10 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append(f"  joint-state rate     {rate or 0:8.1f} Hz from stamps "
                  f"({100 * (s['rate_ratio'] or 0):.1f} % of {s['sample_rate']:g} Hz), "
                  f"{rw or 0:.1f} Hz wall")
+    if s.get('joint_state_delivered') is not None:
+        lines.append(f"  delivered            {100 * s['joint_state_delivered']:.2f} % of what "
+                     f"the driver published; it dropped {s['sim_backlog_missing']} samples in "
+                     f"{s['sim_backlog_drops']} backlog(s) (fell behind the wall clock)")
     if s.get('prior_centre') is not None:
         lines.append(f"  start: true p_y {s['true_start'] * 1e3:.1f} mm, the localizer's prior "
                      f"centred at {s['prior_centre'] * 1e3:.1f} mm")
