@@ -12,6 +12,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from msg_defs.cdr import PoseEncoder, TorqueEncoder, decode_joint_state
+from msg_defs.cdr import joint_state_arrays as _joint_state_arrays
+from msg_defs.cdr import joint_state_layout as _joint_state_layout
 from msg_defs.topics import FRAME_BASE, FRAME_RPM
 
 __all__ = ['UNKNOWN_ORIENTATION_VARIANCE', 'torque_cdr', 'pose_estimate_cdr', 'joint_state_cdr',
@@ -80,89 +83,37 @@ def joint_state_cdr(ts: Any, stamp_ns: int, theta: float, omega: float, effort: 
 
 # -- fast paths for the offline tools ---------------------------------------------------------
 # Serializing with the typestore costs 50-100 us per message and decoding a JointState ~40 us,
-# which alone would cap re-estimation near 20x real time at 500 Hz. The encoders below patch a
-# template serialized once by the typestore (offsets found with sentinel values, so they follow
-# the typestore's layout); the decoder parses the few JointState fields needed and returns None
-# for anything unusual, so the caller falls back to the typestore. test_bags_io checks both
-# against the typestore. The *_many encoders patch a whole run of messages at once through
-# numpy views of the tiled template: well under 1 us per message instead of 1-3 us.
+# which alone would cap re-estimation near 20x real time at 500 Hz. The encoders patch a
+# template serialized once by the typestore (msg_defs.cdr: offsets found with sentinel values,
+# so they follow the typestore's layout); the decoder (msg_defs.cdr too) parses the few
+# JointState fields needed and returns None for anything unusual, so the caller falls back to
+# the typestore. test_bags_io checks both against the typestore. The *_many encoders patch a
+# whole run of messages at once through numpy views of the tiled template: well under 1 us per
+# message instead of 1-3 us.
 
-_I32 = struct.Struct('<iI')
-_F64 = struct.Struct('<d')
-_P3 = struct.Struct('<3d')
-#: The upper-left 3x3 block of the row-major 6x6 covariance, from its first element: each row's
-#: 3 values, then the 3 zeros that complete rows 0 and 1 (pad bytes pack as zeros; they are
-#: zeros in the template too). Row 2's tail and rows 3-5 keep the template's values.
-_COV3 = struct.Struct('<3d24x3d24x3d')
-_ZEROS9 = (0.0,) * 9
 _INT32_MAX = 2**31 - 1
 _INT64_MAX = 2**63 - 1
-
-
-def _find(buf: bytes, packed: bytes) -> int:
-    i = buf.find(packed)
-    if i < 0 or buf.find(packed, i + 1) >= 0:
-        msg = 'sentinel not found exactly once in the template'
-        raise RuntimeError(msg)
-    return i
 
 
 class FastEncoders:
     """Template-based CDR encoders for WrenchStamped and PoseWithCovarianceStamped."""
 
-    SEC, NSEC = 0x5E_C0_12_34, 0x0A_BC_DE_F1
-
     def __init__(self, ts: Any) -> None:
-        sent = [1.0e-300 * (i + 1) for i in range(40)]
-        stamp = self.SEC * 1_000_000_000 + self.NSEC
-        tq = torque_cdr(ts, stamp, sent[0])
-        self._tq = bytes(tq)
-        self._tq_stamp = _find(tq, _I32.pack(self.SEC, self.NSEC))
-        self._tq_x = _find(tq, _F64.pack(sent[0]))
-        cov = np.array(sent[4:13]).reshape(3, 3)
-        ps = pose_estimate_cdr(ts, stamp, sent[1:4], cov)
-        self._ps = bytes(ps)
-        self._ps_stamp = _find(ps, _I32.pack(self.SEC, self.NSEC))
-        self._ps_p = _find(ps, _P3.pack(*sent[1:4]))
-        self._ps_cov = _find(ps, _P3.pack(*sent[4:7]))   # row 0 of the 6x6 matrix
+        te = TorqueEncoder(lambda ns, x: torque_cdr(ts, ns, x))
+        pe = PoseEncoder(lambda ns, p, c: pose_estimate_cdr(ts, ns, p, c))
+        self.torque, self.pose = te.encode, pe.encode   # one message each (msg_defs.cdr)
+        self._tq, self._ps = te.template, pe.template
         # The same offsets as numpy record layouts over one template-sized item, for the
         # *_many encoders (fields may be unaligned; numpy handles that).
         self._tq_dtype = np.dtype({'names': ['sec', 'nsec', 'x'],
                                    'formats': ['<i4', '<u4', '<f8'],
-                                   'offsets': [self._tq_stamp, self._tq_stamp + 4, self._tq_x],
+                                   'offsets': [te.stamp_at, te.stamp_at + 4, te.x_at],
                                    'itemsize': len(self._tq)})
         self._ps_dtype = np.dtype({'names': ['sec', 'nsec', 'p', 'cov'],
                                    'formats': ['<i4', '<u4', ('<f8', (3,)), ('<f8', (6, 6))],
-                                   'offsets': [self._ps_stamp, self._ps_stamp + 4, self._ps_p,
-                                               self._ps_cov],
+                                   'offsets': [pe.stamp_at, pe.stamp_at + 4, pe.p_at,
+                                               pe.cov_at],
                                    'itemsize': len(self._ps)})
-
-    @staticmethod
-    def _stamp(ns: int) -> tuple[int, int]:
-        ns = max(int(ns), 0)
-        return ns // 1_000_000_000, ns % 1_000_000_000
-
-    def torque(self, stamp_ns: int, torque_x: float) -> bytes:
-        """The bytes of :func:`torque_cdr` (``stamp_ns`` ns, ``torque_x`` N*m)."""
-        b = bytearray(self._tq)
-        _I32.pack_into(b, self._tq_stamp, *self._stamp(stamp_ns))
-        _F64.pack_into(b, self._tq_x, float(torque_x))
-        return bytes(b)
-
-    def pose(self, stamp_ns: int, p: Any, cov: Any) -> bytes:
-        """The bytes of :func:`pose_estimate_cdr` (p (3,) m, cov (3, 3) m^2 or None)."""
-        b = bytearray(self._ps)
-        _I32.pack_into(b, self._ps_stamp, *self._stamp(stamp_ns))
-        _P3.pack_into(b, self._ps_p, float(p[0]), float(p[1]), float(p[2]))
-        # only the 3x3 block varies; the orientation variances are in the template already
-        if cov is None:
-            vals = _ZEROS9
-        elif isinstance(cov, np.ndarray) and cov.shape == (3, 3) and cov.dtype.kind == 'f':
-            vals = cov.ravel().tolist()             # the common case, without a new array
-        else:                                       # what c[:3, :3] = cov accepts
-            vals = np.broadcast_to(np.asarray(cov, dtype=float), (3, 3)).ravel().tolist()
-        _COV3.pack_into(b, self._ps_cov, *vals)
-        return bytes(b)
 
     @staticmethod
     def _stamps(stamp_ns: ArrayLike) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
@@ -250,82 +201,6 @@ class FastEncoders:
         rec['sec'], rec['nsec'], rec['p'] = st[0], st[1], pa  # type: ignore[index]
         rec['cov'][:, :3, :3] = 0.0 if ca is None else ca
         return buf
-
-
-def decode_joint_state(buf: bytes, joint_name: str | None = None
-                       ) -> tuple[int, list[str], float, float, float] | None:
-    """(stamp ns, names, position, velocity, effort) of a little-endian CDR JointState, or
-    None when the caller should use the typestore.
-
-    Without ``joint_name`` the values are each array's first element (NaN for an empty array)
-    and ``names`` are the message's. With it, the joint is selected as
-    :func:`msg_defs.validate.select_joint` does: ``names`` is ``[joint_name]`` and the values
-    are that joint's; where no value can be selected (joint missing or named twice, an array
-    length differing from the number of names) ``names`` are the message's and the values NaN,
-    so :func:`msg_defs.validate.check_joint_state` rejects the row.
-    """
-    layout = _joint_state_layout(buf, joint_name)
-    if layout is None:
-        return None
-    names, offs = layout
-    sec, nsec = _I32.unpack_from(buf, 4)
-    th, w, tau = (math.nan if o is None else _F64.unpack_from(buf, o)[0] for o in offs)
-    return sec * 1_000_000_000 + nsec, names, th, w, tau
-
-
-def _joint_state_arrays(buf: bytes) -> tuple[list[str], list[int], list[int]] | None:
-    """Names, and the byte offsets and lengths of position, velocity and effort, of a
-    little-endian CDR JointState (None if it is not one this parser reads)."""
-    try:
-        if buf[0:2] != b'\x00\x01':
-            return None
-        (n,) = struct.unpack_from('<I', buf, 12)
-        pos = 16 + n
-
-        def al(p: int, k: int) -> int:
-            return p + (-(p - 4)) % k
-
-        pos = al(pos, 4)
-        (count,) = struct.unpack_from('<I', buf, pos)
-        pos += 4
-        names = []
-        for _ in range(count):
-            pos = al(pos, 4)
-            (n,) = struct.unpack_from('<I', buf, pos)
-            names.append(buf[pos + 4:pos + 3 + n].decode())
-            pos += 4 + n
-        starts: list[int] = []
-        counts: list[int] = []
-        for _ in range(3):
-            pos = al(pos, 4)
-            (count,) = struct.unpack_from('<I', buf, pos)
-            pos += 4
-            if count:
-                pos = al(pos, 8)
-            starts.append(pos)
-            counts.append(count)
-            pos += 8 * count
-        if pos > len(buf):
-            return None
-    except (struct.error, UnicodeDecodeError, IndexError):
-        return None
-    return names, starts, counts
-
-
-def _joint_state_layout(buf: bytes, joint_name: str | None = None
-                        ) -> tuple[list[str], list[int | None]] | None:
-    """Names and the byte offsets of the three values (None for none) that
-    :func:`decode_joint_state` returns for a little-endian CDR JointState."""
-    arrays = _joint_state_arrays(buf)
-    if arrays is None:
-        return None
-    names, starts, counts = arrays
-    if joint_name is None:
-        return names, [s if c else None for s, c in zip(starts, counts)]
-    if names.count(joint_name) != 1 or any(c != len(names) for c in counts):
-        return names, [None, None, None]          # select_joint refuses: NaN values
-    j = names.index(joint_name)
-    return [joint_name], [s + 8 * j for s in starts]
 
 
 _Decoded = tuple[NDArray[np.int64], list[list[str] | None], NDArray[np.float64],

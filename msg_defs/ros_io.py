@@ -16,19 +16,25 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
+from rclpy.serialization import deserialize_message, serialize_message
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import WrenchStamped
+from sensor_msgs.msg import JointState
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 
-from msg_defs.convert import diagnostic_array
+from msg_defs import cdr
+from msg_defs.convert import diagnostic_array, joint_fields, pose_estimate_msg, torque_msg
+from msg_defs.convert import torque_of as torque_of_msg
 from msg_defs.dds import use_dds_profile
 from msg_defs.errors import ParameterError
 from msg_defs.params import ArraySpec, ParamSpec
-from msg_defs.topics import DIAGNOSTICS, QOS_DEPTH
+from msg_defs.topics import DIAGNOSTICS, FRAME_BASE, QOS_DEPTH
 from msg_defs.validate import RejectionCounter
 
 __all__ = ['PUB_QOS', 'SUB_QOS', 'SENSOR_QOS', 'LATCHED_QOS', 'declare_specs',
            'declare_array_specs', 'declare_value', 'NodeHelper', 'run_nodes', 'main_for',
-           'make_executor', 'EXECUTORS', 'DEFAULT_EXECUTOR', 'EXECUTOR_SPEC']
+           'make_executor', 'EXECUTORS', 'DEFAULT_EXECUTOR', 'EXECUTOR_SPEC',
+           'raw_joint_fields', 'raw_torque', 'torque_encoder', 'pose_encoder']
 
 #: Executor kinds: 'single' = rclpy SingleThreadedExecutor; 'events' =
 #: rclpy.experimental.EventsExecutor (also one thread, ~3x less overhead per message).
@@ -52,6 +58,51 @@ SENSOR_QOS = qos_profile_sensor_data
 LATCHED_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
                          history=HistoryPolicy.KEEP_LAST, depth=1)
+
+
+# -- the 500 Hz topics as bytes (subscriptions with raw=True, publish(bytes)): msg_defs.cdr ------
+def _deserialize(raw: bytes, msg_type: type) -> Any:
+    try:
+        return deserialize_message(raw, msg_type)
+    except RuntimeError as exc:          # rclpy's RMWError: not a message of this type
+        raise ValueError(f'undecodable {msg_type.__name__}: {exc}') from None
+
+
+def raw_joint_fields(raw: bytes) -> dict[str, Any] | str:
+    """A serialized JointState's fields, as :func:`msg_defs.convert.joint_fields` gives them
+    for the message (read in place; any other encoding is deserialised by rclpy), or why the
+    bytes are not a JointState (the reason a node counts the rejection under)."""
+    f = cdr.read_joint_fields(raw)
+    if f is None:
+        try:
+            f = joint_fields(_deserialize(raw, JointState))
+        except (TypeError, ValueError, AttributeError) as exc:
+            return f'malformed joint state: {exc}'
+    return f
+
+
+def raw_torque(raw: bytes) -> tuple[int, float] | str:
+    """(stamp ns, torque.x) of a serialized WrenchStamped, or why it is not one."""
+    t = cdr.read_torque(raw)
+    if t is None:
+        try:
+            t = torque_of_msg(_deserialize(raw, WrenchStamped))
+        except (TypeError, ValueError, AttributeError) as exc:
+            return f'malformed torque: {exc}'
+    return t
+
+
+def torque_encoder() -> cdr.TorqueEncoder:
+    """``encode(stamp_ns, torque_x)``: the bytes rclpy would publish for
+    :func:`msg_defs.convert.torque_msg`."""
+    return cdr.TorqueEncoder(lambda ns, x: serialize_message(torque_msg(ns, x)))
+
+
+def pose_encoder(frame_id: str = FRAME_BASE) -> cdr.PoseEncoder:
+    """``encode(stamp_ns, p, cov)``: the bytes rclpy would publish for
+    :func:`msg_defs.convert.pose_estimate_msg` in ``frame_id``."""
+    return cdr.PoseEncoder(lambda ns, p, c: serialize_message(pose_estimate_msg(ns, p, c,
+                                                                                frame_id)))
 
 
 def _descriptor(spec: ParamSpec) -> ParameterDescriptor:

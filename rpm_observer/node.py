@@ -14,11 +14,10 @@ from rclpy.node import Node
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
-from msg_defs import convert
 from msg_defs.liveness import Liveness
 from msg_defs.params import ARRAY_SPECS, PHYSICAL_SPECS, ParamSpec
 from msg_defs.ros_io import (PUB_QOS, SUB_QOS, NodeHelper, declare_array_specs, declare_specs,
-                             main_for)
+                             main_for, raw_joint_fields, torque_encoder)
 from msg_defs.topics import DISTURBANCE_TORQUE, JOINT_NAME, JOINT_STATES
 from rpm_observer.dob import DobConfig
 from rpm_observer.stream import ObserverStream
@@ -52,7 +51,8 @@ class ObserverNode(Node):
         self.live = Liveness(vals['stall_timeout'], time.monotonic())
         self.helper.add_validator(self._on_params)
         self._pub = self.create_publisher(WrenchStamped, DISTURBANCE_TORQUE, PUB_QOS)
-        self.create_subscription(JointState, JOINT_STATES, self._on_joint_state, SUB_QOS)
+        self._enc = torque_encoder()            # 500 Hz in and out as bytes (msg_defs.cdr)
+        self.create_subscription(JointState, JOINT_STATES, self._on_joint_state, SUB_QOS, raw=True)
         self.create_timer(WATCHDOG_PERIOD, self._watchdog)
         self.create_timer(1.0, self._report)
 
@@ -70,11 +70,9 @@ class ObserverNode(Node):
         self.stream.joint_name = jn
         return None
 
-    def _on_joint_state(self, msg: JointState) -> None:
-        try:
-            out = self.stream.push(**convert.joint_fields(msg))
-        except (TypeError, ValueError, AttributeError) as exc:
-            out = f'malformed joint state: {exc}'
+    def _on_joint_state(self, raw: bytes) -> None:
+        f = raw_joint_fields(raw)
+        out = f if isinstance(f, str) else self.stream.push(**f)
         if isinstance(out, str):
             self.helper.reject(out)
             return
@@ -85,7 +83,7 @@ class ObserverNode(Node):
         if self.live.mark(time.monotonic()):
             self.get_logger().info('joint states resumed')
             self._report()
-        self._pub.publish(convert.torque_msg(out.sample.stamp_ns, out.torque))
+        self._pub.publish(self._enc.encode(out.sample.stamp_ns, out.torque))
 
     def _watchdog(self) -> None:
         if self.live.check(time.monotonic()):

@@ -1,5 +1,6 @@
 """``umd_localizer``: (rpm/joint_states, rpm/disturbance_torque[, rpm/pose]) -> umd/pose_estimate,
-umd/estimate_state[, umd/pose_estimate_world]; wiring around :class:`LocalizerStream`."""
+umd/estimate_state[, umd/pose_estimate_world]; wiring around :class:`LocalizerStream`. The
+500 Hz topics go in and out as bytes (:mod:`msg_defs.cdr`)."""
 from __future__ import annotations
 
 import time
@@ -12,7 +13,8 @@ from std_msgs.msg import UInt8
 
 from msg_defs import convert
 from msg_defs.liveness import Liveness
-from msg_defs.ros_io import LATCHED_QOS, PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for
+from msg_defs.ros_io import (LATCHED_QOS, PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for,
+                             pose_encoder, raw_joint_fields, raw_torque)
 from msg_defs.topics import (DISTURBANCE_TORQUE, ESTIMATE_STATE, FRAME_WORLD, JOINT_STATES,
                              MAGNET_POSE, POSE_ESTIMATE, POSE_ESTIMATE_WORLD, EstimateState)
 from umd_localizer.ekf import warm_up_kernel_in_background
@@ -39,11 +41,13 @@ class LocalizerNode(Node):
         self.helper.add_validator(self._on_params)
         self._pub = self.create_publisher(PoseCov, POSE_ESTIMATE, PUB_QOS)
         self._pub_w = self.create_publisher(PoseCov, POSE_ESTIMATE_WORLD, PUB_QOS)
+        self._enc, self._enc_w = pose_encoder(), pose_encoder(FRAME_WORLD)
         self.create_subscription(PoseStamped, MAGNET_POSE, self._on_pose, SUB_QOS)
         self._state_pub = self.create_publisher(UInt8, ESTIMATE_STATE, LATCHED_QOS)
         self._state: EstimateState | None = None
-        self.create_subscription(JointState, JOINT_STATES, self._on_joint_state, SUB_QOS)
-        self.create_subscription(WrenchStamped, DISTURBANCE_TORQUE, self._on_torque, SUB_QOS)
+        for typ, topic, cb in ((JointState, JOINT_STATES, self._on_joint_state),   # as bytes
+                               (WrenchStamped, DISTURBANCE_TORQUE, self._on_torque)):
+            self.create_subscription(typ, topic, cb, SUB_QOS, raw=True)
         self.create_timer(WATCHDOG_PERIOD, self._watchdog)
         self.create_timer(1.0, self._report)
         self.get_logger().info(f'estimator {self.settings.estimator!r}, mode {self.settings.mode}')
@@ -60,12 +64,10 @@ class LocalizerNode(Node):
         self.live.stall_timeout = new.stall_timeout
         return None         # accepted
 
-    def _on_joint_state(self, msg: JointState) -> None:
+    def _on_joint_state(self, raw: bytes) -> None:
         before = self.stream.last_joint
-        try:
-            out = self.stream.push_joint(**convert.joint_fields(msg))
-        except (TypeError, ValueError, AttributeError) as exc:
-            out = f'malformed joint state: {exc}'
+        f = raw_joint_fields(raw)
+        out = f if isinstance(f, str) else self.stream.push_joint(**f)
         if self.stream.last_joint != before and self.live.mark(time.monotonic()):
             self.get_logger().info('inputs resumed')      # an accepted sample ended a stall
             self._report()
@@ -75,12 +77,9 @@ class LocalizerNode(Node):
         if isinstance(r := convert.magnet_pose_of(msg), str) or (r := self.stream.push_pose(*r)):
             self.helper.reject(r)
 
-    def _on_torque(self, msg: WrenchStamped) -> None:
-        try:
-            out = self.stream.push_torque(*convert.torque_of(msg))
-        except (TypeError, ValueError, AttributeError) as exc:
-            out = f'malformed torque: {exc}'
-        self._handle(out)
+    def _on_torque(self, raw: bytes) -> None:
+        t = raw_torque(raw)
+        self._handle(t if isinstance(t, str) else self.stream.push_torque(*t))
 
     def _handle(self, out: Estimate | str | None) -> None:
         if out is None:
@@ -93,10 +92,9 @@ class LocalizerNode(Node):
             self._report()
         if out.p is None:
             return
-        self._pub.publish(convert.pose_estimate_msg(out.stamp_ns, out.p, out.cov))
+        self._pub.publish(self._enc.encode(out.stamp_ns, out.p, out.cov))
         if self.stream.magnet.active:
-            self._pub_w.publish(convert.pose_estimate_msg(out.stamp_ns, out.p_world, out.cov,
-                                                          FRAME_WORLD))
+            self._pub_w.publish(self._enc_w.encode(out.stamp_ns, out.p_world, out.cov))
         self._publish_state()
         if out.event is not None:
             self.get_logger().warning('estimator: ' + out.event)

@@ -39,6 +39,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt8
 
 from msg_defs import convert
+from msg_defs.cdr import CdrReader as _Cdr   # the monitor takes the 500 Hz topics raw
 from msg_defs.dds import use_dds_profile
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams, load_params_file
@@ -117,47 +118,6 @@ class ScenarioNode(Node):
             self._last_goal_wall = now
             self._goal.publish(convert.goal_msg(self.get_clock().now().nanoseconds,
                                                 (0.0, goal, self.goal_z)))
-
-
-class _Cdr:
-    """Minimal reader of a serialized (XCDR1) message: the monitor takes the 500 Hz topics raw,
-    which costs far less than building Python message objects. Checked against rclpy's own
-    deserialisation on each topic's first message (:meth:`MonitorNode._raw`)."""
-
-    __slots__ = ('b', 'e', 'o')
-
-    def __init__(self, buf: bytes) -> None:
-        self.b = buf
-        self.e = '<' if buf[1] == 1 else '>'
-        self.o = 0
-
-    def _take(self, fmt: str, size: int, count: int = 1) -> tuple[Any, ...]:
-        self.o = (self.o + size - 1) // size * size
-        v = struct.unpack_from(f'{self.e}{count}{fmt}', self.b, 4 + self.o)
-        self.o += size * count
-        return v
-
-    def u32(self) -> int:
-        return int(self._take('I', 4)[0])
-
-    def stamp_ns(self) -> int:
-        sec, nsec = self._take('i', 4)[0], self._take('I', 4)[0]
-        return int(sec) * 1_000_000_000 + int(nsec)
-
-    def skip_string(self) -> None:
-        n = self.u32()
-        self.o += n
-
-    def f64(self, count: int) -> tuple[float, ...]:
-        return self._take('d', 8, count) if count else ()
-
-    def f64_seq(self) -> tuple[float, ...]:
-        return self.f64(self.u32())
-
-    def header(self) -> int:
-        ns = self.stamp_ns()
-        self.skip_string()
-        return ns
 
 
 def _parse_js(c: _Cdr) -> tuple[int, tuple[float, ...]]:
