@@ -26,7 +26,8 @@ from typing import Any, Callable
 import numpy as np
 
 __all__ = ['CdrReader', 'decode_joint_state', 'joint_state_arrays', 'joint_state_layout',
-           'read_joint_fields', 'read_torque', 'TorqueEncoder', 'PoseEncoder']
+           'read_joint_fields', 'read_torque', 'read_pose_estimate', 'FieldEncoder',
+           'TorqueEncoder', 'PoseEncoder']
 
 _LE = b'\x00\x01'             # encapsulation: CDR (XCDR1), little endian
 _I32 = struct.Struct('<iI')
@@ -187,6 +188,25 @@ def read_torque(buf: bytes) -> tuple[int, float] | None:
         return None
 
 
+# -- geometry_msgs/PoseWithCovarianceStamped -------------------------------------------------
+def read_pose_estimate(buf: bytes) -> tuple[int, Any, Any] | None:
+    """(stamp ns, position (3,), position covariance (3, 3)) of a little-endian CDR
+    PoseWithCovarianceStamped (as :func:`msg_defs.convert.pose_estimate_of`), or None."""
+    try:
+        if buf[0:2] != _LE:
+            return None
+        sec, nsec = _I32.unpack_from(buf, 4)
+        (n,) = struct.unpack_from('<I', buf, 12)
+        pos = _al(16 + n, 8)
+        if n == 0 or pos + 344 != len(buf) or buf[15 + n] != 0:
+            return None
+        v = np.frombuffer(buf, dtype='<f8', count=43, offset=pos)
+        return (sec * 1_000_000_000 + nsec, v[:3].copy(),
+                v[7:].reshape(6, 6)[:3, :3].copy())
+    except (struct.error, IndexError, ValueError):
+        return None
+
+
 # -- encoders -----------------------------------------------------------------------------------
 _SEC, _NSEC = 0x5E_C0_12_34, 0x0A_BC_DE_F1
 _SENTINEL_STAMP = _SEC * 1_000_000_000 + _NSEC
@@ -206,21 +226,39 @@ def _stamp(ns: int) -> tuple[int, int]:
     return ns // 1_000_000_000, ns % 1_000_000_000
 
 
-class TorqueEncoder:
-    """``rpm/disturbance_torque`` bytes from ``serialize(stamp_ns, torque_x) -> bytes``'s
-    template: ``encode(stamp_ns, torque_x)`` equals ``serialize(stamp_ns, torque_x)``."""
+class FieldEncoder:
+    """Bytes from a template serialized once with sentinel values.
+
+    ``serialize(stamp_ns, v1, ..., vn) -> bytes`` (``serialize(v1, ..., vn)`` when not
+    ``stamped``) builds and serializes the message with those float fields; ``encode`` with the
+    same arguments gives the same message, without building it.
+    """
+
+    def __init__(self, serialize: Callable[..., bytes], n_values: int, *,
+                 stamped: bool = True) -> None:
+        values = _SENT[:n_values]
+        t = bytes(serialize(_SENTINEL_STAMP, *values) if stamped else serialize(*values))
+        self.template = t
+        self.stamp_at = _find(t, _I32.pack(_SEC, _NSEC)) if stamped else None
+        self.value_at = [_find(t, _F64.pack(v)) for v in values]
+
+    def encode(self, *args: Any) -> bytes:
+        b = bytearray(self.template)
+        if self.stamp_at is not None:
+            _I32.pack_into(b, self.stamp_at, *_stamp(args[0]))
+            args = args[1:]
+        for at, v in zip(self.value_at, args, strict=True):
+            _F64.pack_into(b, at, float(v))
+        return bytes(b)
+
+
+class TorqueEncoder(FieldEncoder):
+    """``rpm/disturbance_torque`` bytes: ``encode(stamp_ns, torque_x)`` equals
+    ``serialize(stamp_ns, torque_x)``."""
 
     def __init__(self, serialize: Callable[[int, float], bytes]) -> None:
-        t = bytes(serialize(_SENTINEL_STAMP, _SENT[0]))
-        self.template = t
-        self.stamp_at = _find(t, _I32.pack(_SEC, _NSEC))
-        self.x_at = _find(t, _F64.pack(_SENT[0]))
-
-    def encode(self, stamp_ns: int, torque_x: float) -> bytes:
-        b = bytearray(self.template)
-        _I32.pack_into(b, self.stamp_at, *_stamp(stamp_ns))
-        _F64.pack_into(b, self.x_at, float(torque_x))
-        return bytes(b)
+        super().__init__(serialize, 1)
+        self.x_at = self.value_at[0]
 
 
 class PoseEncoder:

@@ -24,7 +24,8 @@ from msg_defs.validate import JointSample, check_joint_state
 __all__ = [
     'stamp_to_ns', 'ns_to_stamp', 'joint_state', 'joint_fields', 'joint_sample', 'torque_msg',
     'torque_of',
-    'pose_estimate_msg', 'pose_estimate_of', 'pose_true_msg', 'velocity_command_msg',
+    'pose_estimate_msg', 'pose_estimate_of', 'pose_true_msg', 'pose_true_quaternion',
+    'pose_stamped_msg', 'velocity_command_msg',
     'velocity_command_of', 'goal_msg', 'goal_of', 'clock_msg', 'diagnostic_array',
     'UNKNOWN_ORIENTATION_VARIANCE', 'magnet_pose_msg', 'magnet_pose_of', 'stage_command_msg',
     'stage_command_of',
@@ -109,26 +110,32 @@ def pose_estimate_of(msg: Any) -> tuple[int, NDArray[np.float64], NDArray[np.flo
     return stamp_to_ns(msg.header.stamp), np.array([pos.x, pos.y, pos.z]), cov
 
 
-def pose_true_msg(stamp_ns: int, p: Sequence[float], roll_angle: float) -> PoseStamped:
-    """Ground truth: position and the roller's rolling angle as a rotation about x."""
+def pose_true_quaternion(roll_angle: float) -> tuple[float, float]:
+    """(w, x) of the roller's rolling angle as a rotation about x."""
+    return float(np.cos(roll_angle / 2.0)), float(np.sin(roll_angle / 2.0))
+
+
+def pose_stamped_msg(stamp_ns: int, p: Sequence[float], q: Sequence[float],
+                     frame_id: str = FRAME_BASE) -> PoseStamped:
+    """PoseStamped at position p (3,) with orientation q = (w, x, y, z)."""
     msg = PoseStamped()
     msg.header.stamp = ns_to_stamp(stamp_ns)
-    msg.header.frame_id = FRAME_BASE
+    msg.header.frame_id = frame_id
     msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in p)
-    msg.pose.orientation.w = float(np.cos(roll_angle / 2.0))
-    msg.pose.orientation.x = float(np.sin(roll_angle / 2.0))
+    o = msg.pose.orientation
+    o.w, o.x, o.y, o.z = (float(v) for v in q)
     return msg
+
+
+def pose_true_msg(stamp_ns: int, p: Sequence[float], roll_angle: float) -> PoseStamped:
+    """Ground truth: position and the roller's rolling angle as a rotation about x."""
+    return pose_stamped_msg(stamp_ns, p, (*pose_true_quaternion(roll_angle), 0.0, 0.0))
 
 
 def magnet_pose_msg(stamp_ns: int, position: Sequence[float]) -> PoseStamped:
     """``rpm/pose``: the magnet centre in ``world`` (orientation: identity, the rotation axis
     stays along world x)."""
-    msg = PoseStamped()
-    msg.header.stamp = ns_to_stamp(stamp_ns)
-    msg.header.frame_id = FRAME_WORLD
-    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in position)
-    msg.pose.orientation.w = 1.0
-    return msg
+    return pose_stamped_msg(stamp_ns, position, (1.0, 0.0, 0.0, 0.0), FRAME_WORLD)
 
 
 def magnet_pose_of(msg: Any) -> tuple[int, NDArray[np.float64]] | str:

@@ -18,23 +18,26 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 from rclpy.serialization import deserialize_message, serialize_message
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped, WrenchStamped
 from sensor_msgs.msg import JointState
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 
 from msg_defs import cdr
-from msg_defs.convert import diagnostic_array, joint_fields, pose_estimate_msg, torque_msg
+from msg_defs.convert import (diagnostic_array, joint_fields, joint_state, pose_estimate_msg,
+                              pose_estimate_of, pose_stamped_msg, torque_msg,
+                              velocity_command_msg)
 from msg_defs.convert import torque_of as torque_of_msg
 from msg_defs.dds import use_dds_profile
 from msg_defs.errors import ParameterError
 from msg_defs.params import ArraySpec, ParamSpec
-from msg_defs.topics import DIAGNOSTICS, FRAME_BASE, QOS_DEPTH
+from msg_defs.topics import DIAGNOSTICS, FRAME_BASE, JOINT_NAME, QOS_DEPTH
 from msg_defs.validate import RejectionCounter
 
 __all__ = ['PUB_QOS', 'SUB_QOS', 'SENSOR_QOS', 'LATCHED_QOS', 'declare_specs',
            'declare_array_specs', 'declare_value', 'NodeHelper', 'run_nodes', 'main_for',
            'make_executor', 'EXECUTORS', 'DEFAULT_EXECUTOR', 'EXECUTOR_SPEC',
-           'raw_joint_fields', 'raw_torque', 'torque_encoder', 'pose_encoder']
+           'raw_joint_fields', 'raw_torque', 'raw_pose_estimate', 'torque_encoder',
+           'pose_encoder', 'command_encoder', 'joint_state_encoder', 'pose_true_encoder']
 
 #: Executor kinds: 'single' = rclpy SingleThreadedExecutor; 'events' =
 #: rclpy.experimental.EventsExecutor (also one thread, ~3x less overhead per message).
@@ -90,6 +93,39 @@ def raw_torque(raw: bytes) -> tuple[int, float] | str:
         except (TypeError, ValueError, AttributeError) as exc:
             return f'malformed torque: {exc}'
     return t
+
+
+def raw_pose_estimate(raw: bytes) -> tuple[int, Any, Any] | str:
+    """(stamp ns, p (3,), cov (3, 3)) of a serialized PoseWithCovarianceStamped, as
+    :func:`msg_defs.convert.pose_estimate_of` gives them, or why it is not one."""
+    e = cdr.read_pose_estimate(raw)
+    if e is None:
+        try:
+            e = pose_estimate_of(_deserialize(raw, PoseWithCovarianceStamped))
+        except (TypeError, ValueError, AttributeError) as exc:
+            return f'malformed estimate: {exc}'
+    return e
+
+
+def command_encoder() -> cdr.FieldEncoder:
+    """``encode(omega)``: the bytes rclpy would publish for
+    :func:`msg_defs.convert.velocity_command_msg`."""
+    return cdr.FieldEncoder(lambda w: serialize_message(velocity_command_msg(w)), 1,
+                            stamped=False)
+
+
+def joint_state_encoder(name: str = JOINT_NAME) -> cdr.FieldEncoder:
+    """``encode(stamp_ns, theta, omega, effort)``: the bytes of
+    :func:`msg_defs.convert.joint_state` (one joint, ``name``)."""
+    return cdr.FieldEncoder(lambda ns, th, w, e: serialize_message(joint_state(ns, th, w, e,
+                                                                               name)), 3)
+
+
+def pose_true_encoder() -> cdr.FieldEncoder:
+    """``encode(stamp_ns, x, y, z, qw, qx)``: the bytes of
+    :func:`msg_defs.convert.pose_true_msg` (``qw, qx = pose_true_quaternion(roll)``)."""
+    return cdr.FieldEncoder(lambda ns, x, y, z, qw, qx: serialize_message(
+        pose_stamped_msg(ns, (x, y, z), (qw, qx, 0.0, 0.0))), 5)
 
 
 def torque_encoder() -> cdr.TorqueEncoder:

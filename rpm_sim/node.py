@@ -18,7 +18,8 @@ from msg_defs import convert
 from msg_defs.command import COMMAND_SPECS, CommandTimeoutConfig
 from msg_defs.liveness import Liveness
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, arrays_of, specs_of
-from msg_defs.ros_io import PUB_QOS, NodeHelper, declare_array_specs, declare_specs, main_for
+from msg_defs.ros_io import (PUB_QOS, NodeHelper, declare_array_specs, declare_specs,
+                             joint_state_encoder, main_for, pose_true_encoder)
 from msg_defs.topics import CLOCK, JOINT_NAME, JOINT_STATES, POSE_TRUE
 from rpm_sim.driver import SimDriver
 from rpm_sim.model import SimOptions
@@ -57,6 +58,7 @@ class SimNode(Node):
         self.helper.add_validator(self._on_params)
         self._pub_js = self.create_publisher(JointState, JOINT_STATES, PUB_QOS)
         self._pub_true = self.create_publisher(PoseStamped, POSE_TRUE, PUB_QOS)
+        self._enc_js, self._enc_true = joint_state_encoder(JOINT_NAME), pose_true_encoder()
         self._pub_clock = (self.create_publisher(Clock, CLOCK, PUB_QOS)
                            if v['publish_clock'] else None)
         self.wiring = Wiring(self, self.drv)
@@ -101,9 +103,9 @@ class SimNode(Node):
             if not s.finite:  # pragma: no cover - the integrator is stable; never publish NaN
                 self.helper.reject('non-finite simulator state')
                 continue
-            self._pub_js.publish(convert.joint_state(s.stamp_ns, s.theta, s.omega, s.effort,
-                                                     JOINT_NAME))
-            self._pub_true.publish(convert.pose_true_msg(s.stamp_ns, s.p, s.psi))
+            self._pub_js.publish(self._enc_js.encode(s.stamp_ns, s.theta, s.omega, s.effort))
+            self._pub_true.publish(self._enc_true.encode(s.stamp_ns, *s.p,
+                                                         *convert.pose_true_quaternion(s.psi)))
             self.wiring.publish(s)
             if s.coupled_changed:
                 self.get_logger().warning('roller ' + ('re-coupled' if self.drv.coupled else

@@ -12,7 +12,9 @@ from geometry_msgs.msg import PoseWithCovarianceStamped as PoseCov, WrenchStampe
 from sensor_msgs.msg import JointState
 
 from msg_defs import cdr, convert
-from msg_defs.ros_io import pose_encoder, raw_joint_fields, raw_torque, torque_encoder
+from msg_defs.ros_io import (command_encoder, joint_state_encoder, pose_encoder, pose_true_encoder,
+                             raw_joint_fields, raw_pose_estimate,
+                             raw_torque, torque_encoder)
 from msg_defs.topics import FRAME_BASE, FRAME_WORLD
 
 pytestmark = pytest.mark.unit
@@ -129,3 +131,51 @@ def test_bag_tools_and_nodes_share_the_template_rule() -> None:
     _same(fe.pose(10**12, [0.0, 0.01, -0.12], cov),
           pose_encoder().encode(10**12, [0.0, 0.01, -0.12], cov), PoseCov)
     _same(fe.torque(10**12, 2.5e-4), torque_encoder().encode(10**12, 2.5e-4), WrenchStamped)
+
+
+@pytest.mark.parametrize('frame', ['', 'rpm_base', 'world', 'a' * 12])
+def test_pose_estimate_read_in_place_equals_the_message(frame: str) -> None:
+    for i in range(20):
+        p = RNG.normal(size=3) * 0.1
+        a = RNG.normal(size=(3, 3)) * 1e-3
+        cov = None if i == 0 else a @ a.T
+        msg = convert.pose_estimate_msg(int(RNG.integers(0, 2**40)), p, cov, frame)
+        raw = serialize_message(msg)
+        want = convert.pose_estimate_of(msg)
+        for got in (cdr.read_pose_estimate(raw), raw_pose_estimate(raw)):
+            assert isinstance(got, tuple) and got[0] == want[0]
+            np.testing.assert_array_equal(got[1], want[1])
+            np.testing.assert_array_equal(got[2], want[2])
+            assert got[1].shape == (3,) and got[2].shape == (3, 3)
+    for bad in (raw[:100], b''):
+        assert cdr.read_pose_estimate(bad) is None
+        r = raw_pose_estimate(bad)
+        assert isinstance(r, str) and r.startswith('malformed estimate'), r
+
+
+def test_command_encoder_gives_the_message_rclpy_publishes() -> None:
+    from std_msgs.msg import Float64MultiArray
+    ce = command_encoder()
+    for w in (0.0, -12.566370614359172, 1e-300, 25.0):
+        got = ce.encode(w)
+        _same(got, serialize_message(convert.velocity_command_msg(w)), Float64MultiArray)
+        assert convert.velocity_command_of(deserialize_message(got, Float64MultiArray)) == w
+
+
+def test_simulator_encoders_give_the_messages_rclpy_publishes() -> None:
+    from geometry_msgs.msg import PoseStamped
+    for name in ('rpm_joint', 'motor0', 'a'):
+        je = joint_state_encoder(name)
+        for _ in range(20):
+            ns = int(RNG.integers(0, (2**31 - 1) * 10**9))
+            th, w, e = RNG.normal(size=3) * (100.0, 12.0, 1e-3)
+            got = je.encode(ns, th, w, e)
+            _same(got, serialize_message(convert.joint_state(ns, th, w, e, name)), JointState)
+            assert cdr.read_joint_fields(got) == convert.joint_fields(convert.joint_state(
+                ns, th, w, e, name))
+    pe = pose_true_encoder()
+    for _ in range(20):
+        ns = int(RNG.integers(0, (2**31 - 1) * 10**9))
+        p, psi = RNG.normal(size=3) * 0.1, float(RNG.normal() * 100.0)
+        got = pe.encode(ns, *p, *convert.pose_true_quaternion(psi))
+        _same(got, serialize_message(convert.pose_true_msg(ns, p, psi)), PoseStamped)

@@ -13,7 +13,8 @@ from std_msgs.msg import Float64MultiArray, UInt8
 
 from msg_defs import convert
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec, specs_of
-from msg_defs.ros_io import LATCHED_QOS, PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for
+from msg_defs.ros_io import (LATCHED_QOS, PUB_QOS, SUB_QOS, NodeHelper, command_encoder,
+                             declare_specs, main_for, raw_pose_estimate)
 from msg_defs.topics import (ESTIMATE_STATE, GOAL, MAGNET_POSE, POSE_ESTIMATE, STAGE_COMMAND,
                              VELOCITY_COMMAND)
 from umd_controller.follow import FOLLOW_SPECS
@@ -48,8 +49,9 @@ class ControllerNode(Node):
         self._pub = self.create_publisher(Float64MultiArray, VELOCITY_COMMAND, PUB_QOS)
         self._pub_stage = self.create_publisher(TwistStamped, STAGE_COMMAND, PUB_QOS)
         self.create_subscription(PoseStamped, MAGNET_POSE, self._on_pose, SUB_QOS)
+        self._enc = command_encoder()             # 500 Hz in and out as bytes (msg_defs.cdr)
         self.create_subscription(PoseWithCovarianceStamped, POSE_ESTIMATE, self._on_estimate,
-                                 SUB_QOS)
+                                 SUB_QOS, raw=True)
         self.create_subscription(PointStamped, GOAL, self._on_goal, SUB_QOS)
         self.create_subscription(UInt8, ESTIMATE_STATE, self._on_state, LATCHED_QOS)
         self.create_timer(WATCHDOG_PERIOD, self._watchdog)
@@ -92,17 +94,15 @@ class ControllerNode(Node):
 
     def _publish(self, u: float | None) -> None:
         if u is not None:
-            self._pub.publish(convert.velocity_command_msg(u))
+            self._pub.publish(self._enc.encode(u))
         if self.stream.stage is not None:
             self._pub_stage.publish(convert.stage_command_msg(
                 self.get_clock().now().nanoseconds, self.stream.stage))
 
-    def _on_estimate(self, msg: PoseWithCovarianceStamped) -> None:
-        try:
-            u, reason, resumed = self.stream.on_estimate(*convert.pose_estimate_of(msg),
-                                                         time.monotonic())
-        except (TypeError, ValueError, AttributeError) as exc:
-            u, reason, resumed = None, f'malformed estimate: {exc}', False
+    def _on_estimate(self, raw: bytes) -> None:
+        e = raw_pose_estimate(raw)
+        u, reason, resumed = ((None, e, False) if isinstance(e, str) else
+                              self.stream.on_estimate(*e, time.monotonic()))
         if resumed:
             self.get_logger().info('estimates resumed')
             self._report()
