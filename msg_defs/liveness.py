@@ -1,9 +1,10 @@
-"""Liveness of a stream of samples: stall detection and input rate (pure, clock passed in)."""
+"""Liveness of a stream of samples: stall detection, input rate, and rate-limited reports of
+repeated events (pure, clock passed in)."""
 from __future__ import annotations
 
 import math
 
-__all__ = ['Liveness']
+__all__ = ['Liveness', 'Throttle']
 
 
 class Liveness:
@@ -56,3 +57,24 @@ class Liveness:
             self.rate = (n - self._rate_n) / (now - self._rate_t)
             self._rate_n, self._rate_t = n, now
         return self.rate if math.isfinite(self.rate) else 0.0
+
+
+class Throttle:
+    """At most one report per ``period_s`` of a repeated event; the events in between are
+    counted into the next report. A node that logged (and published diagnostics) at every data
+    gap or rejection would spend its time there exactly when it is already behind: rclpy's
+    logger inspects the caller's stack on every call.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self._last = -math.inf
+        self._since = 0
+
+    def due(self, now_s: float) -> int | None:
+        """Count one event; when a report is due, the events it covers (this one included)."""
+        self._since += 1
+        if now_s - self._last < self.period_s:
+            return None
+        n, self._since, self._last = self._since, 0, now_s
+        return n

@@ -7,6 +7,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from msg_defs.liveness import Throttle
 from msg_defs.topics import JOINT_NAME
 
 __all__ = ['JointSample', 'check_joint_state', 'select_joint', 'RejectionCounter',
@@ -125,16 +126,15 @@ class RejectionCounter:
     period_s: float = 2.0
     total: int = 0
     by_reason: dict[str, int] = field(default_factory=dict)
-    _last_log: float = -math.inf
-    _since_log: int = 0
+    _log: Throttle | None = None
 
     def reject(self, reason: str, now_s: float) -> str | None:
         """Count one rejection; return a log message when one is due, else None."""
         self.total += 1
         key = reason_key(reason)
         self.by_reason[key] = self.by_reason.get(key, 0) + 1
-        self._since_log += 1
-        if now_s - self._last_log >= self.period_s:
-            n, self._since_log, self._last_log = self._since_log, 0, now_s
-            return f'rejected {n} sample(s) since last report ({self.total} total): {reason}'
-        return None
+        if self._log is None:
+            self._log = Throttle(self.period_s)
+        if (n := self._log.due(now_s)) is None:
+            return None
+        return f'rejected {n} sample(s) since last report ({self.total} total): {reason}'

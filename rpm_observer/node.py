@@ -14,7 +14,7 @@ from rclpy.node import Node
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
-from msg_defs.liveness import Liveness
+from msg_defs.liveness import Liveness, Throttle
 from msg_defs.params import ARRAY_SPECS, PHYSICAL_SPECS, ParamSpec
 from msg_defs.ros_io import (PUB_QOS, SUB_QOS, NodeHelper, declare_array_specs, declare_specs,
                              main_for, raw_joint_fields, torque_encoder)
@@ -49,6 +49,7 @@ class ObserverNode(Node):
         self.stream = ObserverStream(DobConfig(**{k: vals[k] for k in (*_SHARED, *_KEYS)}),
                                      joint_name=vals['joint_name'])
         self.live = Liveness(vals['stall_timeout'], time.monotonic())
+        self._gap_log = Throttle(1.0)     # s: at most one data-gap warning (and report) a second
         self.helper.add_validator(self._on_params)
         self._pub = self.create_publisher(WrenchStamped, DISTURBANCE_TORQUE, PUB_QOS)
         self._enc = torque_encoder()            # 500 Hz in and out as bytes (msg_defs.cdr)
@@ -76,9 +77,9 @@ class ObserverNode(Node):
         if isinstance(out, str):
             self.helper.reject(out)
             return
-        if out.gap:
-            self.get_logger().warning(f'data gap of {out.step_s:.4f} s '
-                                      f'({self.stream.gaps} so far): observer restarted')
+        if out.gap and (k := self._gap_log.due(time.monotonic())):
+            self.get_logger().warning(f'data gap of {out.step_s:.4f} s ({k} since the last '
+                                      f'report, {self.stream.gaps} so far): observer restarted')
             self._report()
         if self.live.mark(time.monotonic()):
             self.get_logger().info('joint states resumed')

@@ -203,3 +203,20 @@ def test_control_stream_stops_on_staleness_stall_and_stepout() -> None:
         assert s.stale == (fault != 'stepout')
         lvl, msg, vals = s.status()
         assert lvl == 1 and vals['localizer_coupled'] is (fault == 'stale')
+
+
+def test_repeated_events_are_reported_at_most_once_a_period_and_none_is_lost() -> None:
+    """A burst of data gaps or rejections gives one report per period; each report counts the
+    events since the previous one, so the reports add up to every event."""
+    from msg_defs.liveness import Throttle
+    from msg_defs.validate import RejectionCounter
+    th = Throttle(1.0)
+    times = np.arange(0.0, 3.5, 0.002)           # 1750 events at 500 Hz
+    reports = [(t, n) for t in times if (n := th.due(float(t))) is not None]
+    assert [t for t, _ in reports] == [0.0, 1.0, 2.0, 3.0]
+    assert reports[0][1] == 1 and sum(n for _, n in reports) == np.count_nonzero(times <= 3.0)
+    rc = RejectionCounter(period_s=2.0)
+    lines = [rc.reject('non-finite effort', float(t)) for t in times]
+    said = [s for s in lines if s is not None]
+    assert len(said) == 2 and rc.total == times.size
+    assert said[1].startswith('rejected 1000 sample(s) since last report (1001 total)')

@@ -295,6 +295,7 @@ class EkfLocalizer:
         self._th_prev: Array | None = None
         #: the compiled kernel's configuration vector (built on first use, _kernel_pack)
         self._kc: Array | None = None
+        self._kc_rep: Array | None = None
         #: update() runs the compiled kernel for at most this many cells (1: a lone filter;
         #: the acquisition bank of one cell sets its number of hypotheses); larger batches,
         #: the experiments', keep the numpy path
@@ -743,24 +744,40 @@ class EkfLocalizer:
                 float(mon.enabled), self._nis_beta, float(self._bias_dir))
             k0[K.C_QC:K.C_QC + _D] = self._Qc
             self._kc = k0
-        c = np.repeat(self._kc[None, :], n, axis=0)
-        # the per-cell values (select() may have changed them) and the magnet's position
-        c[:, K.C_PER_CELL] = np.array(
-            [self._kappa0, self._Mm, self._gap, self._a0, self._py0,
-             _per_cell(self._sigma_p0, n), _per_cell(self._sigma_gap0, n),
-             self.magnet[:, 1]]).T
+        c = self._kc_rep          # the constants per cell (the kernel only reads c)
+        if c is None or c.shape[0] != n:
+            c = self._kc_rep = np.repeat(self._kc[None, :], n, axis=0)
         mon = self.monitor
-        s = np.zeros((n, K.S_LEN))
-        started = self._th_prev is not None
-        s[:, K.S_STARTED] = float(started)
-        if started:
-            s[:, K.S_TH_PREV] = self._th_prev
-        for i, z in ((K.S_C2R, mon.c2), (K.S_DSR, mon.dsum), (K.S_ESR, mon.esum)):
-            s[:, i], s[:, i + 1] = z.real, z.imag
         idx, arrays = self._kernel_scalars()
-        s[:, idx] = np.array(arrays, dtype=float).T
+        # the per-cell values (select() may have changed them) and the magnet's position
+        cells = (self._kappa0, self._Mm, self._gap, self._a0, self._py0, self._sigma_p0,
+                 self._sigma_gap0, self.magnet[:, 1])
+        started = self._th_prev is not None
+        if n == 1:                # the live filter: scalars, ~5x cheaper than (1,) slices
+            row = c[0]
+            for i, v in zip(K.C_PER_CELL, cells):
+                row[i] = v if isinstance(v, float) else v[0]
+            s = np.zeros((1, K.S_LEN))
+            r = s[0]
+            for i, v in zip(idx, arrays):
+                r[i] = v[0]
+            for i, z in ((K.S_C2R, mon.c2), (K.S_DSR, mon.dsum), (K.S_ESR, mon.esum)):
+                z0 = complex(z[0])
+                r[i], r[i + 1] = z0.real, z0.imag
+            if started:
+                r[K.S_TH_PREV] = self._th_prev[0]
+            r[K.S_RESYNC] = float(self._resync[0]) if hasattr(self, '_resync') else 0.0
+        else:
+            c[:, K.C_PER_CELL] = np.array([_per_cell(v, n) for v in cells]).T
+            s = np.zeros((n, K.S_LEN))
+            if started:
+                s[:, K.S_TH_PREV] = self._th_prev
+            for i, z in ((K.S_C2R, mon.c2), (K.S_DSR, mon.dsum), (K.S_ESR, mon.esum)):
+                s[:, i], s[:, i + 1] = z.real, z.imag
+            s[:, idx] = np.array(arrays, dtype=float).T
+            s[:, K.S_RESYNC] = getattr(self, '_resync', np.zeros(n, bool))
+        s[:, K.S_STARTED] = float(started)
         s[:, K.S_COUNT] = self._count
-        s[:, K.S_RESYNC] = getattr(self, '_resync', np.zeros(n, bool))
         X = self._X.copy() if hasattr(self, '_X') else np.zeros((n, len(_PERT) + 1, _D))
         return c, s, self.x.copy(), self.P.copy(), X
 
@@ -781,9 +798,14 @@ class EkfLocalizer:
             return
         self._th_prev = s[:, K.S_TH_PREV].copy()
         mon = self.monitor
-        mon.c2 = s[:, K.S_C2R] + 1j * s[:, K.S_C2I]
-        mon.dsum = s[:, K.S_DSR] + 1j * s[:, K.S_DSI]
-        mon.esum = s[:, K.S_ESR] + 1j * s[:, K.S_ESI]
+        if self.n == 1:
+            r = s[0].tolist()
+            for name, i in (('c2', K.S_C2R), ('dsum', K.S_DSR), ('esum', K.S_ESR)):
+                setattr(mon, name, np.array([complex(r[i], r[i + 1])]))
+        else:
+            mon.c2 = s[:, K.S_C2R] + 1j * s[:, K.S_C2I]
+            mon.dsum = s[:, K.S_DSR] + 1j * s[:, K.S_DSI]
+            mon.esum = s[:, K.S_ESR] + 1j * s[:, K.S_ESI]
         idx, arrays = self._kernel_scalars()
         rows = s[:, idx].T                 # the kernel stores flags as 0.0 / 1.0
         if self.n == 1:                    # (item assignment: ~10x cheaper than a slice's)

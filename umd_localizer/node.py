@@ -12,7 +12,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import UInt8
 
 from msg_defs import convert
-from msg_defs.liveness import Liveness
+from msg_defs.liveness import Liveness, Throttle
 from msg_defs.ros_io import (LATCHED_QOS, PUB_QOS, SUB_QOS, NodeHelper, declare_specs, main_for,
                              pose_encoder, raw_joint_fields, raw_torque)
 from msg_defs.topics import (DISTURBANCE_TORQUE, ESTIMATE_STATE, FRAME_WORLD, JOINT_STATES,
@@ -38,6 +38,7 @@ class LocalizerNode(Node):
                                       pose_timeout=self.settings.pose_timeout)
         warm_up_kernel_in_background(self.settings.estimator_options())   # if it will be used
         self.live = Liveness(self.settings.stall_timeout, time.monotonic())
+        self._gap_log = Throttle(1.0)     # s: at most one data-gap warning (and report) a second
         self.helper.add_validator(self._on_params)
         self._pub = self.create_publisher(PoseCov, POSE_ESTIMATE, PUB_QOS)
         self._pub_w = self.create_publisher(PoseCov, POSE_ESTIMATE_WORLD, PUB_QOS)
@@ -86,9 +87,10 @@ class LocalizerNode(Node):
             return
         if isinstance(out, str):
             return self.helper.reject(out)
-        if out.gap_s > 0.0:
+        if out.gap_s > 0.0 and (k := self._gap_log.due(time.monotonic())):
             step = out.gap_s + 1.0 / self.stream.sample_rate
-            self.get_logger().warning(f'data gap of {step:.4f} s ({self.stream.gaps} so far)')
+            self.get_logger().warning(f'data gap of {step:.4f} s ({k} since the last report, '
+                                      f'{self.stream.gaps} so far)')
             self._report()
         if out.p is None:
             return
