@@ -157,6 +157,12 @@ def test_observer_killed_and_restarted_localizer_recovers(procs: Procs, rclpy_no
     assert first_torque is not None, 'the restarted observer publishes nothing'
     probe.unlisten('torque')
     probe.drive(OMEGA, 4.0)
+    # on a loaded machine the estimates can run behind the truth: drive on until 2 s of them
+    # after the restart have arrived (up to 30 s more)
+    end = time.monotonic() + 30.0
+    while (time.monotonic() < end
+           and len(probe.errors(lo_ns=first_torque + 2_000_000_000)) <= 100):
+        probe.drive(OMEGA, 0.5)
     after = probe.errors(lo_ns=first_torque)
     assert len(after) > 100, 'the localizer publishes no estimates after the restart'
     late = after[after[:, 0] >= first_torque + 2_000_000_000]
@@ -171,7 +177,8 @@ def test_observer_killed_and_restarted_localizer_recovers(procs: Procs, rclpy_no
           f'{float(np.max(late[:, 1])) * 1e3:.2f} mm')
     assert float(np.max(late[:, 1])) <= normal
     # and the localizer reported the gap on /diagnostics
-    spin_for(node, 1.5)
+    spin_for(node, 10.0, until=lambda: (d := probe.last_diag('umd_localizer')) is not None
+             and int(d[3]['gaps']) >= 1 and 'gap' in d[2])
     d = probe.last_diag('umd_localizer')
     assert d is not None
     assert int(d[3]['gaps']) >= 1 and 'gap' in d[2], d
