@@ -172,37 +172,38 @@ def decode_joint_state(buf: bytes, joint_name: str | None = None
     return sec * 1_000_000_000 + nsec, names, th, w, tau
 
 
-# -- geometry_msgs/WrenchStamped ----------------------------------------------------------------
+# -- stamped messages of float64 fields: WrenchStamped, PoseWithCovarianceStamped ---------------
+def _stamped(buf: bytes, body: int) -> tuple[int, int] | None:
+    """(stamp ns, offset of the body) of a little-endian CDR message that is a std_msgs/Header
+    then ``body`` bytes of float64 fields, or None."""
+    if buf[0:2] != _LE:
+        return None
+    sec, nsec = _I32.unpack_from(buf, 4)
+    (n,) = struct.unpack_from('<I', buf, 12)
+    pos = _al(16 + n, 8)
+    if n == 0 or pos + body != len(buf) or buf[15 + n] != 0:
+        return None
+    return sec * 1_000_000_000 + nsec, pos
+
+
 def read_torque(buf: bytes) -> tuple[int, float] | None:
     """(stamp ns, ``wrench.torque.x``) of a little-endian CDR WrenchStamped, or None."""
     try:
-        if buf[0:2] != _LE:
-            return None
-        sec, nsec = _I32.unpack_from(buf, 4)
-        (n,) = struct.unpack_from('<I', buf, 12)
-        pos = _al(16 + n, 8)
-        if n == 0 or pos + 48 != len(buf) or buf[15 + n] != 0:
-            return None
-        return sec * 1_000_000_000 + nsec, _F64.unpack_from(buf, pos + 24)[0]
+        h = _stamped(buf, 48)
+        return None if h is None else (h[0], _F64.unpack_from(buf, h[1] + 24)[0])
     except (struct.error, IndexError):
         return None
 
 
-# -- geometry_msgs/PoseWithCovarianceStamped -------------------------------------------------
 def read_pose_estimate(buf: bytes) -> tuple[int, Any, Any] | None:
     """(stamp ns, position (3,), position covariance (3, 3)) of a little-endian CDR
     PoseWithCovarianceStamped (as :func:`msg_defs.convert.pose_estimate_of`), or None."""
     try:
-        if buf[0:2] != _LE:
+        h = _stamped(buf, 344)
+        if h is None:
             return None
-        sec, nsec = _I32.unpack_from(buf, 4)
-        (n,) = struct.unpack_from('<I', buf, 12)
-        pos = _al(16 + n, 8)
-        if n == 0 or pos + 344 != len(buf) or buf[15 + n] != 0:
-            return None
-        v = np.frombuffer(buf, dtype='<f8', count=43, offset=pos)
-        return (sec * 1_000_000_000 + nsec, v[:3].copy(),
-                v[7:].reshape(6, 6)[:3, :3].copy())
+        v = np.frombuffer(buf, dtype='<f8', count=43, offset=h[1])
+        return h[0], v[:3].copy(), v[7:].reshape(6, 6)[:3, :3].copy()
     except (struct.error, IndexError, ValueError):
         return None
 

@@ -71,40 +71,36 @@ def _deserialize(raw: bytes, msg_type: type) -> Any:
         raise ValueError(f'undecodable {msg_type.__name__}: {exc}') from None
 
 
+def _read(raw: bytes, fast: Callable[[bytes], Any], msg_type: type, of: Callable[[Any], Any],
+          what: str) -> Any:
+    """``fast(raw)`` (msg_defs.cdr, in place), else ``of`` the message rclpy deserialises, else
+    why the bytes are not a ``what``."""
+    v = fast(raw)
+    if v is None:
+        try:
+            v = of(_deserialize(raw, msg_type))
+        except (TypeError, ValueError, AttributeError) as exc:
+            return f'malformed {what}: {exc}'
+    return v
+
+
 def raw_joint_fields(raw: bytes) -> dict[str, Any] | str:
     """A serialized JointState's fields, as :func:`msg_defs.convert.joint_fields` gives them
     for the message (read in place; any other encoding is deserialised by rclpy), or why the
     bytes are not a JointState (the reason a node counts the rejection under)."""
-    f = cdr.read_joint_fields(raw)
-    if f is None:
-        try:
-            f = joint_fields(_deserialize(raw, JointState))
-        except (TypeError, ValueError, AttributeError) as exc:
-            return f'malformed joint state: {exc}'
-    return f
+    return _read(raw, cdr.read_joint_fields, JointState, joint_fields, 'joint state')
 
 
 def raw_torque(raw: bytes) -> tuple[int, float] | str:
     """(stamp ns, torque.x) of a serialized WrenchStamped, or why it is not one."""
-    t = cdr.read_torque(raw)
-    if t is None:
-        try:
-            t = torque_of_msg(_deserialize(raw, WrenchStamped))
-        except (TypeError, ValueError, AttributeError) as exc:
-            return f'malformed torque: {exc}'
-    return t
+    return _read(raw, cdr.read_torque, WrenchStamped, torque_of_msg, 'torque')
 
 
 def raw_pose_estimate(raw: bytes) -> tuple[int, Any, Any] | str:
     """(stamp ns, p (3,), cov (3, 3)) of a serialized PoseWithCovarianceStamped, as
     :func:`msg_defs.convert.pose_estimate_of` gives them, or why it is not one."""
-    e = cdr.read_pose_estimate(raw)
-    if e is None:
-        try:
-            e = pose_estimate_of(_deserialize(raw, PoseWithCovarianceStamped))
-        except (TypeError, ValueError, AttributeError) as exc:
-            return f'malformed estimate: {exc}'
-    return e
+    return _read(raw, cdr.read_pose_estimate, PoseWithCovarianceStamped, pose_estimate_of,
+                 'estimate')
 
 
 def command_encoder() -> cdr.FieldEncoder:
