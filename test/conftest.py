@@ -134,3 +134,22 @@ def spin_for(node: object, seconds: float, until: object = None) -> bool:
         if until is not None and until():  # type: ignore[operator]
             return True
     return until is None
+
+
+def resolved_speed(stamps_s: object, theta: object, window_s: float = 0.05) -> float:
+    """The largest |mean speed| over any ``window_s`` of a joint's (stamp, position) samples.
+
+    A driver's velocity is the difference of two encoder counts over one sample, so a magnet at
+    rest that dithers by one count (2 pi / 2000 rad at 500 Hz) reports 1.57 rad/s on that
+    sample. Whether the magnet stopped is read from the position over a window instead.
+    """
+    import numpy as np
+    t, th = np.asarray(stamps_s, float), np.asarray(theta, float)
+    if t.size < 2:
+        raise ValueError('need at least two samples')
+    j = np.searchsorted(t, t + window_s)
+    ok = j < t.size
+    if not ok.any():
+        raise ValueError(f'the samples span less than {window_s} s')
+    i = np.nonzero(ok)[0]
+    return float(np.max(np.abs(th[j[ok]] - th[i]) / (t[j[ok]] - t[i])))

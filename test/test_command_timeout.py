@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from conftest import spin_for
+from conftest import resolved_speed, spin_for
 
 from msg_defs.command import (COMMAND_SPECS, DEFAULT_COMMAND_TIMEOUT, CommandTimeout,
                               CommandTimeoutConfig)
@@ -93,13 +93,17 @@ def test_sim_and_adapter_stop_when_commands_stop(procs: Any, rclpy_node: Any) ->
                 name='rpm_sim_hold')
     procs.start('rpm_driver_adapter', '--ros-args', '-r', '__ns:=/adapt')
     omega: dict[str, list[tuple[float, float]]] = {'': [], '/hold': []}
+    theta: dict[str, list[tuple[float, float, float]]] = {'': [], '/hold': []}
     driver_cmd: list[tuple[float, float]] = []
     diag: list[tuple[float, dict[str, str]]] = []
+
+    def on_js(m: Any, ns: str) -> None:
+        now, stamp = time.monotonic(), m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+        omega[ns].append((now, float(m.velocity[0])))
+        theta[ns].append((stamp, now, float(m.position[0])))
     for ns in omega:
-        node.create_subscription(
-            JointState, f'{ns}/rpm/joint_states',
-            lambda m, ns=ns: omega[ns].append((time.monotonic(), float(m.velocity[0]))),
-            SUB_QOS)
+        node.create_subscription(JointState, f'{ns}/rpm/joint_states',
+                                 lambda m, ns=ns: on_js(m, ns), SUB_QOS)
     node.create_subscription(Float64MultiArray, '/adapt/driver/velocity_command',
                              lambda m: driver_cmd.append((time.monotonic(), float(m.data[0]))),
                              SUB_QOS)
@@ -126,7 +130,9 @@ def test_sim_and_adapter_stop_when_commands_stop(procs: Any, rclpy_node: Any) ->
                  and float(v['omega_des']) == 0.0), None)
     assert stop is not None, diag[-3:]
     assert stop - t_last < 0.5 + 0.2, stop - t_last
-    assert all(abs(w) < 0.5 for t, w in omega[''] if t > t_last + 1.5)
+    # at rest: read from the position over 50 ms (a count of dither is 1.57 rad/s on one sample)
+    held = [(s, th) for s, t, th in theta[''] if t > t_last + 1.5]
+    assert len(held) > 50 and resolved_speed(*zip(*held)) < 0.5, held[-5:]
     assert min(w for t, w in omega['/hold'] if t > t_last + 1.5) > 15.0   # 0 disables
     # adapter: silent for command_timeout, then a ramp, ending with exactly one 0
     after = [(t - t_last, v) for t, v in driver_cmd if t > t_last + 0.01]

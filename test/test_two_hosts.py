@@ -37,13 +37,13 @@ import pytest
 
 from rpm_sim.pacing import MAX_BACKLOG_S, Delivery
 
-from conftest import DOMAIN_ID, REPO, require_tool
+from conftest import DOMAIN_ID, REPO, require_tool, resolved_speed
 
 from fakes.hosts import Hosts, netns_unavailable
 
 SAMPLE_RATE = 500.0
 COMMAND_TIMEOUT = 0.5
-CUT_S = 2.0
+CUT_S = 3.0
 GOAL_OFFSET = 0.01
 START_Y = 0.015    #: m, the true start; the localizer's prior is centred on 0
 GAP_ERROR = 0.001  #: m, the station's believed gap minus the true gap
@@ -199,8 +199,12 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     last_cmd = max(t for t, _ in mo['rpm/velocity_command'] if t < t_down + int(0.3e9))
     # the sim's stamps may lag the wall clock by up to its backlog bound (MAX_BACKLOG_S, 0.5 s)
     # under load, so a sample stamped just before t_up can come after the link returned
-    omega_cut = [abs(m.velocity[0]) for _, m in mo['rpm/joint_states']
-                 if t_down + int(1.5e9) < _stamp(m) < t_up - int(MAX_BACKLOG_S * 1e9)]
+    # at rest from 0.3 s after the stop ramp ended until the link returned (a magnet at rest may
+    # dither by one encoder count, 1.57 rad/s on that one sample, so the speed is read from the
+    # position over 50 ms windows)
+    held = [(_stamp(m) * 1e-9, m.position[0]) for _, m in mo['rpm/joint_states']
+            if stop + int(0.3e9) < _stamp(m) < t_up - int(MAX_BACKLOG_S * 1e9)]
+    omega_cut = resolved_speed(*zip(*held))
     # ---- station side: stall and stale reported, zero commanded, during the cut
     loc = _diag(st, 'umd_localizer')
     ctl = _diag(st, 'umd_controller')
@@ -221,12 +225,13 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
           f"stamp->estimate p50 {p50 * 1e3:.2f} ms, p99 {p99 * 1e3:.2f} ms (n={steady.size}); "
           f"veth tx {tx / 1e6:.1f} MB; gap in bag {gap:.2f} s; sim command zero "
           f"{t_stop:.3f} s after the cut ({(stop - last_cmd) * 1e-9:.3f} s after the last "
-          f"command the motor host received); estimates resumed {resumed} s after the link "
+          f"command the motor host received), then at most {omega_cut:.3f} rad/s over 50 ms "
+          f"({len(held)} samples); estimates resumed {resumed} s after the link "
           f"returned; final |p_y - goal| {final_err * 1e3:.3f} mm "
           f"(player: {summary['final_error']})")
     assert min(delivered) >= 0.99, (delivered, rates)
     assert t_stop <= COMMAND_TIMEOUT + 0.2, t_stop
-    assert omega_cut and max(omega_cut) < 0.5, max(omega_cut or [0])
+    assert omega_cut < 0.5, omega_cut
     assert any(v.get('stalled') == 'True' for s, _, _, v in loc if cut[0] < s < cut[1]), loc
     assert any(v.get('stale') == 'True' and lvl == 1 for s, lvl, _, v in ctl
                if cut[0] < s < cut[1]), ctl
