@@ -153,6 +153,9 @@ class SimDriver:
         magnet = None
         if self.stage is not None:
             magnet = self.stage.step(self.sim.h)[0].tolist()
+        elif self.external is not None:
+            self.external.anchor(self.pacer.peek_stamp_ns(self.t0_ns),
+                                 self.sim.state.t + self.sim.h)
         s = self.last = self.sim.step(self.omega_des)
         stamp = self.pacer.next_stamp_ns(self.t0_ns)
         th, w, eff = float(s.theta[0]), float(s.omega[0]), float(s.effort[0])
@@ -164,7 +167,8 @@ class SimDriver:
                             finite=all(math.isfinite(x) for x in (th, w, eff, *p)),
                             coupled_changed=was is not None and coupled != was,
                             magnet=magnet,
-                            pose_due=magnet is not None and self.pacer.k % self._pose_every == 0)
+                            pose_due=magnet is not None   # the first sample carries one
+                            and (self.pacer.k - 1) % self._pose_every == 0)
 
     def start_when(self, matched: int, wanted: int, now: float) -> bool:
         """Before the first sample: hold (the clock restarts) until ``matched`` >= ``wanted``

@@ -58,8 +58,13 @@ class Pacer:
 
     def next_stamp_ns(self, t0_ns: int) -> int:
         """Count one stepped sample and return its stamp (ns)."""
+        stamp = self.peek_stamp_ns(t0_ns)
         self.k += 1
-        return t0_ns + round((self.k + self.skipped) * 1e9 * self.period)
+        return stamp
+
+    def peek_stamp_ns(self, t0_ns: int) -> int:
+        """The stamp (ns) the next stepped sample will have."""
+        return t0_ns + round((self.k + 1 + self.skipped) * 1e9 * self.period)
 
 
 class Delivery:

@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import ParamSpec, check_fields, known_fields, param, specs_of
+from umd_physics.magnet_track import MagnetTrack
 
 __all__ = ['StageOptions', 'Stage', 'StageDriver', 'ExternalMagnet', 'STAGE_SPECS', 'AXES']
 
@@ -209,16 +210,40 @@ class StageDriver:
 
 
 class ExternalMagnet:
-    """The simulator's magnet placed by ``rpm/pose`` from a stage in another process: the
-    newest pose holds until the next one (a :data:`rpm_sim.model.MagnetPath`)."""
+    """The simulator's magnet placed by ``rpm/pose`` from a stage in another process (a
+    :data:`rpm_sim.model.MagnetPath`).
+
+    The magnet is where the stage said it was at each sample's stamp: the poses are
+    interpolated to it by their own stamps (and extrapolated a little past the newest, as the
+    localizer does: :class:`umd_physics.magnet_track.MagnetTrack`). Holding the newest pose
+    received instead would put the simulated magnet where the stage was one DDS delivery, or a
+    loaded simulator's backlog, ago: a lag the real magnet, fixed to its stage, does not have,
+    and which the localizer (pairing by stamp) would rightly not model.
+    """
 
     def __init__(self) -> None:
-        self.pos = np.zeros((1, 3))
+        self.track = MagnetTrack()
         self.poses = 0
+        self._stamp_ns = 0
+        self._t_end = 0.0
 
-    def pose(self, position: ArrayLike) -> None:
-        self.pos = np.asarray(position, dtype=float).reshape(1, 3).copy()
-        self.poses += 1
+    @property
+    def pos(self) -> Array:
+        """(1, 3): the newest pose received (the origin before the first)."""
+        return self.track.newest().reshape(1, 3)
+
+    def pose(self, stamp_ns: int, position: ArrayLike) -> str | None:
+        """One pose; a reason when it is refused (not finite, or not newer than the last)."""
+        reason = self.track.push(stamp_ns, np.asarray(position, dtype=float))
+        self.poses += reason is None
+        return reason
+
+    def anchor(self, stamp_ns: int, t_end: float) -> None:
+        """The sample about to be stepped ends at model time ``t_end`` and is stamped
+        ``stamp_ns``: the model times of its sub-steps map onto the poses' clock by it."""
+        self._stamp_ns, self._t_end = stamp_ns, t_end
 
     def path(self, t: float) -> Array:
-        return self.pos
+        if not self.track.active:
+            return np.zeros((1, 3))
+        return self.track.at(self._stamp_ns + round((t - self._t_end) * 1e9)).reshape(1, 3)

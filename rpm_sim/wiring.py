@@ -49,7 +49,8 @@ class Wiring:
         r = convert.magnet_pose_of(msg)
         if isinstance(r, str):
             return self.node.helper.reject(r)
-        self.drv.external.pose(r[1])         # type: ignore[union-attr]
+        if reason := self.drv.external.pose(*r):      # type: ignore[union-attr]
+            self.node.helper.reject(reason)
 
     def _on_command(self, msg: TwistStamped) -> None:
         v = convert.stage_command_of(msg)

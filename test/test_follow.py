@@ -84,7 +84,7 @@ def test_stream_with_follow_refuses_far_goals_and_stops_the_stage_on_a_stale_pos
     u = None
     for k in range(1, 300):
         t = k * 0.002
-        assert s.on_pose((k, np.array([0.0, 1e-5 * k, 0.0])), t) is None
+        assert s.on_pose((2_000_000 * k, np.array([0.0, 1e-5 * k, 0.0])), t) is None
         u, reason, _ = s.on_estimate(2_000_000 * k, np.array([0.0, 0.0, -GAP]), _cov()[0], t)
         assert reason is None
         assert s.stage is not None and s.stage[1] > 0.0       # the stage moves toward the goal
@@ -104,8 +104,42 @@ def test_stream_with_follow_refuses_far_goals_and_stops_the_stage_on_a_stale_pos
     us = [s.tick(t0 + 0.16 + 0.02 * i)[0] for i in range(1, 200)]
     assert us[-1] == 0.0 and all(b <= a for a, b in zip(us, us[1:]))
     # poses return: driving resumes
-    s.on_pose((10_000, np.array([0.0, 0.003, 0.0])), t0 + 5.0)
+    s.on_pose((2_000_000 * 4999, np.array([0.0, 0.003, 0.0])), t0 + 5.0)
     s.tick(t0 + 5.0)
     u3, _, resumed = s.on_estimate(2_000_000 * 5000, np.array([0.0, 0.0, -GAP]), _cov()[0],
                                    t0 + 5.001)
     assert resumed and u3 is not None and math.isfinite(u3)
+
+
+def test_follow_places_a_late_estimate_with_the_magnet_where_it_was_at_the_stamp() -> None:
+    """Live, an estimate arrives hundreds of ms after its sample, while the stage moves on. The
+    roller's world position is the estimate plus the magnet at the estimate's stamp; only the
+    stage's pull toward the hold point uses where the magnet is now."""
+    cfg = FollowConfig(follow_dither=0.0)
+    rel = np.array([[0.0, 0.004, -GAP]])
+    then, now = np.array([[0.0, 0.10, 0.0]]), np.array([[0.0, 0.103, 0.0]])
+    goal = np.array([[0.0, 0.1055, 0.0]])           # 1.5 mm ahead of the roller
+    kw = dict(dt=H, p_est=rel, cov=_cov(), coupled=[True], goal=goal)
+    a, b, c = (FollowController(SafeConfig(), cfg, PRM, 1) for _ in range(3))
+    u_sync = a.update(**kw, magnet=then)                         # no latency
+    u_late = b.update(**kw, magnet=then, magnet_now=now)         # the stage moved 3 mm since
+    u_naive = c.update(**kw, magnet=now)                         # the newest pose, wrongly
+    assert u_late[0] == u_sync[0] and b.last_world[0] == pytest.approx(0.104)
+    assert c.last_world[0] == pytest.approx(0.107)    # 1.5 mm past the goal, it believes
+    assert u_sync[0] > 0.0 > u_naive[0]
+    # the pull toward the hold point (the roller) from where the magnet is now
+    assert b.last_stage[0, 1] - a.last_stage[0, 1] == pytest.approx(-cfg.stage_gain * 0.003)
+
+
+def test_stream_interpolates_the_magnet_to_the_estimates_stamp() -> None:
+    ctl = make_controller('follow', 1, params=PRM)
+    s = ControlStream(ctl, StreamConfig(max_accel=50.0), sample_rate=500.0, now=0.0)
+    s.set_goal(np.array([0.0, 0.3, 0.0]))
+    for k in range(100):                           # 100 Hz poses, the stage at 10 mm/s
+        assert s.on_pose((10_000_000 * k, np.array([0.0, 1e-4 * k, 0.0])), 0.01 * k) is None
+    assert 'not newer' in s.on_pose((10_000_000 * 50, np.array([0.0, 1.0, 0.0])), 1.0)
+    # an estimate of a sample 0.345 s older than the newest pose
+    _, reason, _ = s.on_estimate(645_000_000, np.array([0.0, 0.002, -GAP]), _cov()[0], 1.0)
+    assert reason is None
+    assert ctl.last_world[0] == pytest.approx(0.002 + 0.00645)    # not + 0.0099 (newest)
+    np.testing.assert_array_equal(s.magnet, [0.0, 0.0099, 0.0])

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections import OrderedDict
 
 import pytest
 
@@ -27,6 +28,7 @@ from msg_defs import convert
 from msg_defs.ros_io import PUB_QOS, SUB_QOS
 from msg_defs.topics import (DIAGNOSTICS, GOAL, MAGNET_POSE, POSE_ESTIMATE_WORLD,
                              POSE_TRUE, STAGE_COMMAND, VELOCITY_COMMAND)
+from umd_physics.magnet_track import MagnetTrack
 
 #: not in ``make test``: 9 of 16 runs failed on this 2-core machine, and the causes are not
 #: found (docs/limitations.md): graph-wide stalls of seconds, the live estimate 15-25 mm behind
@@ -47,6 +49,10 @@ class Listener:
         self.magnet: tuple[float, float] | None = None    # (stamp s, y)
         self.pose_times: list[float] = []
         self.rel: float | None = None
+        self.true_ns = self.est_ns = 0
+        self.true_world = self.est_err = math.nan
+        self._truths: OrderedDict[int, float] = OrderedDict()
+        self.track = MagnetTrack()
         self.world_est: float | None = None
         self.stage_cmds: list[tuple[float, float]] = []    # (received, v_y)
         self.cmds: list[tuple[float, float]] = []
@@ -73,14 +79,29 @@ class Listener:
         r = convert.magnet_pose_of(msg)
         assert not isinstance(r, str), r
         self.magnet = (r[0] * 1e-9, float(r[1][1]))
+        self.track.push(*r)
         self.pose_times.append(time.monotonic())
 
     def _true(self, msg: object) -> None:
+        # the truth is relative to the simulator's magnet, which is where the stage said it
+        # was at the sample's stamp (rpm_sim.stage.ExternalMagnet)
+        self.true_ns = convert.stamp_to_ns(msg.header.stamp)  # type: ignore[attr-defined]
         self.rel = float(msg.pose.position.y)  # type: ignore[attr-defined]
+        self.true_world = self.rel + float(self.track.at(self.true_ns)[1])
+        self._truths[self.true_ns] = self.true_world
+        while len(self._truths) > 5000:
+            self._truths.popitem(last=False)
 
     def _est(self, msg: object) -> None:
-        _, p, _ = convert.pose_estimate_of(msg)
+        self.est_ns, p, _ = convert.pose_estimate_of(msg)
         self.world_est = float(p[1])
+        if (truth := self._truths.get(self.est_ns)) is not None:
+            self.est_err = self.world_est - truth     # the same sample's truth
+
+    @property
+    def behind_ms(self) -> float:
+        """How far the newest estimate's stamp is behind the newest truth's (ms)."""
+        return (self.true_ns - self.est_ns) * 1e-6
 
     def _diag(self, msg: object) -> None:
         for st in msg.status:  # type: ignore[attr-defined]
@@ -88,9 +109,8 @@ class Listener:
 
     @property
     def world(self) -> float | None:
-        if self.rel is None or self.magnet is None:
-            return None
-        return self.rel + self.magnet[1]
+        """The roller's true y in world, at the newest truth's stamp."""
+        return None if self.rel is None or self.magnet is None else self.true_world
 
 
 def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node: object) -> None:
@@ -116,15 +136,16 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
     t0 = time.monotonic()
     goal_pub.publish(convert.goal_msg(0, (0.0, GOAL_Y, 0.0)))
     spin_for(rclpy_node, 8.0)                            # acquired after 3-4 s
-    early = (lis.world_est - lis.world) * 1e3
+    early = lis.est_err * 1e3
     # 0.3 m at the step-out limit at 150 mm (about 5.8 mm/s): t_min 58 s, plus acquisition
-    track: list[tuple[float, float, float]] = []       # (t s, world mm, estimate error mm)
+    track: list[tuple[float, ...]] = []       # (t s, world mm, estimate error mm, behind ms, ...)
     arrived = False
     while not arrived and time.monotonic() - t0 < 150.0:
         arrived = spin_for(rclpy_node, 2.0, lambda: lis.world is not None
                            and abs(lis.world - GOAL_Y) < 5e-3)
         track.append((round(time.monotonic() - t0, 1), round(lis.world * 1e3, 1),
-                       round((lis.world_est - lis.world) * 1e3, 2)))
+                       round(lis.est_err * 1e3, 2), round(lis.behind_ms),
+                       round(lis.magnet[1] * 1e3, 1)))
     took = time.monotonic() - t0
     hist = []
     for _ in range(20):                                  # then it settles where it believes
@@ -135,13 +156,15 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
     loc = lis.diag.get('umd_localizer', {})
     stage = lis.diag.get('rpm_stage', {})
     print(f'follow 0.3 m: within 5 mm {arrived} after {took:.1f} s; 10 s later: world error '
-          f'{(lis.world - GOAL_Y) * 1e3:+.2f} mm, estimate {(lis.world_est - lis.world) * 1e3:+.2f}'
+          f'{(lis.world - GOAL_Y) * 1e3:+.2f} mm, estimate {lis.est_err * 1e3:+.2f}'
           f' mm off, magnet at {lis.magnet[1]:.4f} m, slips {sim.get("slips")}, newest pose '
           f'at most {loc.get("magnet_pose_lead_max_ms")} ms behind a sample; estimate error 8 s '
           f'after the goal {early:+.2f} mm')
+    print('during the move (t s, world mm, estimate error mm, estimate behind the truth ms, '
+          'magnet mm):',
+          track)
     assert arrived, (lis.world, lis.world_est, lis.magnet, procs.log('umd_controller'))
     # the final error is the live localizer's on arrival (offline, 0.9-1.2 mm; control.md)
-    print('during the move (t s, world mm, estimate error mm):', track)
     assert abs(lis.world - GOAL_Y) < 3e-3, hist     # (world, estimate, magnet) mm every 0.5 s
     assert abs(lis.magnet[1] - GOAL_Y) < 0.03            # the magnet came along
     assert sim.get('slips') == '0' and sim.get('stage') == 'external'

@@ -69,7 +69,7 @@ def test_shift_before_the_first_sample_moves_the_prior_into_the_magnets_frame() 
 
 
 def test_magnet_track_interpolates_extrapolates_and_goes_stale() -> None:
-    from umd_localizer.magnet import MagnetTrack
+    from umd_physics.magnet_track import MagnetTrack
     tr = MagnetTrack(timeout=0.1)
     assert not tr.active and (tr.at(123) == 0.0).all()           # no pose: at the origin
     for k in range(5):                                            # 100 Hz, 1 mm per pose

@@ -116,3 +116,35 @@ def test_driver_stage_command_timeout_stops_the_stage() -> None:
     with pytest.raises(ParameterError, match='stage'):
         plain.stage_command([0.0, 0.01, 0.0], 0.0)
     assert plain.stage_status() == {} and plain.step().magnet is None
+
+
+def test_external_magnet_is_where_the_stage_said_at_each_samples_stamp() -> None:
+    """stage:=external: the simulated magnet follows rpm/pose by the poses' stamps, not by
+    when they arrive. Poses of a stage at 20 mm/s come in bursts, late (a loaded graph); the
+    magnet at each sample is the pose interpolated to the sample's stamp, so the truth the
+    simulator publishes and the pairing the localizer makes agree."""
+    prm = PhysicalParams(gap=0.15)
+    t0 = 10**18
+    drv = SimDriver(prm, SimOptions(current_noise=0.0), t0_ns=t0, drop_backlog=False, now=0.0,
+                    stage=StageOptions(stage='external'))
+    ext = drv.external
+    assert ext is not None and ext.path(0.0).tolist() == [[0.0, 0.0, 0.0]]   # before any pose
+
+    def y_at(stamp_ns: int) -> float:
+        return 0.02 * (stamp_ns - t0) * 1e-9                  # the stage's truth (m)
+    pose_ns = [t0 + 10_000_000 * k for k in range(200)]         # 100 Hz stamps, 2 s
+    fed = 0
+    for k in range(1, 1000):
+        stamp = drv.pacer.peek_stamp_ns(t0)
+        if k % 50 == 0:   # every 0.1 s, the poses up to 0.15 s past this sample arrive
+            while fed < len(pose_ns) and pose_ns[fed] <= stamp + 150_000_000:
+                assert ext.pose(pose_ns[fed], [0.0, y_at(pose_ns[fed]), 0.0]) is None
+                fed += 1
+        s = drv.step()
+        assert s.stamp_ns == stamp
+        if fed:
+            # the magnet at the end of the sample, from the simulator's own geometry
+            assert float(ext.path(drv.sim.state.t)[0, 1]) == pytest.approx(
+                y_at(stamp), abs=1e-12 if pose_ns[fed - 1] >= stamp else 0.02 * 0.35)
+    assert 'not newer' in ext.pose(pose_ns[0], [0.0, 0.0, 0.0])
+    assert ext.poses == fed and ext.pos[0, 1] == pytest.approx(y_at(pose_ns[fed - 1]))

@@ -101,15 +101,20 @@ class FollowController:
         return self.cfg.stage_travel
 
     def update(self, *, dt: float, p_est: ArrayLike, cov: ArrayLike, coupled: ArrayLike,
-               goal: ArrayLike, magnet: ArrayLike | None = None) -> Array:
+               goal: ArrayLike, magnet: ArrayLike | None = None,
+               magnet_now: ArrayLike | None = None) -> Array:
         """One step: p (n, 3) relative to the magnet, goal (n, 3) and magnet (n, 3) in world
-        -> Omega_des (n,); the stage command is left in :attr:`last_stage` (n, 3)."""
+        -> Omega_des (n,); the stage command is left in :attr:`last_stage` (n, 3).
+
+        ``magnet`` is where the magnet was at the estimate's stamp (it places the roller in
+        world); ``magnet_now`` (default: the same) is where it is now, for the stage's pull
+        toward the hold point. Live, the estimate arrives after its sample, and the stage has
+        moved meanwhile: adding the newest pose to an old relative estimate would misplace the
+        roller by the stage's travel over the latency, and the spin and the stage would chase
+        that error."""
         c, n = self.cfg, self.n
-        s = (np.zeros((n, 3)) if magnet is None
-             else np.broadcast_to(np.asarray(magnet, dtype=float), (n, 3)).copy())
-        if not np.isfinite(s).all():
-            msg = 'follow: the magnet position is not finite'
-            raise ParameterError(msg)
+        s = self._magnet(magnet)
+        s_now = s if magnet_now is None else self._magnet(magnet_now)
         p = np.asarray(p_est, dtype=float).reshape(n, 3)
         g = np.asarray(goal, dtype=float).reshape(n, 3)
         u = self.spin.update(dt=dt, p_est=p, cov=cov, coupled=coupled, goal=g - s)
@@ -119,10 +124,10 @@ class FollowController:
         ph = 2.0 * math.pi / c.follow_dither_period
         swing = c.follow_dither * math.sin(ph * self.t)
         target = np.clip(y + c.follow_offset + swing, -lim, lim)
-        v = (self._a * u + c.stage_gain * (target - s[:, 1])
+        v = (self._a * u + c.stage_gain * (target - s_now[:, 1])
              + c.follow_dither * ph * math.cos(ph * self.t))
         v = np.clip(v, -c.stage_speed_limit, c.stage_speed_limit)
-        at_hi, at_lo = s[:, 1] >= lim, s[:, 1] <= -lim
+        at_hi, at_lo = s_now[:, 1] >= lim, s_now[:, 1] <= -lim
         v = np.where((at_hi & (v > 0.0)) | (at_lo & (v < 0.0)), 0.0, v)
         stopped = self.spin.last_state >= 4                    # stepped out or invalid
         v = np.where(stopped | ~np.isfinite(v), 0.0, v)
@@ -131,6 +136,14 @@ class FollowController:
         self.last_world = np.where(np.isfinite(y), y, self.last_world)
         self.last_at_travel = at_hi | at_lo
         return u
+
+    def _magnet(self, magnet: ArrayLike | None) -> Array:
+        s = (np.zeros((self.n, 3)) if magnet is None
+             else np.broadcast_to(np.asarray(magnet, dtype=float), (self.n, 3)).copy())
+        if not np.isfinite(s).all():
+            msg = 'follow: the magnet position is not finite'
+            raise ParameterError(msg)
+        return s
 
     def diagnostics(self, i: int = 0) -> dict[str, str]:
         return {**self.spin.diagnostics(i),

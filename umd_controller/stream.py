@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from msg_defs.params import PhysicalParams, check_fields, param
 from msg_defs.topics import EstimateState
+from umd_physics.magnet_track import MagnetTrack
 from umd_controller.pid import PositionController
 from umd_controller.search import SearchMotion, search_speed
 
@@ -100,6 +101,9 @@ class ControlStream:
         self._last_tick = now
         self._stall_pending = False
         self.magnet = np.zeros(3)             #: the magnet's last position in world (rpm/pose)
+        #: the recent poses: an estimate is placed in world with the magnet where it was at the
+        #: estimate's stamp, which on a loaded graph is hundreds of ms before the newest pose
+        self.magnet_track = MagnetTrack()
         self._pose_rx: float | None = None
         self.pose_stale = False
         #: the stage command (3,) m/s to publish after this estimate or tick, or None
@@ -118,6 +122,8 @@ class ControlStream:
         p = np.asarray(pose[1], dtype=float).reshape(3)
         if not np.isfinite(p).all():
             return f'magnet pose {p.tolist()} is not finite'
+        if reason := self.magnet_track.push(pose[0], p):
+            return reason
         self.magnet, self._pose_rx = p.copy(), now
         return None
 
@@ -225,7 +231,15 @@ class ControlStream:
         if self.stepped_out:
             self.stepped_out = False
             self.ctl.reset()
-        extra = {'magnet': self.magnet[None, :]} if self.carries else {}
+        extra: dict[str, Any] = {}
+        if self.carries:
+            # the magnet at the estimate's stamp, and now: the newest pose, unless the
+            # estimate is newer than it (poses late), when the stamp's position is the newest
+            # known (the newest pose would be older than the estimate, and the stage's pull
+            # toward the roller would then feed back its own speed)
+            then = self.magnet_track.at(stamp_ns)
+            now_ = self.magnet if self.magnet_track.age(stamp_ns) < 0.0 else then
+            extra = {'magnet': then[None, :], 'magnet_now': now_[None, :]}
         try:
             u = float(self.ctl.update(dt=min(max(dt, 0.1 * h), 0.1), p_est=p[None, :],
                                       cov=cov[None, :, :], coupled=np.array([self.usable]),

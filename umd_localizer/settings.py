@@ -19,7 +19,7 @@ from msg_defs.errors import ParameterError
 from msg_defs.params import PHYSICAL_SPECS, ParamSpec, PhysicalParams, specs_of
 from msg_defs.topics import JOINT_NAME
 from umd_localizer.base import Localizer
-from umd_localizer.magnet import POSE_TIMEOUT
+from umd_physics.magnet_track import POSE_TIMEOUT
 from umd_localizer.registry import BASES, ESTIMATORS, OPTIONS, default_estimator, make_estimator
 
 __all__ = ['LOCALIZER_SPECS', 'LocalizerSettings', 'localizer_specs', 'flatten']

@@ -7,7 +7,7 @@ long it was blind; the estimate is published only when the estimator says it is 
 its warm-up) and every number is finite; changes of the coupling state are reported. With a
 carried magnet (``rpm/pose``, :meth:`LocalizerStream.push_pose`), each pair first tells the
 estimator how far the magnet moved since the previous pair (its position interpolated to the
-pair's stamp, :class:`umd_localizer.magnet.MagnetTrack`), and the estimate is also given in
+pair's stamp, :class:`umd_physics.magnet_track.MagnetTrack`), and the estimate is also given in
 ``world``.
 
 :meth:`LocalizerStream.push_joint` / :meth:`LocalizerStream.push_torque` apply the rules one
@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from msg_defs.topics import JOINT_NAME, EstimateState
 from msg_defs.validate import JointSample, check_joint_state, missing_time
 from umd_localizer.base import Localizer, LocalizerOutput
-from umd_localizer.magnet import MagnetTrack
+from umd_physics.magnet_track import MagnetTrack
 
 __all__ = ['PAIR_BUFFER', 'Estimate', 'LocalizerStream', 'publishable']
 

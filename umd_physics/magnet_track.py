@@ -70,10 +70,17 @@ class MagnetTrack:
         self.stale = False
         if stamp_ns <= ps[0][0]:
             return ps[0][1].copy()
-        for (t0, p0), (t1, p1) in zip(reversed(list(ps)[:-1]), reversed(list(ps)[1:])):
-            if t0 <= stamp_ns <= t1:
+        t1, p1 = t_new, p_new
+        for i in range(len(ps) - 2, -1, -1):      # from the newest: stamps are usually recent
+            t0, p0 = ps[i]
+            if t0 <= stamp_ns:
                 return p0 + (p1 - p0) * ((stamp_ns - t0) / (t1 - t0))
-        return p_new.copy()                       # pragma: no cover - the loop always finds it
+            t1, p1 = t0, p0
+        return ps[0][1].copy()                    # pragma: no cover - the loop always finds it
+
+    def newest(self) -> Array:
+        """The newest position (3,) (the origin before the first pose)."""
+        return self._poses[-1][1].copy() if self._poses else np.zeros(3)
 
     def age(self, stamp_ns: int) -> float:
         """Seconds from the newest pose to ``stamp_ns`` (inf before the first)."""
