@@ -64,9 +64,17 @@ class ParamSpec:
                 raise ParameterError(msg)
             return int(v)
         if kind is str:
+            if isinstance(value, bool) and self.choices:
+                # YAML 1.1, which ROS parses parameters with, reads an unquoted y/yes/on (or
+                # n/no/off) as a boolean: ``-p stage:=y`` arrives as true
+                hit = [c for c in self.choices if c.lower() in _YAML_BOOL[value]]
+                if len(hit) == 1:
+                    return hit[0]
             if not isinstance(value, str) or (self.choices and value not in self.choices):
                 allowed = f' one of {list(self.choices)}' if self.choices else ' a string'
                 msg = f'parameter {self.name!r} = {value!r} must be{allowed}'
+                if isinstance(value, bool):
+                    msg += ' (YAML reads an unquoted y, n, yes, no, on or off as a boolean)'
                 raise ParameterError(msg)
             return value
         try:
@@ -79,6 +87,10 @@ class ParamSpec:
     def describe(self) -> str:
         """The description with the unit, as a ROS parameter descriptor shows it."""
         return f'{self.description} [{self.unit}]' if self.unit else self.description
+
+
+#: the words YAML 1.1 reads as true and as false
+_YAML_BOOL = {True: ('y', 'yes', 'on', 'true'), False: ('n', 'no', 'off', 'false')}
 
 
 def param(default: Any, unit: str, description: str, lo: float = -math.inf,

@@ -88,3 +88,19 @@ def test_non_finite_passes_through_for_the_validator() -> None:
 def test_invalid_conventions_are_refused_by_name(kwargs: dict[str, object], name: str) -> None:
     with pytest.raises(ParameterError, match=name):
         DriverUnits(**kwargs)  # type: ignore[arg-type]
+
+
+def test_a_choice_given_as_a_yaml_boolean() -> None:
+    """ROS parses parameters as YAML 1.1: ``-p stage:=y`` arrives as true. A string parameter
+    with choices takes the one choice that YAML word spells, and refuses anything else with a
+    message that says why."""
+    from msg_defs.errors import ParameterError
+    from msg_defs.params import ParamSpec
+    stage = ParamSpec('stage', 'none', '', 'carrier', choices=('none', 'y', 'yz', 'external'))
+    assert stage.check(True) == 'y' and stage.check('yz') == 'yz'
+    with pytest.raises(ParameterError, match='unquoted y, n'):
+        stage.check(False)
+    onoff = ParamSpec('mode', 'off', '', 'm', choices=('on', 'off', 'auto'))
+    assert (onoff.check(True), onoff.check(False)) == ('on', 'off')
+    with pytest.raises(ParameterError, match="must be one of"):
+        ParamSpec('controller', 'safe', '', 'c', choices=('safe', 'pid')).check(True)
