@@ -25,8 +25,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-__all__ = ['CdrReader', 'decode_joint_state', 'joint_state_arrays', 'joint_state_layout',
-           'read_joint_fields', 'read_torque', 'read_pose_estimate', 'FieldEncoder',
+__all__ = ['decode_joint_state', 'joint_state_arrays', 'joint_state_layout',
+           'read_joint_fields', 'read_torque', 'read_pose_estimate', 'read_pose_stamped',
+           'read_float64_array', 'FieldEncoder',
            'TorqueEncoder', 'PoseEncoder']
 
 _LE = b'\x00\x01'             # encapsulation: CDR (XCDR1), little endian
@@ -38,45 +39,6 @@ _P3 = struct.Struct('<3d')
 #: zeros in the template too). Row 2's tail and rows 3-5 keep the template's values.
 _COV3 = struct.Struct('<3d24x3d24x3d')
 _ZEROS9 = (0.0,) * 9
-
-
-class CdrReader:
-    """Minimal sequential reader of a serialized (XCDR1) message, either byte order."""
-
-    __slots__ = ('b', 'e', 'o')
-
-    def __init__(self, buf: bytes) -> None:
-        self.b = buf
-        self.e = '<' if buf[1] == 1 else '>'
-        self.o = 0
-
-    def _take(self, fmt: str, size: int, count: int = 1) -> tuple[Any, ...]:
-        self.o = (self.o + size - 1) // size * size
-        v = struct.unpack_from(f'{self.e}{count}{fmt}', self.b, 4 + self.o)
-        self.o += size * count
-        return v
-
-    def u32(self) -> int:
-        return int(self._take('I', 4)[0])
-
-    def stamp_ns(self) -> int:
-        sec, nsec = self._take('i', 4)[0], self._take('I', 4)[0]
-        return int(sec) * 1_000_000_000 + int(nsec)
-
-    def skip_string(self) -> None:
-        n = self.u32()
-        self.o += n
-
-    def f64(self, count: int) -> tuple[float, ...]:
-        return self._take('d', 8, count) if count else ()
-
-    def f64_seq(self) -> tuple[float, ...]:
-        return self.f64(self.u32())
-
-    def header(self) -> int:
-        ns = self.stamp_ns()
-        self.skip_string()
-        return ns
 
 
 # -- sensor_msgs/JointState ---------------------------------------------------------------------
@@ -205,6 +167,30 @@ def read_pose_estimate(buf: bytes) -> tuple[int, Any, Any] | None:
         v = np.frombuffer(buf, dtype='<f8', count=43, offset=h[1])
         return h[0], v[:3].copy(), v[7:].reshape(6, 6)[:3, :3].copy()
     except (struct.error, IndexError, ValueError):
+        return None
+
+
+def read_pose_stamped(buf: bytes) -> tuple[int, tuple[float, float, float]] | None:
+    """(stamp ns, position (x, y, z)) of a little-endian CDR PoseStamped, or None."""
+    try:
+        h = _stamped(buf, 56)
+        return None if h is None else (h[0], _P3.unpack_from(buf, h[1]))
+    except (struct.error, IndexError):
+        return None
+
+
+def read_float64_array(buf: bytes) -> tuple[float, ...] | None:
+    """``data`` of a little-endian CDR Float64MultiArray with no layout dimensions (what
+    :func:`msg_defs.convert.velocity_command_msg` publishes), or None."""
+    try:
+        if buf[0:2] != _LE or struct.unpack_from('<2I', buf, 4) != (0, 0):
+            return None
+        (n,) = struct.unpack_from('<I', buf, 12)         # dim is empty, data_offset is 0
+        pos = _al(16, 8) if n else 16
+        if not pos + 8 * n <= len(buf) < pos + 8 * n + 8:       # the end may be padded
+            return None
+        return struct.unpack_from(f'<{n}d', buf, pos)
+    except (struct.error, IndexError):
         return None
 
 

@@ -18,13 +18,14 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 from rclpy.serialization import deserialize_message, serialize_message
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseWithCovarianceStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, WrenchStamped
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 
 from msg_defs import cdr
 from msg_defs.convert import (diagnostic_array, joint_fields, joint_state, pose_estimate_msg,
-                              pose_estimate_of, pose_stamped_msg, torque_msg,
+                              pose_estimate_of, pose_stamped_msg, stamp_to_ns, torque_msg,
                               velocity_command_msg)
 from msg_defs.convert import torque_of as torque_of_msg
 from msg_defs.dds import use_dds_profile
@@ -103,6 +104,21 @@ def raw_pose_estimate(raw: bytes) -> tuple[int, Any, Any] | str:
                  'estimate')
 
 
+def raw_pose_stamped(raw: bytes) -> tuple[int, tuple[float, float, float]] | str:
+    """(stamp ns, position (x, y, z)) of a serialized PoseStamped (``umd/pose_true``,
+    ``rpm/pose``), unchecked, or why the bytes are not one."""
+    return _read(raw, cdr.read_pose_stamped, PoseStamped, lambda m: (
+        stamp_to_ns(m.header.stamp), (m.pose.position.x, m.pose.position.y,
+                                      m.pose.position.z)), 'pose')
+
+
+def raw_float64_array(raw: bytes) -> tuple[float, ...] | str:
+    """``data`` of a serialized Float64MultiArray (``rpm/velocity_command``), unchecked, or why
+    the bytes are not one."""
+    return _read(raw, cdr.read_float64_array, Float64MultiArray, lambda m: tuple(m.data),
+                 'Float64MultiArray')
+
+
 def command_encoder() -> cdr.FieldEncoder:
     """``encode(omega)``: the bytes rclpy would publish for
     :func:`msg_defs.convert.velocity_command_msg`."""
@@ -164,7 +180,9 @@ def declare_specs(node: Node, specs: Iterable[ParamSpec]) -> dict[str, Any]:
             default = float(default)
         elif spec.kind is tuple:
             default = [float(v) for v in default]
-        desc.dynamic_typing = spec.kind in (float, int)
+        # numbers may come as either type; a choice may come as a YAML boolean (ParamSpec.check)
+        desc.dynamic_typing = spec.kind in (float, int) or (spec.kind is str
+                                                           and bool(spec.choices))
         if spec.kind is tuple and not default:     # an empty list has no type of its own
             default = Parameter.Type.DOUBLE_ARRAY
         val = node.declare_parameter(spec.name, default, desc).value

@@ -8,13 +8,13 @@ import math
 import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
-from geometry_msgs.msg import PoseWithCovarianceStamped as PoseCov, WrenchStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped as PoseCov, WrenchStamped
 from sensor_msgs.msg import JointState
 
 from msg_defs import cdr, convert
 from msg_defs.ros_io import (command_encoder, joint_state_encoder, pose_encoder, pose_true_encoder,
-                             raw_joint_fields, raw_pose_estimate,
-                             raw_torque, torque_encoder)
+                             raw_float64_array, raw_joint_fields, raw_pose_estimate,
+                             raw_pose_stamped, raw_torque, torque_encoder)
 from msg_defs.topics import FRAME_BASE, FRAME_WORLD
 
 pytestmark = pytest.mark.unit
@@ -118,7 +118,7 @@ def test_encoders_give_the_messages_rclpy_publishes() -> None:
             cov = None if i % 10 == 0 else a @ a.T
             got = pe.encode(ns, p, cov)
             _same(got, serialize_message(convert.pose_estimate_msg(ns, p, cov, frame)), PoseCov)
-            assert cdr.CdrReader(got).header() == ns
+            assert cdr.read_pose_estimate(got)[0] == ns
 
 
 def test_bag_tools_and_nodes_share_the_template_rule() -> None:
@@ -179,3 +179,36 @@ def test_simulator_encoders_give_the_messages_rclpy_publishes() -> None:
         p, psi = RNG.normal(size=3) * 0.1, float(RNG.normal() * 100.0)
         got = pe.encode(ns, *p, *convert.pose_true_quaternion(psi))
         _same(got, serialize_message(convert.pose_true_msg(ns, p, psi)), PoseStamped)
+
+
+@pytest.mark.parametrize('frame', ['', 'w', 'world', 'rpm_base', 'a' * 13])
+def test_pose_stamped_read_in_place_equals_the_message(frame: str) -> None:
+    for p in ((0.0, 0.0, 0.0), (1e-3, -0.15, -0.12), (math.nan, math.inf, -1e300)):
+        raw = serialize_message(convert.pose_stamped_msg(42_000_000_007, p, (0.5, 0.5, 0.5, 0.5),
+                                                         frame))
+        m = deserialize_message(raw, PoseStamped)
+        want = (convert.stamp_to_ns(m.header.stamp),
+                (m.pose.position.x, m.pose.position.y, m.pose.position.z))
+        for got in (cdr.read_pose_stamped(raw), raw_pose_stamped(raw)):
+            assert got is not None and got[0] == want[0]
+            np.testing.assert_array_equal(got[1], want[1])
+    for bad in (raw[:30], b''):
+        assert cdr.read_pose_stamped(bad) is None
+        assert str(raw_pose_stamped(bad)).startswith('malformed pose')
+
+
+def test_float64_array_read_in_place_equals_the_message() -> None:
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+    for data in ([], [20.0], [1.0, math.nan, -math.inf], list(RNG.normal(size=7))):
+        m = Float64MultiArray()
+        m.data = data
+        raw = serialize_message(m)
+        assert cdr.read_float64_array(raw) is not None
+        np.testing.assert_array_equal(raw_float64_array(raw), data)
+    m.layout.dim = [MultiArrayDimension(label='x', size=7, stride=7)]   # a layout: via rclpy
+    raw = serialize_message(m)
+    assert cdr.read_float64_array(raw) is None
+    np.testing.assert_array_equal(raw_float64_array(raw), m.data)
+    for bad in (raw[:10], b''):
+        assert cdr.read_float64_array(bad) is None
+        assert str(raw_float64_array(bad)).startswith('malformed Float64MultiArray')

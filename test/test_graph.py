@@ -140,6 +140,7 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
                   GOAL, DIAGNOSTICS):
         assert s['counts'][topic] > 0, topic
     assert s['nan_published'] == 0
+    assert s['undecodable'] == 0
     if processes:   # the children stopped cleanly on SIGINT
         assert s['exit_codes'] == dict.fromkeys(
             ('rpm_observer', 'umd_localizer', 'umd_controller', 'rpm_sim'), 0), (
@@ -311,6 +312,8 @@ def test_controller_refuses_goals_and_stops_on_stale_estimates(procs: object,
     ('umd_localizer', 'gap', '-0.05'),
     ('umd_localizer', 'observer_cutoff', '-1.0'),
     ('umd_controller', 'omega_max', '0.0'),
+    ('rpm_sim', 'stage', 'n'),                 # YAML: false, not a choice (was a traceback)
+    ('umd_controller', 'controller', '1'),
 ])
 def test_invalid_parameter_refused_at_start(exe: str, param: str, value: str) -> None:
     r = subprocess.run([_exe(exe), '--ros-args', '-p', f'{param}:={value}'], env=ros_env(),

@@ -17,7 +17,6 @@ import math
 import os
 import shutil
 import signal
-import struct
 import subprocess
 import sys
 import tempfile
@@ -31,28 +30,27 @@ import numpy as np
 import rclpy
 from rclpy.executors import Executor, ExternalShutdownException
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PointStamped, PoseStamped, PoseWithCovarianceStamped, WrenchStamped
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt8
 
-from msg_defs import convert
-from msg_defs.cdr import CdrReader as _Cdr   # the monitor takes the 500 Hz topics raw
+from msg_defs import convert, ros_io
 from msg_defs.dds import use_dds_profile
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.ros_io import (DEFAULT_EXECUTOR, EXECUTORS, LATCHED_QOS, PUB_QOS, SUB_QOS,
                              make_executor)
 from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, ESTIMATE_STATE, GOAL,
-                             JOINT_STATES, POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND,
-                             EstimateState)
+                             JOINT_STATES, MAGNET_POSE, POSE_ESTIMATE, POSE_TRUE,
+                             VELOCITY_COMMAND, EstimateState)
 from rpm_observer.node import ObserverNode
 from rpm_sim.node import SimNode
 from rpm_sim.pacing import Delivery
 from umd_controller.node import ControllerNode
 from umd_localizer.node import LocalizerNode
+from umd_physics.magnet_track import MagnetTrack
 from umd_run.scenarios import SCENARIOS, Scenario, get_scenario
 
 __all__ = ['ScenarioNode', 'MonitorNode', 'summarise', 'format_summary', 'main', 'NODE_NAMES']
@@ -120,48 +118,6 @@ class ScenarioNode(Node):
                                                 (0.0, goal, self.goal_z)))
 
 
-def _parse_js(c: _Cdr) -> tuple[int, tuple[float, ...]]:
-    ns = c.header()
-    for _ in range(c.u32()):
-        c.skip_string()
-    return ns, c.f64_seq() + c.f64_seq() + c.f64_seq()
-
-
-def _parse_cmd(c: _Cdr) -> tuple[float, ...]:
-    for _ in range(c.u32()):
-        c.skip_string()
-        c.u32()
-        c.u32()
-    c.u32()
-    return c.f64_seq()
-
-
-def _parse_torque(c: _Cdr) -> tuple[int, float]:
-    ns = c.header()
-    return ns, c.f64(6)[3]
-
-
-def _parse_pose(c: _Cdr) -> tuple[int, tuple[float, ...]]:
-    ns = c.header()
-    return ns, c.f64(3)
-
-
-def _parse_pose_cov(c: _Cdr) -> tuple[int, tuple[float, ...], tuple[float, ...]]:
-    ns = c.header()
-    pos = c.f64(3)
-    c.f64(4)
-    return ns, pos, c.f64(36)
-
-
-def _same(a: Any, b: Any) -> bool:
-    """Equal nested tuples of numbers (NaN equals NaN)."""
-    if isinstance(a, tuple) and isinstance(b, tuple):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
-    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
-        return True
-    return bool(a == b)
-
-
 class _Stats:
     """Running mean/std/max of |error|."""
 
@@ -225,49 +181,32 @@ class MonitorNode(Node):
         self.goal_y: float | None = None
         self.diag: dict[str, dict[str, Any]] = {}
         self.t_final_window: list[float] = []
-        self._parsers: dict[str, tuple[type, Callable[[_Cdr], Any], Callable[[Any], Any]]] = {
-            JOINT_STATES: (JointState, _parse_js, lambda m: (
-                convert.stamp_to_ns(m.header.stamp),
-                (*m.position, *m.velocity, *m.effort))),
-            VELOCITY_COMMAND: (Float64MultiArray, _parse_cmd, lambda m: tuple(m.data)),
-            DISTURBANCE_TORQUE: (WrenchStamped, _parse_torque, lambda m: (
-                convert.stamp_to_ns(m.header.stamp), m.wrench.torque.x)),
-            POSE_TRUE: (PoseStamped, _parse_pose, lambda m: (
-                convert.stamp_to_ns(m.header.stamp),
-                (m.pose.position.x, m.pose.position.y, m.pose.position.z))),
-            POSE_ESTIMATE: (PoseWithCovarianceStamped, _parse_pose_cov, lambda m: (
-                convert.stamp_to_ns(m.header.stamp),
-                (m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z),
-                tuple(m.pose.covariance))),
-        }
-        self._verified: dict[str, bool] = {}
+        self.undecodable = 0
+        #: a carried magnet (``rpm/pose``; none: fixed at the origin): the truth and the
+        #: estimate are relative to it, the goal and dead reckoning in world
+        self.magnet = MagnetTrack()
+        self.magnet_y: float | None = None
         sub = self.create_subscription
-        for topic, fn in ((JOINT_STATES, self._on_js), (VELOCITY_COMMAND, self._on_cmd),
-                          (DISTURBANCE_TORQUE, self._on_torque), (POSE_ESTIMATE, self._on_est),
-                          (POSE_TRUE, self._on_true)):
-            sub(self._parsers[topic][0], topic, fn, SUB_QOS, raw=True)
+        # the data topics raw, read as the nodes read them (msg_defs.ros_io.raw_*)
+        for msg_type, topic, fn in (
+                (JointState, JOINT_STATES, self._on_js),
+                (Float64MultiArray, VELOCITY_COMMAND, self._on_cmd),
+                (WrenchStamped, DISTURBANCE_TORQUE, self._on_torque),
+                (PoseWithCovarianceStamped, POSE_ESTIMATE, self._on_est),
+                (PoseStamped, POSE_TRUE, self._on_true),
+                (PoseStamped, MAGNET_POSE, self._on_magnet)):
+            sub(msg_type, topic, fn, SUB_QOS, raw=True)
         sub(PointStamped, GOAL, self._on_goal, SUB_QOS)
         sub(UInt8, ESTIMATE_STATE, self._on_state, LATCHED_QOS)
         sub(Clock, CLOCK, self._on_clock, SUB_QOS)
         sub(DiagnosticArray, DIAGNOSTICS, self._on_diag, SUB_QOS)
 
-    def _decode(self, topic: str, raw: bytes) -> Any:
-        """Raw CDR -> the numbers the monitor needs; verified once per topic against rclpy."""
-        msg_type, parse, extract = self._parsers[topic]
-        ok = self._verified.get(topic)
-        if ok:
-            return parse(_Cdr(raw))
-        full = extract(deserialize_message(raw, msg_type))
-        if ok is None:
-            try:
-                fast = parse(_Cdr(raw))
-            except (struct.error, IndexError):
-                fast = None
-            ok = self._verified[topic] = _same(fast, full)
-            if not ok:
-                self.get_logger().warning(f'raw decoding of {topic} disagrees with rclpy; '
-                                          'using full deserialisation')
-        return full
+    def _read(self, value: Any) -> Any:
+        """A raw reader's value, or None (counted) for bytes that are not the topic's type."""
+        if isinstance(value, str):
+            self.undecodable += 1
+            return None
+        return value
 
     def _t(self, ns: int) -> float:
         return 0.0 if self.first_js is None else (ns - self.first_js) * 1e-9
@@ -275,7 +214,10 @@ class MonitorNode(Node):
     def _on_js(self, raw: bytes) -> None:
         now = time.monotonic()
         self.counts[JOINT_STATES] += 1
-        ns, values = self._decode(JOINT_STATES, raw)
+        f = self._read(ros_io.raw_joint_fields(raw))
+        if f is None:
+            return
+        ns, values = f['stamp_ns'], (*f['position'], *f['velocity'], *f['effort'])
         if self.first_js is None:
             self.first_js, self.first_js_wall = ns, now
         elif self.h == 0.0 and ns > self.first_js:
@@ -299,29 +241,43 @@ class MonitorNode(Node):
 
     def _on_cmd(self, raw: bytes) -> None:
         self.counts[VELOCITY_COMMAND] += 1
-        if not all(math.isfinite(v) for v in self._decode(VELOCITY_COMMAND, raw)):
+        data = self._read(ros_io.raw_float64_array(raw))
+        if data is not None and not all(math.isfinite(v) for v in data):
             self.nan_published += 1
 
     def _on_torque(self, raw: bytes) -> None:
         self.counts[DISTURBANCE_TORQUE] += 1
-        if not math.isfinite(self._decode(DISTURBANCE_TORQUE, raw)[1]):
+        torque = self._read(ros_io.raw_torque(raw))
+        if torque is not None and not math.isfinite(torque[1]):
             self.nan_published += 1
 
     def _on_true(self, raw: bytes) -> None:
         self.counts[POSE_TRUE] += 1
-        ns, p = self._decode(POSE_TRUE, raw)
-        self._truth[ns] = (p[1], p[2])
+        pose = self._read(ros_io.raw_pose_stamped(raw))
+        if pose is None:
+            return
+        ns, p = pose
+        self._truth[ns] = (p[1], p[2])          # relative to the magnet, as the estimate
         while len(self._truth) > 2000:
             self._truth.popitem(last=False)
-        self.final_true = self._truth[ns]
+        m = self.magnet.at(ns)
+        self.final_true = (p[1] + m[1], p[2] + m[2])    # in world: the goal's frame
         if self.goal_y is not None and self._t(ns) >= self.scenario.duration - 2.0:
-            self.t_final_window.append(abs(p[1] - self.goal_y))
+            self.t_final_window.append(abs(self.final_true[0] - self.goal_y))
+
+    def _on_magnet(self, raw: bytes) -> None:
+        pose = self._read(ros_io.raw_pose_stamped(raw))
+        if pose is not None and self.magnet.push(pose[0], np.asarray(pose[1])) is None:
+            self.magnet_y = pose[1][1]
 
     def _on_est(self, raw: bytes) -> None:
         now = time.monotonic()
         self.counts[POSE_ESTIMATE] += 1
-        ns, p, cov = self._decode(POSE_ESTIMATE, raw)
-        if not (all(math.isfinite(v) for v in p) and all(math.isfinite(v) for v in cov)):
+        est = self._read(ros_io.raw_pose_estimate(raw))
+        if est is None:
+            return
+        ns, p, cov = est
+        if not (np.isfinite(p).all() and np.isfinite(cov).all()):
             self.nan_published += 1
             return
         t_js = self._js_wall.get(ns)
@@ -334,8 +290,9 @@ class MonitorNode(Node):
         self.err_all.add(e)
         self.err_z.add(float(p[2] - truth[1]))
         dr = self._dr.get(ns)
-        if dr is not None:
-            self.dr_all.add(dr - truth[0])
+        if dr is not None:             # dead reckoning is in world, the truth relative
+            dr -= self.magnet.at(ns)[1] + truth[0]
+            self.dr_all.add(dr)
         acq = self.acquired_ns is not None and ns >= self.acquired_ns
         if acq:
             self.err_acq.add(e)
@@ -344,7 +301,7 @@ class MonitorNode(Node):
             if acq:
                 self.err_open_acq.add(e)
             if dr is not None:
-                self.dr_open.add(dr - truth[0])
+                self.dr_open.add(dr)
 
     def _on_goal(self, msg: PointStamped) -> None:
         self.counts[GOAL] += 1
@@ -403,12 +360,14 @@ def summarise(mon: MonitorNode, *, mode: str, wall_s: float, sample_rate: float
         'prior_centre': mon.scenario.prior_centre, 'true_start': mon.scenario.start,
         'goal_y': mon.scenario.goal,
         'final_true_y': None if mon.final_true is None else mon.final_true[0],
+        'final_magnet_y': mon.magnet_y,
         'final_error': final,
         'final_window_max_error': max(mon.t_final_window) if mon.t_final_window else None,
         'latency_p50': float(np.percentile(lat, 50)) if lat.size else None,
         'latency_p99': float(np.percentile(lat, 99)) if lat.size else None,
         'latency_n': int(lat.size),
         'counts': dict(mon.counts), 'nan_published': mon.nan_published,
+        'undecodable': mon.undecodable,
         'rejected': rejected,
         'diagnostics': {k.lstrip('/'): f"{d['level']} {d['message']}"
                         for k, d in mon.diag.items()},
@@ -455,7 +414,9 @@ def format_summary(s: dict[str, Any]) -> str:
         lines.append(f"  goal p_y {s['goal_y'] * 1e3:.2f} mm, final true p_y "
                      f"{(s['final_true_y'] or 0) * 1e3:.3f} mm, final error "
                      f"{_mm(s['final_error'])} mm (max over last 2 s "
-                     f"{_mm(s['final_window_max_error'])} mm)")
+                     f"{_mm(s['final_window_max_error'])} mm)"
+                     + ('' if s.get('final_magnet_y') is None else
+                        f"; the magnet (on its stage) at {s['final_magnet_y'] * 1e3:.1f} mm"))
     if 'cpu_s' in s:
         lines.append(f"  CPU of this process {s['cpu_s']:.1f} s = {s['cpu_per_sample_ms']:.3f} ms "
                      f"per joint-state sample (budget {1e3 / s['sample_rate']:.3f} ms)")
@@ -469,7 +430,8 @@ def format_summary(s: dict[str, Any]) -> str:
     lines.append('  messages per topic:')
     for topic, n in s['counts'].items():
         lines.append(f'    {topic:26s} {n:8d}')
-    lines.append(f"  NaN published: {s['nan_published']}; rejected per node: "
+    lines.append(f"  NaN published: {s['nan_published']}; undecodable: {s['undecodable']}; "
+                 "rejected per node: "
                  + ', '.join(f'{k}={v}' for k, v in sorted(s['rejected'].items())))
     for k, v in sorted(s['diagnostics'].items()):
         lines.append(f'    diag {k}: {v}')
@@ -505,8 +467,13 @@ def _parse(argv: Sequence[str]) -> tuple[argparse.Namespace, list[str]]:
 
 def _write_yaml(path: Path, blocks: dict[str, dict[str, Any]]) -> None:
     import yaml
-    path.write_text(yaml.safe_dump({k: {'ros__parameters': v} for k, v in blocks.items()
-                                    if v}, sort_keys=False))
+
+    class Quoted(yaml.SafeDumper):
+        """Strings always quoted: ROS reads the file as YAML 1.1, where a bare y is true."""
+    Quoted.add_representer(str, lambda d, v: d.represent_scalar('tag:yaml.org,2002:str', v,
+                                                                style="'"))
+    path.write_text(yaml.dump({k: {'ros__parameters': v} for k, v in blocks.items() if v},
+                              Dumper=Quoted, sort_keys=False))
 
 
 def _exe(name: str) -> list[str]:
@@ -531,10 +498,14 @@ def _param_files(args: argparse.Namespace, scen: Scenario, tmp: Path) -> list[Pa
         'gap' in load_params_file(args.params_file, n) for n in NODE_NAMES)
     believed = {} if user_gap else {'gap': scen.gap + scen.belief_gap_error}
     base = tmp / 'scenario.yaml'
+    own = scen.node_params
     _write_yaml(base, {'/**': {'gap': scen.gap, 'umd_initial_position': scen.start,
                                **scen.params},
-                       'umd_localizer': {'umd_initial_position': scen.prior_centre, **believed},
-                       'umd_controller': believed})
+                       'rpm_sim': own.get('rpm_sim', {}),
+                       'rpm_observer': own.get('rpm_observer', {}),
+                       'umd_localizer': {'umd_initial_position': scen.prior_centre, **believed,
+                                         **own.get('umd_localizer', {})},
+                       'umd_controller': {**believed, **own.get('umd_controller', {})}})
     files = [base]
     if args.params_file:
         files.append(Path(args.params_file))

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 from msg_defs.errors import ParameterError
 
@@ -41,7 +42,10 @@ class Scenario:
     goal_offset: float = 0.02
     hold: float = 23.0
     description: str = ''
+    #: parameters of every node (the ``/**`` block)
     params: dict[str, float] = field(default_factory=dict)
+    #: parameters of one node, by node name (the simulator's stage, the controller's kind)
+    node_params: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def prior_centre(self) -> float:
@@ -79,6 +83,16 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
              description='no open loop: a goal at once, the roller 45 mm off the prior centre, '
              'the gap believed 1 mm too large; the controller searches until the localizer has '
              'acquired, then drives to p_y = +15 mm'),
+    Scenario('follow', gap=0.15, start=-0.15, belief_start=-0.14, belief_gap_error=0.001,
+             open_loop=0.0, goal_offset=0.3, hold=90.0,
+             node_params={'rpm_sim': {'stage': 'y', 'stage_start': -0.15},
+                          'umd_localizer': {'ekf.tube_half_length': 0.5,
+                                            'acquire.initial_position_sigma': 0.02},
+                          'umd_controller': {'controller': 'follow'}},
+             description='the magnet rides a simulated stage (in the simulator) along a 1 m '
+             'tube, at a 150 mm gap; the roller at -150 mm in world, the localizer told a prior '
+             'centred 10 mm off (sigma 20 mm) and a gap 1 mm too large; the follow controller '
+             'moves the roller 0.3 m, to +150 mm, twice a fixed magnet\'s reach, and holds'),
     Scenario('triangle', start=0.015, belief_start=0.0, belief_gap_error=0.0015, hold=0.0,
              description='open-loop triangle only (thesis Fig. 7), the roller 15 mm off the '
              'prior centre, the gap believed 1.5 mm too large'),
