@@ -16,7 +16,6 @@ stall. (The same rules at the stream level: test_follow.py.)
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections import OrderedDict
 
@@ -30,14 +29,7 @@ from msg_defs.topics import (DIAGNOSTICS, GOAL, MAGNET_POSE, POSE_ESTIMATE_WORLD
                              POSE_TRUE, STAGE_COMMAND, VELOCITY_COMMAND)
 from umd_physics.magnet_track import MagnetTrack
 
-#: not in ``make test``: 9 of 16 runs failed on this 2-core machine, and the causes are not
-#: found (docs/limitations.md): graph-wide stalls of seconds, the live estimate 15-25 mm behind
-#: the roller after the 0.3 m move, the probe losing the controller's commands after the stage
-#: process was killed. Run it with UMD_FLAKY_GRAPH=1.
-pytestmark = [pytest.mark.graph,
-              pytest.mark.skipif(os.environ.get('UMD_FLAKY_GRAPH') != '1',
-                                 reason='flaky (9 of 16 runs failed here, causes not found); '
-                                        'UMD_FLAKY_GRAPH=1 runs it')]
+pytestmark = pytest.mark.graph
 
 GAP, START, GOAL_Y = 0.15, -0.15, 0.15
 

@@ -24,11 +24,10 @@ import pytest
 from conftest import BIN, REPO, ros_env, spin_for
 
 from msg_defs import convert
-from msg_defs.ros_io import PUB_QOS, SUB_QOS
+from msg_defs.ros_io import PUB_QOS, SUB_QOS, raw_joint_fields
 from msg_defs.topics import (CLOCK, DIAGNOSTICS, DISTURBANCE_TORQUE, GOAL, JOINT_STATES,
                              POSE_ESTIMATE, POSE_TRUE, VELOCITY_COMMAND)
 from rpm_sim.pacing import Delivery
-from umd_run.graph import _Cdr
 
 pytestmark = pytest.mark.graph
 
@@ -81,7 +80,7 @@ class Listener:
         def cb(msg: object) -> None:
             self.counts[topic] = self.counts.get(topic, 0) + 1
             if topic == JOINT_STATES:
-                self.js_stamps.append(_Cdr(msg).stamp_ns())  # type: ignore[arg-type]
+                self.js_stamps.append(raw_joint_fields(msg)['stamp_ns'])  # type: ignore
             elif topic == DISTURBANCE_TORQUE:
                 self.torque_stamps.append(convert.stamp_to_ns(msg.header.stamp))  # type: ignore
                 if not math.isfinite(msg.wrench.torque.x):  # type: ignore[attr-defined]
@@ -166,6 +165,32 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
           f'samples in {dl.backlog_drops} backlog(s); the monitor: {s["joint_state_delivered"]}')
     assert dl.delivered is not None and dl.delivered >= DELIVERED, dl.delivered
     assert s['joint_state_delivered'] >= DELIVERED, s['joint_state_delivered']
+
+
+def test_graph_follow_scenario(tmp_path: Path) -> None:
+    """umd_graph --scenario follow --processes: the magnet rides the simulator's stage and the
+    follow controller moves the roller 0.3 m, twice a fixed magnet's reach, from a prior 10 mm
+    off and a gap believed 1 mm off; the estimate beats dead reckoning from the same prior."""
+    out_path, err_path = tmp_path / 'out.json', tmp_path / 'err.log'
+    with open(out_path, 'wb') as out, open(err_path, 'wb') as err:
+        r = subprocess.run([_exe('umd_graph'), '--scenario', 'follow', '--processes', '--json'],
+                           stdout=out, stderr=err, env=ros_env(), cwd=str(REPO), timeout=400)
+    assert r.returncode == 0, err_path.read_text(errors='replace')[-3000:]
+    s = json.loads(out_path.read_text())
+    acq, dr = s['error_after_acquired'], s['deadreckoning_all']
+    print(f"follow scenario: acquired after {s['acquired_after_s']} s; |error| after acquired "
+          f"mean {acq['mean'] * 1e3:.2f} max {acq['max'] * 1e3:.2f} mm, dead reckoning mean "
+          f"{dr['mean'] * 1e3:.2f} mm; final error {s['final_error'] * 1e3:+.2f} mm, the magnet "
+          f"at {s['final_magnet_y']}; delivered {s['joint_state_delivered']}; "
+          f"{s['diagnostics']}")
+    assert s['nan_published'] == 0 and s['undecodable'] == 0
+    assert s['joint_state_delivered'] >= DELIVERED, s['joint_state_delivered']
+    assert s['acquired_after_s'] is not None and s['acquired_after_s'] < 10.0
+    assert acq['mean'] < 3e-3 and acq['mean'] < 0.5 * dr['mean'], (acq, dr)
+    assert abs(s['final_error']) < 3e-3, s['final_error']
+    assert abs(s['final_magnet_y'] - s['goal_y']) < 0.03          # the magnet came along
+    sim = s['diagnostic_values']['rpm_sim']
+    assert sim['slips'] == '0' and sim['stage'] == 'y', sim
 
 
 def test_entry_points_every_topic(procs: object, rclpy_node: object) -> None:
@@ -361,25 +386,22 @@ def test_invalid_parameter_refused_at_run_time(procs: object, rclpy_node: object
         assert p.poll() is None, (name, procs.log(name))  # type: ignore[attr-defined]
 
 
-def test_monitor_raw_decoding_matches_rclpy() -> None:
-    """The monitor's raw CDR readers give what rclpy's deserialisation gives."""
-    import numpy as np
-    from rclpy.serialization import serialize_message
-    from umd_run import graph as g
+def test_follow_scenario_gives_each_node_its_own_parameters(tmp_path: Path) -> None:
+    """The follow scenario's per-node parameters reach their node only; strings are quoted in
+    the generated file (ROS reads it as YAML 1.1, where a bare y is true)."""
+    import argparse
 
-    def cdr(msg: object) -> object:
-        return g._Cdr(serialize_message(msg))
-    js = convert.joint_state(123_456_789_012, 1.5, -2.0, math.nan)
-    ns, vals = g._parse_js(cdr(js))
-    assert ns == 123_456_789_012 and vals[:2] == (1.5, -2.0) and math.isnan(vals[2])
-    assert g._parse_cmd(cdr(convert.velocity_command_msg(4.5))) == (4.5,)
-    assert g._parse_torque(cdr(convert.torque_msg(99, -1.25e-3))) == (99, -1.25e-3)
-    assert g._parse_pose(cdr(convert.pose_true_msg(7, [0.0, 0.01, -0.12], 0.3))) == (
-        7, (0.0, 0.01, -0.12))
-    cov = np.diag([1e-6, 2e-6, 3e-6])
-    ns, p, c = g._parse_pose_cov(cdr(convert.pose_estimate_msg(8, [0.0, 0.02, -0.12], cov)))
-    assert (ns, p) == (8, (0.0, 0.02, -0.12))
-    assert np.array_equal(np.reshape(c, (6, 6))[:3, :3], cov)
+    from umd_run import graph as g
+    from umd_run.scenarios import get_scenario
+    sc = get_scenario('follow')
+    args = argparse.Namespace(params_file=None, estimator=None, mode=None)
+    files = g._param_files(args, sc, tmp_path)
+    m = {n: g._merged(files, [], n) for n in g.NODE_NAMES}
+    assert m['rpm_sim']['stage'] == 'y' and 'stage' not in m['umd_localizer']
+    assert m['umd_controller']['controller'] == 'follow' and 'controller' not in m['rpm_sim']
+    assert m['umd_localizer']['ekf.tube_half_length'] == 0.5
+    assert m['umd_localizer']['umd_initial_position'] == sc.prior_centre != sc.start
+    assert "'stage': 'y'" in files[0].read_text()
 
 
 def test_scenario_tells_the_localizer_a_prior_and_a_measured_gap(tmp_path: Path) -> None:
