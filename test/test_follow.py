@@ -143,3 +143,23 @@ def test_stream_interpolates_the_magnet_to_the_estimates_stamp() -> None:
     assert reason is None
     assert ctl.last_world[0] == pytest.approx(0.002 + 0.00645)    # not + 0.0099 (newest)
     np.testing.assert_array_equal(s.magnet, [0.0, 0.0099, 0.0])
+
+
+def test_stream_takes_the_estimates_stamp_as_the_stages_present_when_poses_are_late() -> None:
+    """Poses late (the stage's process starved): the newest pose is older than the estimate,
+    so the magnet at the estimate's stamp (extrapolated) is also the stage's present. Taking
+    the older newest pose as the present would feed the stage's own speed back into its
+    command."""
+    ctl = make_controller('follow', 1, params=PRM)
+    ref = make_controller('follow', 1, params=PRM)
+    s = ControlStream(ctl, StreamConfig(max_accel=50.0), sample_rate=500.0, now=0.0)
+    s.set_goal(np.array([0.0, 0.3, 0.0]))
+    for k in range(51):                            # poses up to 0.5 s, the stage at 10 mm/s
+        s.on_pose((10_000_000 * k, np.array([0.0, 1e-4 * k, 0.0])), 0.01 * k)
+    p = np.array([0.0, 0.002, -GAP])
+    s.on_estimate(600_000_000, p, _cov()[0], 0.6)   # 0.1 s past the newest pose
+    then = np.array([[0.0, 0.006, 0.0]])           # extrapolated along the stage's motion
+    ref.update(dt=0.002, p_est=p[None], cov=_cov(), coupled=[True],
+               goal=np.array([[0.0, 0.3, 0.0]]), magnet=then)
+    assert ctl.last_world[0] == pytest.approx(0.008)
+    np.testing.assert_allclose(ctl.last_stage, ref.last_stage, rtol=0, atol=1e-12)

@@ -11,6 +11,9 @@ length of the tube. Per control step and cell, with s the magnet's position in `
   error is g - y, its speed the time-optimal approach law, and its step-out limit the one at the
   pessimistic *relative* distance, |p| + k_sigma sigma. Its look-ahead along the path is off:
   the magnet comes along, so the distance ahead stays about the gap.
+* **Live timing.** y uses s at the estimate's stamp, and the stage's s_y below is its present
+  position (the newest pose, or s at the stamp when the poses are the later ones): an estimate
+  arrives after its sample, and the stage moves meanwhile (``magnet_now`` in :meth:`update`).
 * **Stage.** v_s = a Omega + ``stage_gain`` (h - s_y) + dh/dt, with the hold point
   h = y + ``follow_offset`` + ``follow_dither`` sin(2 pi t / ``follow_dither_period``): the
   roller's believed speed as a feedforward, plus a proportional pull toward the hold point.
