@@ -132,6 +132,26 @@ def test_search_motion_swings_about_the_start() -> None:
 
 
 @pytest.mark.unit
+@pytest.mark.parametrize('controller', ['pid', 'safe'])
+def test_the_search_is_never_faster_than_the_controllers_clamp(controller: str) -> None:
+    """The search commands the spin as the controller does, so the controller's omega_max
+    bounds it too: automatic (the step-out at 100 mm allows more than 2 Hz) or explicit."""
+    from umd_controller.registry import make_controller
+    from umd_controller.stream import ControlStream, StreamConfig
+    prm = PhysicalParams(gap=0.10)
+    ctl = make_controller(controller, 1, params=[prm], slip_factor=prm.slip_factor)
+    limit = ctl.cfg.omega_max
+    for cfg in (StreamConfig(), StreamConfig(search_speed=50.0),
+                StreamConfig(search_speed_max=100.0)):
+        cs = ControlStream(ctl, cfg, sample_rate=500.0, now=0.0, belief=prm)
+        assert 0.0 < cs.search.speed[0] <= min(limit, max(cfg.search_speed,
+                                                          cfg.search_speed_max))
+    # the automatic speed is capped at 2 Hz, which is the PID's clamp
+    cs = ControlStream(ctl, StreamConfig(), sample_rate=500.0, now=0.0, belief=prm)
+    assert cs.search.speed[0] == pytest.approx(min(limit, 4.0 * np.pi))
+
+
+@pytest.mark.unit
 def test_controller_searches_until_acquired_then_drives() -> None:
     """ControlStream: ACQUIRING with a goal -> search commands (never toward the goal), and
     the watchdog does not stop them; COUPLED -> the controller; LOST -> searching again."""

@@ -56,8 +56,9 @@ class StreamConfig:
                                  'frequency', 0.0, 1.0, lo_open=True)
     search_range: float = param(0.08, 'm', "the prior's half-width about umd_initial_position, "
                                 'for the automatic search speed', 0.0, 10.0)
-    search_speed_max: float = param(12.6, 'rad/s', 'the automatic search speed is at most this',
-                                    0.0, 1e4, lo_open=True)
+    search_speed_max: float = param(4.0 * math.pi, 'rad/s', 'the automatic search speed is at '
+                                    "most this (2 Hz), and any search at most the controller's "
+                                    'omega_max', 0.0, 1e4, lo_open=True)
     pose_timeout: float = param(0.25, 's', 'a carried magnet: rpm/pose older than this stops the '
                                 'stage and ramps the spin to zero', 0.0, 60.0, lo_open=True)
 
@@ -132,10 +133,12 @@ class ControlStream:
         ``search_margin`` times the step-out frequency at the prior's far edge; without a
         belief and ``search_speed`` = 0 there is no search)."""
         c = self.cfg
-        speed = c.search_speed
+        # the search commands the spin too: never faster than the controller's own clamp
+        limit = float(getattr(getattr(self.ctl, 'cfg', None), 'omega_max', math.inf))
+        speed = min(c.search_speed, limit)
         if speed == 0.0 and belief is not None:
             speed = search_speed(belief, search_range=c.search_range, margin=c.search_margin,
-                                 cap=c.search_speed_max)
+                                 cap=min(c.search_speed_max, limit))
         self.search = SearchMotion(1, speed=speed, period=c.search_period)
 
     @property

@@ -166,17 +166,20 @@ def handover_index(run: Any, label: str, i: int) -> int:
 
 def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
     from umd_controller.search import SearchMotion, search_speed
+    from umd_controller.stream import StreamConfig
     from umd_physics.stepout import StepoutModel
     n = len(task.cells)
     start = np.array([c.truth.umd_initial_position for c in task.cells])
     goals = start + np.array(task.steps)
-    speed = [search_speed(c.belief, search_range=PRIOR_HALF, margin=0.3, cap=12.6)
-             for c in task.cells]
+    live = StreamConfig()      # the controller node's defaults: the same search speed
+    speed = [search_speed(c.belief, search_range=PRIOR_HALF, margin=live.search_margin,
+                          cap=live.search_speed_max) for c in task.cells]
+    search = SearchMotion(n, speed=speed, period=live.search_period)
     run = common.run_cells(task.cells, duration=task.duration,
                            command=lambda t: np.full(n, np.nan), goal=lambda t: goals,
                            estimators=task.estimators, controller=task.controller,
                            controller_options=THESIS_OPTIONS if task.controller == 'thesis'
-                           else None, search=SearchMotion(n, speed=speed, period=2.0),
+                           else None, search=search,
                            sim_options=task.sim_options, seed=task.seed, progress=report)
     lab = task.estimators[0].label
     dr = next((s.label for s in task.estimators if s.name == 'deadreckoning'), None)
