@@ -287,8 +287,17 @@ def test_hil_vendor_driver_through_adapter_reaches_goal(procs: Procs, rclpy_node
     print(f'HIL: the estimates reached the last true stamp heard '
           f'{(time.monotonic() - lag_end + 30.0):.2f} s after the scenario ended')
     assert est, 'no estimates came out of the localizer'
-    # the vendor saw the controller's commands in turns/s: |Omega| <= omega_max = 4 pi rad/s
-    assert cmds and max(abs(c) for c in cmds) <= 2.0 + 1e-9
+    # the vendor saw the controller's commands in turns/s, never above what the default `safe`
+    # controller allows: margin x the believed step-out frequency at the gap (the nearest the
+    # roller can be), or the search's 2 Hz
+    from msg_defs.params import PhysicalParams
+    from umd_controller.safe import SafeConfig
+    from umd_controller.stream import StreamConfig
+    from umd_physics.stepout import StepoutModel
+    belief = PhysicalParams(gap=sc.gap + sc.belief_gap_error)
+    bound = max(SafeConfig().margin * float(StepoutModel.from_params(belief).omega_c(belief.gap)),
+                StreamConfig().search_speed_max) / (2.0 * math.pi)
+    assert cmds and max(abs(c) for c in cmds) <= bound + 1e-9, (max(map(abs, cmds)), bound)
     common = sorted(set(truth) & set(est))
     assert common, (f'no estimate shares a stamp with the truth: {len(truth)} true, {len(est)} '
                     'estimated')

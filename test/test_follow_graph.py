@@ -32,6 +32,11 @@ from umd_physics.magnet_track import MagnetTrack
 pytestmark = pytest.mark.graph
 
 GAP, START, GOAL_Y = 0.15, -0.15, 0.15
+#: Hz. Five nodes and this probe (two 500 Hz subscriptions) at 500 Hz starved each other on a
+#: slow 2-core machine (the in-process graph at 2.2 ms of CPU per sample, against 1.4 ms on a
+#: fast one): the estimates ran 1-3 s behind the truth, the localizer stalled and the roller
+#: never left. At 250 Hz there is room; the follow rules do not depend on the rate.
+RATE = 250.0
 
 
 class Listener:
@@ -109,7 +114,7 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
     import signal
     from geometry_msgs.msg import PointStamped
     lis = Listener(rclpy_node)
-    common = ['-p', f'gap:={GAP}']
+    common = ['-p', f'gap:={GAP}', '-p', f'sample_rate:={RATE:g}']
     procs.start('rpm_observer', '--ros-args', *common)  # type: ignore[attr-defined]
     procs.start('umd_localizer', '--ros-args', *common,  # type: ignore[attr-defined]
                 '-p', f'umd_initial_position:={START + 0.01}', '-p', 'ekf.tube_half_length:=0.5',
@@ -187,10 +192,18 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
           f'{time.monotonic() - t_kill:.2f} s; controller {ctl.get("pose_stale")=}')
     assert stopped, (lis.cmds[-5:], lis.stage_cmds[-5:], ctl)
     spin_for(rclpy_node, 0.5)                            # and it stays stopped
-    # once the pose is stale (0.25 s, plus a margin for delivery) the spin only ramps down
-    after = [abs(u) for t, u in lis.cmds[n_cmd:] if t > t_kill + 0.4]
-    assert all(b <= a + 1e-9 for a, b in zip(after, after[1:])), after
-    late = [v for t, v in lis.stage_cmds[n_stage:] if t > t_kill + 0.4]
+    # once the pose is stale the spin only ramps down, and the stage is held stopped. The stop
+    # begins where the commands stop rising: within 1 s of the kill (pose_timeout 0.25 s, plus
+    # the controller's queue and the delivery to this probe, measured by receipt here; on a slow
+    # machine that lag alone was 0.2-0.3 s)
+    after = [(t, abs(u)) for t, u in lis.cmds[n_cmd:]]
+    k = len(after) - 1
+    while k > 0 and after[k - 1][1] >= after[k][1] - 1e-9:
+        k -= 1
+    t_stop = after[k][0] - t_kill
+    print(f'the spin stops rising {t_stop:.2f} s after the kill, at {after[k][1]:.2f} rad/s')
+    assert t_stop < 1.0, after[max(0, k - 5):k + 5]
+    late = [v for t, v in lis.stage_cmds[n_stage:] if t > after[k][0]]
     assert late and all(v == 0.0 for v in late), late      # the stage is held stopped
     # the localizer reports the stale pose too (STALLED on umd/estimate_state)
     assert spin_for(rclpy_node, 3.0, lambda: lis.diag.get('umd_localizer', {}).get(

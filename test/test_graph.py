@@ -173,7 +173,10 @@ def test_graph_follow_scenario(tmp_path: Path) -> None:
     off and a gap believed 1 mm off; the estimate beats dead reckoning from the same prior."""
     out_path, err_path = tmp_path / 'out.json', tmp_path / 'err.log'
     with open(out_path, 'wb') as out, open(err_path, 'wb') as err:
-        r = subprocess.run([_exe('umd_graph'), '--scenario', 'follow', '--processes', '--json'],
+        # at 250 Hz: five processes and the monitor at 500 Hz starved each other on a slow
+        # 2-core machine (the simulator's command timed out, the roller ended 0.25 m short)
+        r = subprocess.run([_exe('umd_graph'), '--scenario', 'follow', '--processes', '--json',
+                            '--ros-args', '-p', 'sample_rate:=250.0'],
                            stdout=out, stderr=err, env=ros_env(), cwd=str(REPO), timeout=400)
     assert r.returncode == 0, err_path.read_text(errors='replace')[-3000:]
     s = json.loads(out_path.read_text())

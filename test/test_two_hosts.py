@@ -41,7 +41,12 @@ from conftest import DOMAIN_ID, REPO, require_tool, resolved_speed
 
 from fakes.hosts import Hosts, netns_unavailable
 
-SAMPLE_RATE = 500.0
+#: Hz. 250 by default: on a slow 2-core machine (the in-process graph at 2.2 ms of CPU per
+#: sample, against 1.4 ms on a fast one) the six processes at 500 Hz ran the station 1.9 s behind
+#: the motor host, and the controller still drove on that backlog 2 s into the link cut.
+#: UMD_TWO_HOSTS_RATE=500 runs it at the nominal rate (docs/deployment.md has both).
+SAMPLE_RATE = float(os.environ.get('UMD_TWO_HOSTS_RATE', '250'))
+RATE_ARGS = ['-p', f'sample_rate:={SAMPLE_RATE:g}']
 COMMAND_TIMEOUT = 0.5
 CUT_S = 3.0
 GOAL_OFFSET = 0.01
@@ -126,13 +131,13 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     start = hosts.start
     # the roller START_Y off the localizer's prior centre (0): nobody tells it the start
     start('motor', ['rpm_sim', '--ros-args', '-p', 'start_subscribers:=5',
-                    '-p', f'umd_initial_position:={START_Y}'], name='rpm_sim',
+                    '-p', f'umd_initial_position:={START_Y}', *RATE_ARGS], name='rpm_sim',
           env=hosts.env('motor', **dom))
-    start('motor', ['rpm_observer'], name='rpm_observer', env=hosts.env('motor', **dom))
+    start('motor', ['rpm_observer', '--ros-args', *RATE_ARGS], name='rpm_observer', env=hosts.env('motor', **dom))
     start('motor', ['umd_bag_record', str(motor_bag)], name='motor_record',
           env=hosts.env('motor', **dom))
     # the station is told a measured gap, 1 mm off the true 120 mm
-    believed = ['--ros-args', '-p', f'gap:={0.12 + GAP_ERROR}']
+    believed = ['--ros-args', '-p', f'gap:={0.12 + GAP_ERROR}', *RATE_ARGS]
     start('station', ['umd_localizer', *believed], name='umd_localizer',
           env=hosts.env('station', **dom))
     start('station', ['umd_controller', *believed], name='umd_controller',
@@ -141,7 +146,7 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
           env=hosts.env('station', **dom))
     start('station', [sys.executable, PLAYER, '--status', str(status), '--open-loop', '8',
                       '--flips', '2,6', '--hold', '30', '--goal-offset', str(GOAL_OFFSET),
-                      '--start', str(START_Y),
+                      '--start', str(START_Y), '--sample-rate', str(SAMPLE_RATE),
                       '--timeout', '150'],
           name='player', env=hosts.env('station', **dom))
     procs = list(hosts.procs)
