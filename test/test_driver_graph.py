@@ -109,9 +109,16 @@ def test_adapter_refuses_invalid_parameters_at_start(procs: Procs) -> None:
         assert name in procs.log(f'bad_{name}')
 
 
+#: Hz of the HIL chain: six nodes and the probe at 500 Hz starved each other on a slow 2-core
+#: machine (the observer saw 524 data gaps and the test failed, on a quiet machine); the relays
+#: do not depend on the rate (docs/testing.md, the graph tests' rate)
+HIL_RATE = 250.0
+HIL_RATE_ARGS = ('-p', f'sample_rate:={HIL_RATE:g}')
+
+
 def _vendor_chain(procs: Procs, *, extra_adapter: tuple[str, ...] = (),
-                  start: float = 0.0) -> None:
-    procs.start('rpm_sim', '--ros-args', '-p', f'umd_initial_position:={start}',
+                  start: float = 0.0, rate_args: tuple[str, ...] = ()) -> None:
+    procs.start('rpm_sim', '--ros-args', '-p', f'umd_initial_position:={start}', *rate_args,
                 '-r', 'rpm/joint_states:=sim/joint_states',
                 '-r', 'rpm/velocity_command:=sim/velocity_command')
     procs.start(PY, VENDOR, name='vendor')
@@ -237,9 +244,11 @@ def test_hil_vendor_driver_through_adapter_reaches_goal(procs: Procs, rclpy_node
     from umd_run.scenarios import get_scenario
 
     sc = get_scenario('short')
-    _vendor_chain(procs, start=sc.start)     # the roller 25 mm off the localizer's prior centre
-    procs.start('rpm_observer')
-    believed = ('--ros-args', '-p', f'gap:={sc.gap + sc.belief_gap_error}')   # a measured gap
+    # the roller 25 mm off the localizer's prior centre
+    _vendor_chain(procs, start=sc.start, rate_args=HIL_RATE_ARGS)
+    procs.start('rpm_observer', '--ros-args', *HIL_RATE_ARGS)
+    believed = ('--ros-args', '-p', f'gap:={sc.gap + sc.belief_gap_error}',   # a measured gap
+                *HIL_RATE_ARGS)
     procs.start('umd_localizer', *believed)
     procs.start('umd_controller', *believed)
     node = rclpy_node

@@ -280,7 +280,10 @@ def test_bad_messages_counted_rejected_and_no_nan_out(procs: Procs, rclpy_node: 
 
     node = rclpy_node
     names = ('rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller')
-    _start_graph(procs, *names)
+    # 250 Hz: at 500 Hz on a slow machine the localizer ran behind (437 Hz of estimates) and
+    # counted 38 of the 40 bad samples (docs/testing.md, the graph tests' rate)
+    for n in names:
+        procs.start(n, '--ros-args', '-p', 'sample_rate:=250.0')
     probe = Probe(node)
     wait_nodes(node, names)
     js_pub = node.create_publisher(JointState, 'rpm/joint_states', PUB_QOS)

@@ -203,8 +203,13 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
     t_stop = after[k][0] - t_kill
     print(f'the spin stops rising {t_stop:.2f} s after the kill, at {after[k][1]:.2f} rad/s')
     assert t_stop < 1.0, after[max(0, k - 5):k + 5]
-    late = [v for t, v in lis.stage_cmds[n_stage:] if t > after[k][0]]
-    assert late and all(v == 0.0 for v in late), late      # the stage is held stopped
+    # the stage: its first zero command within 1 s of the kill, and zero from then on (the two
+    # topics are delivered independently, so its zero is not ordered with the spin's peak)
+    stage_after = [(t, v) for t, v in lis.stage_cmds[n_stage:]]
+    j = next((i for i, (_, v) in enumerate(stage_after) if v == 0.0), None)
+    assert j is not None and stage_after[j][0] - t_kill < 1.0, stage_after[:10]
+    late = [v for _, v in stage_after[j:]]
+    assert all(v == 0.0 for v in late), late      # the stage is held stopped
     # the localizer reports the stale pose too (STALLED on umd/estimate_state)
     assert spin_for(rclpy_node, 3.0, lambda: lis.diag.get('umd_localizer', {}).get(
         'magnet_pose_stale') == 'True'), lis.diag.get('umd_localizer')

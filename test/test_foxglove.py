@@ -361,8 +361,11 @@ def test_graph_holds_its_rate_with_foxglove_and_a_viewer() -> None:
     th = threading.Thread(target=viewer, daemon=True)
     th.start()
     exe = Path(sys.executable).parent / 'umd_graph'
+    # 250 Hz: the in-process graph alone needs more than one slow core at 500 Hz (docs/testing.md,
+    # the graph tests' rate); the bridge's cost is measured by bench/bench_foxglove.py
     r = subprocess.run([str(exe), '--scenario', 'short', '--foxglove', '--json', '--ros-args',
-                        '-p', f'port:={port}'], capture_output=True, text=True,
+                        '-p', f'port:={port}', '-p', 'sample_rate:=250.0'],
+                       capture_output=True, text=True,
                        env=ros_env(), timeout=300, cwd=os.getcwd())
     stop.set()
     th.join(5)

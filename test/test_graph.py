@@ -119,8 +119,14 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
     and the joint-state rate from the stamps this test receives holds >= 95 %."""
     listener = Listener(rclpy_node, (JOINT_STATES,))
     cmd = [_exe('umd_graph'), '--scenario', 'short', '--json']
+    # one process (one GIL) for the four nodes and the monitor: 2.1-2.3 ms of CPU per sample on
+    # a slow machine, over the 2 ms of 500 Hz (82 % of the rate, a 2.2 mm mean error), so that
+    # mode runs at 250 Hz (docs/testing.md, the graph tests' rate)
+    nominal = SAMPLE_RATE if processes else 250.0
     if processes:
         cmd.append('--processes')
+    else:
+        cmd += ['--ros-args', '-p', f'sample_rate:={nominal}']
     out_path = tmp_path / 'out.json'
     err_path = tmp_path / 'err.log'
     with open(out_path, 'wb') as out, open(err_path, 'wb') as err:
@@ -151,7 +157,7 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
     # the roller starts 25 mm off the prior's centre: acquired within 5 s, then accurate
     assert s['acquired_after_s'] is not None and s['acquired_after_s'] < 5.0, s['acquired_after_s']
     e = s['error_open_loop_after_acquired']
-    assert e['n'] > 1000
+    assert e['n'] > 1000 * nominal / 500.0
     assert e['mean'] < ERROR_MEAN_BOUND, e
     assert e['max'] < ERROR_MAX_BOUND, e
     assert abs(s['final_error']) < GOAL_BOUND, s['final_error']
@@ -159,8 +165,8 @@ def test_graph_short_scenario(rclpy_node: object, tmp_path: Path, processes: boo
     assert listener.nan == 0
     assert len(listener.js_stamps) > 0.5 * s['counts'][JOINT_STATES]
     rate = listener.rate_from_stamps(skip=50)
-    dl = Delivery.of(listener.js_stamps[50:], 1.0 / SAMPLE_RATE)
-    print(f'test-measured joint-state rate {rate:.1f} Hz ({rate / SAMPLE_RATE:.3f}); delivered '
+    dl = Delivery.of(listener.js_stamps[50:], 1.0 / nominal)
+    print(f'test-measured joint-state rate {rate:.1f} Hz ({rate / nominal:.3f}); delivered '
           f'{dl.delivered:.4f} of what the driver published, which dropped {dl.backlog_missing} '
           f'samples in {dl.backlog_drops} backlog(s); the monitor: {s["joint_state_delivered"]}')
     assert dl.delivered is not None and dl.delivered >= DELIVERED, dl.delivered
