@@ -206,7 +206,9 @@ def test_driver_stall_reported_controller_stops_and_graph_recovers(procs: Procs,
 
     node = rclpy_node
     names = ('rpm_sim', 'rpm_observer', 'umd_localizer', 'umd_controller')
-    pr = _start_graph(procs, *names)
+    # 250 Hz: at 500 Hz on a slow machine the controller once ran 2 s behind its estimates and
+    # still drove through the whole 2 s stall (docs/testing.md, the graph tests' rate)
+    pr = {n: procs.start(n, '--ros-args', '-p', 'sample_rate:=250.0') for n in names}
     probe = Probe(node)
     goal = node.create_publisher(PointStamped, 'umd/goal', PUB_QOS)
     wait_nodes(node, names)
