@@ -187,6 +187,34 @@ def test_seed_changes_noise(tmp_path: Path) -> None:
     assert maes[0] != maes[1]
 
 
+def test_no_two_random_streams_of_an_experiment_are_the_same() -> None:
+    """Every cell's noise and every per-run draw (truth and belief, start, slip field) is its
+    own stream. The seed lists these replaced collided: [seed, 14, 0] is cell 14's noise."""
+    seed = 3
+    firsts: dict[tuple[int, int | None], tuple[float, ...]] = {}
+    for index in range(40):
+        for purpose in (None, common.STREAM_SLIP, common.STREAM_DRAW, common.STREAM_START):
+            firsts[(index, purpose)] = tuple(
+                common.cell_rng(seed, index, purpose).standard_normal(3).tolist())
+    seen: dict[tuple[float, ...], tuple[int, int | None]] = {}
+    for key, draw in firsts.items():
+        assert draw not in seen, f'stream {key} equals stream {seen[draw]}'
+        seen[draw] = key
+    # the old collision, spelled out: a seed list padded with a zero is the same stream
+    assert (np.random.default_rng([seed, 14, 0]).standard_normal(3).tolist()
+            == common.cell_rng(seed, 14).standard_normal(3).tolist())
+    # and the draws are still a function of (seed, index) only
+    from umd_run.experiments.acquisition import draw_run
+    base = PhysicalParams()
+    a = draw_run(base, 0.12, 5, seed, prior_half=0.08, gap_error=0.002, belief_sigma=0.05)
+    b = draw_run(base, 0.12, 5, seed, prior_half=0.08, gap_error=0.002, belief_sigma=0.05)
+    c = draw_run(base, 0.12, 6, seed, prior_half=0.08, gap_error=0.002, belief_sigma=0.05)
+    assert a == b and a.truth.umd_initial_position != c.truth.umd_initial_position
+    run0 = draw_run(base, 0.12, 0, seed, prior_half=0.08, gap_error=0.002, belief_sigma=0.05)
+    noise14 = common.cell_rng(seed, 14).uniform(-0.08, 0.08)
+    assert run0.truth.umd_initial_position != noise14   # it was equal with [seed, 14, 0]
+
+
 @pytest.mark.parametrize('closed_loop', [False, True])
 def test_run_cells_equals_run_pipeline(closed_loop: bool) -> None:
     # with the simulator's own noise off, the cell runner is run_pipeline's loop exactly

@@ -70,7 +70,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 def draw_run(base: PhysicalParams, gap: float, index: int, seed: int, *, prior_half: float,
              gap_error: float, belief_sigma: float) -> CellSpec:
     """One run's truth and belief, from its own seed (independent of chunking)."""
-    rng = np.random.default_rng([seed, 14, index])
+    rng = common.cell_rng(seed, index, common.STREAM_DRAW)
     start = float(rng.uniform(-prior_half, prior_half))
     truth = base.replace(gap=gap, umd_initial_position=start)
     errs = {k: getattr(truth, k) * (1.0 + belief_sigma * float(rng.standard_normal()))

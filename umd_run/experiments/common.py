@@ -4,10 +4,12 @@ Everything here is offline and deterministic given the seed. Design points:
 
 * **One Simulator per chunk of cells.** Cells that share the motor run in one batched
   :class:`~rpm_sim.model.Simulator`; ``--jobs N`` splits the cells into N chunks, one process each.
-* **Per-cell noise streams.** The current noise of cell ``i`` is drawn from its own generator
-  ``default_rng([seed, i])`` (the Simulator's own noise is switched off and the same white noise
-  is added to the measured current here), so a cell's result does not depend on how the cells
-  are chunked, i.e. ``--jobs`` does not change any number.
+* **Per-cell random streams.** Every random draw of a cell comes from its own generator,
+  :func:`cell_rng`: the current noise of cell ``i`` from ``default_rng([seed, i])`` (the
+  Simulator's own noise is switched off and the same white noise is added to the measured
+  current here), every other draw (a run's truth and belief, its start, its slip field) from a
+  spawn key ``(purpose, i)``. So a cell's result does not depend on how the cells are chunked,
+  i.e. ``--jobs`` does not change any number, and no two streams are the same.
 * **Per-cell cogging.** The mismatch scenario needs an unmodelled cogging torque scaled to each
   cell's coupling torque, which a single ``SimOptions.cogging_torque`` cannot express; a small
   Simulator subclass overrides :meth:`~rpm_sim.model.Simulator.cogging` per cell.
@@ -222,6 +224,24 @@ def make_cell(truth: PhysicalParams, index: int, *, mismatch: bool) -> CellSpec:
                     index)
 
 
+#: the purposes of a cell's streams other than its current noise (:func:`cell_rng`)
+STREAM_SLIP = 7     #: the phases of the truth's varying slip field
+STREAM_DRAW = 14    #: a Monte-Carlo run's truth and belief (``acquisition.draw_run``)
+STREAM_START = 16   #: the belief's start and gap offsets (:func:`unknown_start`)
+
+
+def cell_rng(seed: int, index: int, purpose: int | None = None) -> np.random.Generator:
+    """Cell ``index``'s random stream for ``purpose``; ``None`` is its current noise.
+
+    The noise is ``default_rng([seed, index])``. Every other purpose takes a spawn key
+    ``(purpose, index)``, which no seed list can equal: numpy pads a seed list with zeros to
+    four words before it hashes it, so ``[seed, 14, 0]`` is the same stream as cell 14's noise
+    ``[seed, 14]``, and such a list would correlate run 0's draws with cell 14's noise."""
+    if purpose is None:
+        return np.random.default_rng([seed, int(index)])
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(purpose), int(index))))
+
+
 def unknown_start(cell: CellSpec, seed: int, *, prior_half: float, gap_error: float
                   ) -> CellSpec:
     """``cell`` with the belief's start (the prior's centre) off the true start by an offset
@@ -230,9 +250,7 @@ def unknown_start(cell: CellSpec, seed: int, *, prior_half: float, gap_error: fl
     index, so it is the same however the cells are batched."""
     if prior_half == 0.0 and gap_error == 0.0:
         return cell
-    # its own stream: a spawn key cannot collide with the [seed, cell] noise streams (a
-    # trailing 0 in a seed list is dropped, so [seed, 16, 0] would equal cell 16's [seed, 16])
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(16, cell.index)))
+    rng = cell_rng(seed, cell.index, STREAM_START)
     dy = float(rng.uniform(-prior_half, prior_half))
     dz = float(rng.uniform(-gap_error, gap_error))
     belief = cell.belief.replace(umd_initial_position=cell.truth.umd_initial_position + dy,
@@ -340,7 +358,7 @@ class _Noise:
     """Per-cell standard-normal streams, drawn in blocks."""
 
     def __init__(self, seed: int, indices: Sequence[int], block: int = 4096) -> None:
-        self._rngs = [np.random.default_rng([seed, int(i)]) for i in indices]
+        self._rngs = [cell_rng(seed, int(i)) for i in indices]
         self._block = block
         self._buf = np.zeros((len(indices), 0))
         self._j = 0
@@ -409,7 +427,7 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
             opts = replace(opts, tube_half_length=stage.stage_travel)
     sim = _CellSimulator(truth, replace(opts, current_noise=0.0),
                          cogging=np.array([c.cogging for c in cells]), magnet_path=magnet_path,
-                         slip_phase=np.stack([np.random.default_rng([seed, 7, c.index]).uniform(
+                         slip_phase=np.stack([cell_rng(seed, c.index, STREAM_SLIP).uniform(
                              0.0, 2.0 * math.pi, 3) for c in cells]))
     noise = _Noise(seed, [c.index for c in cells])
     sigma = opts.current_noise
