@@ -45,6 +45,69 @@ os.environ.setdefault('RCUTILS_LOGGING_BUFFERED_STREAM', '1')
 use_dds_profile()      # the project's Fast DDS profile, as every entry point uses it
 
 
+def _set_child_subreaper() -> None:
+    """Make this process the reaper of its orphaned descendants (Linux prctl
+    PR_SET_CHILD_SUBREAPER), so that a grandchild whose parent died is still found by
+    :func:`descendants` instead of escaping to init."""
+    import ctypes
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(36, 1, 0, 0, 0)
+    except (OSError, AttributeError):   # not Linux: descendants() sees what it can
+        pass
+
+
+_set_child_subreaper()
+
+
+def descendants() -> dict[tuple[int, str], str]:
+    """This process's live descendants, {(pid, start time): command line}, from /proc
+    (zombies are dead and left out)."""
+    kids: dict[int, list[tuple[int, str]]] = {}
+    for d in os.listdir('/proc'):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f'/proc/{d}/stat') as f:
+                rest = f.read().rsplit(')', 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        if rest[0] != 'Z':
+            kids.setdefault(int(rest[1]), []).append((int(d), rest[19]))
+    out: dict[tuple[int, str], str] = {}
+    todo = [os.getpid()]
+    while todo:
+        for pid, start in kids.get(todo.pop(), []):
+            try:
+                with open(f'/proc/{pid}/cmdline', 'rb') as f:
+                    cmd = f.read().replace(b'\0', b' ').decode(errors='replace').strip()
+            except OSError:
+                continue
+            out[(pid, start)] = cmd
+            todo.append(pid)
+    return out
+
+
+@pytest.fixture(autouse=True)
+def no_process_outlives_its_test() -> Iterator[None]:
+    """A test that leaves a process running fails, and the process is killed: a node left
+    over from one graph test would publish into the next one's graph (one domain per run)."""
+    before = set(descendants())
+    yield
+    left = {k: v for k, v in descendants().items() if k not in before}
+    end = time.monotonic() + 3.0            # processes that are on their way out
+    while left and time.monotonic() < end:
+        time.sleep(0.1)
+        now = descendants()
+        left = {k: v for k, v in left.items() if k in now}
+    for (pid, _), _cmd in left.items():
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    if left:
+        pytest.fail(f'processes outlived the test (killed now): {sorted(left.values())}')
+
+
 def require_tool(reason: str) -> None:
     """A tool the test needs is missing: fail with the reason. ``make test`` installs every
     tool the suite needs (``make venv``, requirements-dev.txt, test/npm), so a missing one is a
