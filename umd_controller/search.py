@@ -41,6 +41,19 @@ def search_speed(prm: PhysicalParams, *, search_range: float, margin: float, cap
     return float(min(margin * omega_c, cap))
 
 
+def node_search_speed(belief: PhysicalParams | None, *, speed: float, search_range: float,
+                      margin: float, speed_max: float, omega_max: float) -> float:
+    """The controller node's search speed (rad/s): ``speed`` when it is set, otherwise the
+    automatic :func:`search_speed` capped at ``speed_max``; never above the controller's own
+    clamp ``omega_max`` (the search commands the spin too). 0 (no search) without a belief and
+    without ``speed``."""
+    fixed = min(speed, omega_max)
+    if fixed == 0.0 and belief is not None:
+        return search_speed(belief, search_range=search_range, margin=margin,
+                            cap=min(speed_max, omega_max))
+    return float(fixed)
+
+
 class SearchMotion:
     """The search motion for ``n`` cells, each with its own clock that starts when its search
     begins (a cell that stops searching and starts again begins a new first half-leg)."""

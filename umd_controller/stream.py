@@ -29,7 +29,7 @@ from msg_defs.params import PhysicalParams, check_fields, param
 from msg_defs.topics import EstimateState
 from umd_physics.magnet_track import MagnetTrack
 from umd_controller.pid import PositionController
-from umd_controller.search import SearchMotion, search_speed
+from umd_controller.search import SearchMotion, node_search_speed
 
 __all__ = ['StreamConfig', 'ControlStream', 'stream_parts']
 
@@ -135,10 +135,9 @@ class ControlStream:
         c = self.cfg
         # the search commands the spin too: never faster than the controller's own clamp
         limit = float(getattr(getattr(self.ctl, 'cfg', None), 'omega_max', math.inf))
-        speed = min(c.search_speed, limit)
-        if speed == 0.0 and belief is not None:
-            speed = search_speed(belief, search_range=c.search_range, margin=c.search_margin,
-                                 cap=min(c.search_speed_max, limit))
+        speed = node_search_speed(belief, speed=c.search_speed, search_range=c.search_range,
+                                  margin=c.search_margin, speed_max=c.search_speed_max,
+                                  omega_max=limit)
         self.search = SearchMotion(1, speed=speed, period=c.search_period)
 
     @property

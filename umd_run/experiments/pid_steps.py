@@ -164,22 +164,21 @@ def handover_index(run: Any, label: str, i: int) -> int:
     return run.t.size - 1 if first is None else first
 
 
-#: the search's speed cap of the stored pid-steps results (rad/s)
-SEARCH_CAP_STORED = 12.6
-
-
 def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
-    from umd_controller.search import SearchMotion, search_speed
+    from umd_controller.pid import PidConfig
+    from umd_controller.safe import SafeConfig
+    from umd_controller.search import SearchMotion, node_search_speed
     from umd_controller.stream import StreamConfig
     from umd_physics.stepout import StepoutModel
     n = len(task.cells)
     start = np.array([c.truth.umd_initial_position for c in task.cells])
     goals = start + np.array(task.steps)
-    live = StreamConfig()      # the controller node's search settings
-    # its cap is the 12.6 rad/s the stored results were computed with, 0.3 % above the node's
-    # 4 pi default since 2026-12-22; it moves to the node's value when they are rerun
-    speed = [search_speed(c.belief, search_range=PRIOR_HALF, margin=live.search_margin,
-                          cap=SEARCH_CAP_STORED) for c in task.cells]
+    live = StreamConfig()      # the controller node's search settings and rule
+    clamp = {'thesis': PidConfig(**THESIS_OPTIONS), 'pid': PidConfig()}.get(
+        task.controller, SafeConfig()).omega_max        # the controller's own clamp
+    speed = [node_search_speed(c.belief, speed=live.search_speed, search_range=PRIOR_HALF,
+                               margin=live.search_margin, speed_max=live.search_speed_max,
+                               omega_max=clamp) for c in task.cells]
     search = SearchMotion(n, speed=speed, period=live.search_period)
     run = common.run_cells(task.cells, duration=task.duration,
                            command=lambda t: np.full(n, np.nan), goal=lambda t: goals,
