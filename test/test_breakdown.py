@@ -1,0 +1,55 @@
+"""The breakdowns of stored results that the docs quote (umd_run.experiments.breakdown)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from umd_run.experiments import breakdown
+
+pytestmark = pytest.mark.unit
+RESULTS = Path(__file__).resolve().parents[1] / 'docs' / 'results'
+
+
+def _row(gap: float, hz: float, lock: float | None, *, slips: int = 0, false: bool = False,
+         cov: float = 0.95, settled: float | None = 5e-4) -> dict[str, object]:
+    return {'estimator': 'bank', 'gap': gap, 'omega_hz': hz, 'lock_time': lock, 'slips': slips,
+            'false_lock': false, 'coverage_2sigma': cov, 'settled_mae': settled, 'mae': 1e-3}
+
+
+def test_a_synthetic_result_gives_the_figures_worked_out_by_hand() -> None:
+    rows = [_row(0.10, 1.0, 1.0), _row(0.10, 1.0, 6.0),           # 5 s limit: one of two
+            _row(0.18, 1.0, 8.0),                                 # 10 s limit at 180 mm: in
+            _row(0.10, 4.0, None, false=True, cov=0.2, settled=None),
+            _row(0.18, 4.0, 1.0, slips=3)]                        # stepped out: left out
+    lines = breakdown.acquisition_breakdown({'summary': {'bank': {}}, 'rows': rows})
+    text = '\n'.join(lines)
+    assert '4 coupled runs, 1 stepped out' in lines[0]
+    assert '1 Hz: locked in the limit 66.7 % of 3, false locks 0' in text
+    assert '4 Hz: locked in the limit 0.0 % of 1, false locks 1, 2sigma coverage 20.0 %' in text
+    assert 'gaps <= 140 mm at <= 2 Hz: 50.0 % of 2 locked within 5 s' in text
+    assert 'false locks: 1 at (gap mm, Hz) [(100, 4.0)]' in text
+    with pytest.raises(ValueError, match='no rows'):
+        breakdown.acquisition_breakdown({'summary': {'bank': {}}, 'rows': rows}, 'other')
+
+
+def test_the_stored_acquisition_result_agrees_with_its_own_summary() -> None:
+    payload = json.loads((RESULTS / 'acquisition.json').read_text())
+    lab = next(iter(payload['summary']))
+    s = payload['summary'][lab]['all']
+    lines = breakdown.acquisition_breakdown(payload)
+    assert lines[0].startswith(f'{lab}: {s["runs"]} coupled runs, {s["stepped_out_runs"]} stepped')
+    text = '\n'.join(lines)
+    assert f'false locks: {s["false_locks"]} at' in text
+    assert f'settled {s["settled_mae"] * 1e3:.2f} mm' in text
+
+
+def test_the_command_reads_a_long_run_and_refuses_other_experiments(tmp_path: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    assert breakdown.main([str(RESULTS / 'long_run.json')]) == 0
+    out = capsys.readouterr().out
+    assert 'acquire: first lock' in out and '200-400 s max' in out
+    other = tmp_path / 'r.json'
+    other.write_text(json.dumps({'experiment': 'thesis-grid'}))
+    assert breakdown.main([str(other)]) == 2
