@@ -199,6 +199,29 @@ def spin_for(node: object, seconds: float, until: object = None) -> bool:
     return until is None
 
 
+def call_service(node: object, srv_type: type, name: str, req: object,
+                 timeout: float = 20.0, attempts: int = 4) -> object:
+    """Call service ``name`` from the probe node and return its response.
+
+    A request sent as soon as the server is discovered can be lost: the client's request writer
+    can match before the server's response writer has matched the client's reader, and
+    ``wait_for_service`` only sees the first. So wait for the service, let discovery settle
+    briefly, and re-send a request (every call here is idempotent) that got no answer in
+    ``timeout / attempts`` s."""
+    cli = node.create_client(srv_type, name)  # type: ignore[attr-defined]
+    try:
+        assert spin_for(node, timeout, until=cli.service_is_ready), f'{name}: no service'
+        spin_for(node, 0.3)
+        for _ in range(attempts):
+            fut = cli.call_async(req)
+            if spin_for(node, timeout / attempts, until=fut.done):
+                return fut.result()
+            cli.remove_pending_request(fut)
+        raise AssertionError(f'{name}: no response to {attempts} requests in {timeout} s')
+    finally:
+        node.destroy_client(cli)  # type: ignore[attr-defined]
+
+
 def resolved_speed(stamps_s: object, theta: object, window_s: float = 0.05) -> float:
     """The largest |mean speed| over any ``window_s`` of a joint's (stamp, position) samples.
 

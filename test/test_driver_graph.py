@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from conftest import REPO, Procs, spin_for
+from conftest import REPO, Procs, call_service, spin_for
 
 pytestmark = pytest.mark.graph
 
@@ -141,18 +141,10 @@ def _set_params(node: Any, target: str, values: dict[str, Any], timeout: float =
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
 
-    cli = node.create_client(SetParameters, f'/{target}/set_parameters')
-    assert spin_for(node, timeout, until=cli.service_is_ready), f'{target} has no service'
-    spin_for(node, 0.3)
     req = SetParameters.Request()
     req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in values.items()]
-    for _ in range(4):
-        fut = cli.call_async(req)
-        if spin_for(node, timeout / 4, until=fut.done):
-            break
-    assert fut.done(), f'{target}: set_parameters timed out'
-    node.destroy_client(cli)
-    return [(r.successful, r.reason) for r in fut.result().results]
+    res = call_service(node, SetParameters, f'/{target}/set_parameters', req, timeout=timeout)
+    return [(r.successful, r.reason) for r in res.results]  # type: ignore[attr-defined]
 
 
 def _collect(node: Any, seconds: float) -> tuple[dict[int, tuple[float, float, float]],

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from conftest import Procs, spin_for
+from conftest import Procs, call_service, spin_for
 
 pytestmark = pytest.mark.graph
 
@@ -395,16 +395,9 @@ def _get(node: Any, target: str, names: list[str]) -> list[Any]:
     from rcl_interfaces.srv import GetParameters
     from rclpy.parameter import parameter_value_to_python
 
-    cli = node.create_client(GetParameters, f'/{target}/get_parameters')
-    assert spin_for(node, 20.0, until=cli.service_is_ready)
-    spin_for(node, 0.3)
-    for _ in range(4):       # an early request can be lost; see _set_params
-        fut = cli.call_async(GetParameters.Request(names=names))
-        if spin_for(node, 5.0, until=fut.done):
-            break
-    assert fut.done(), f'{target}: get_parameters timed out'
-    node.destroy_client(cli)
-    return [parameter_value_to_python(v) for v in fut.result().values]
+    res = call_service(node, GetParameters, f'/{target}/get_parameters',
+                       GetParameters.Request(names=names), timeout=20.0)
+    return [parameter_value_to_python(v) for v in res.values]  # type: ignore[attr-defined]
 
 
 @pytest.mark.parametrize('target, bad, words, good', [

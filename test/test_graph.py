@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import BIN, REPO, ros_env, spin_for
+from conftest import BIN, REPO, call_service, ros_env, spin_for
 
 from msg_defs import convert
 from msg_defs.ros_io import PUB_QOS, SUB_QOS, raw_joint_fields
@@ -363,12 +363,7 @@ def test_invalid_parameter_refused_at_run_time(procs: object, rclpy_node: object
     procs.start('rpm_sim')  # type: ignore[attr-defined]
 
     def call(node_name: str, srv_type: type, suffix: str, req: object) -> object:
-        cli = rclpy_node.create_client(srv_type, f'/{node_name}/{suffix}')  # type: ignore
-        assert cli.wait_for_service(timeout_sec=60.0), node_name
-        fut = cli.call_async(req)
-        spin_for(rclpy_node, 10.0, fut.done)
-        assert fut.done()
-        return fut.result()
+        return call_service(rclpy_node, srv_type, f'/{node_name}/{suffix}', req, timeout=60.0)
 
     def set_double(node_name: str, name: str, v: float) -> object:
         req = SetParameters.Request()
