@@ -170,12 +170,19 @@ class SimDriver:
                             pose_due=magnet is not None   # the first sample carries one
                             and (self.pacer.k - 1) % self._pose_every == 0)
 
-    def start_when(self, matched: int, wanted: int, now: float) -> bool:
+    def start_when(self, matched: int, wanted: int, now: float,
+                   stamp_origin_ns: int | None = None) -> bool:
         """Before the first sample: hold (the clock restarts) until ``matched`` >= ``wanted``
-        subscribers; returns whether to step now."""
+        subscribers; returns whether to step now.
+
+        ``stamp_origin_ns`` (the node clock now; None in sim-time mode) restarts the stamps with
+        the pacing clock: otherwise every stamp would lag the wall clock by the whole wait for
+        the subscribers, for the rest of the run (seen as 0.94 s in a two-host test)."""
         if self.pacer.k or matched >= wanted:
             return True
         self.pacer.restart(now)
+        if stamp_origin_ns is not None:
+            self.t0_ns = int(stamp_origin_ns)
         return False
 
     def status(self, rate_hz: float, now: float) -> tuple[int, str, dict[str, Any]]:

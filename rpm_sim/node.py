@@ -84,8 +84,9 @@ class SimNode(Node):
     def _on_timer(self) -> None:
         now = time.monotonic()
         if self.vals['start_subscribers']:
+            origin = None if self.vals['publish_clock'] else self.get_clock().now().nanoseconds
             if not self.drv.start_when(self._pub_js.get_subscription_count(),
-                                       self.vals['start_subscribers'], now):
+                                       self.vals['start_subscribers'], now, origin):
                 return
             self.vals['start_subscribers'] = 0
             self.get_logger().info('subscribers matched: starting')

@@ -148,3 +148,23 @@ def test_external_magnet_is_where_the_stage_said_at_each_samples_stamp() -> None
                 y_at(stamp), abs=1e-12 if pose_ns[fed - 1] >= stamp else 0.02 * 0.35)
     assert 'not newer' in ext.pose(pose_ns[0], [0.0, 0.0, 0.0])
     assert ext.poses == fed and ext.pos[0, 1] == pytest.approx(y_at(pose_ns[fed - 1]))
+
+
+@pytest.mark.unit
+def test_the_stamps_restart_with_the_clock_while_the_driver_waits_for_subscribers() -> None:
+    """Waiting for the first subscribers must not leave every stamp behind the wall clock by
+    the whole wait (a two-host test saw 0.94 s)."""
+    drv = SimDriver(PhysicalParams(), SimOptions(), t0_ns=1_000_000_000, drop_backlog=True,
+                    now=0.0)
+    h = drv.sim.h
+    assert not drv.start_when(0, 1, now=0.9, stamp_origin_ns=1_900_000_000)
+    assert drv.start_when(1, 1, now=0.9 + h)
+    steps, dropped = drv.due(0.9 + h)
+    assert (steps, dropped) == (1, 0)
+    assert drv.step().stamp_ns == 1_900_000_000 + round(1e9 * h)
+    # in sim-time mode (no origin) the stamps keep theirs
+    sim = SimDriver(PhysicalParams(), SimOptions(), t0_ns=0, drop_backlog=False, now=0.0)
+    assert not sim.start_when(0, 1, now=0.9)
+    assert sim.start_when(1, 1, now=1.0)
+    sim.due(1.0 + h)
+    assert sim.step().stamp_ns == round(1e9 * h)
