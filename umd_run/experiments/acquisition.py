@@ -226,6 +226,11 @@ def cell_bounds(ctx: Context, cells: list[tuple[float, float]], duration: float
     return out
 
 
+def lock_limit(gap: float) -> float:
+    """The lock-time limit of the acquisition targets: 5 s at gaps <= 160 mm, 10 s beyond."""
+    return 5.0 if gap <= 0.16 + 1e-9 else 10.0
+
+
 def _pct(v: list[float], q: float) -> float | None:
     """Percentile where a run that never locked counts as infinitely late."""
     if not v:
@@ -251,7 +256,7 @@ def summarise(rows: list[dict[str, Any]], estimators: list[EstimatorSpec], durat
             b10 = [r['crlb_10s'] for r in sel if r.get('crlb_10s') is not None]
             locks = [r['lock_time'] for r in sel]
             settled = [r['settled_mae'] for r in sel if r['settled_mae'] is not None]
-            lim = 5.0 if (g is None or g <= 0.16) else 10.0
+            lim = 5.0 if g is None else lock_limit(g)
             per['all' if g is None else f'{g * 1e3:.0f}'] = {
                 'runs': len(sel), 'stepped_out_runs': len(every) - len(sel),
                 'p50_lock_s': _pct(locks, 50), 'p95_lock_s': _pct(locks, 95),

@@ -20,15 +20,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ['acquisition_breakdown', 'long_run_breakdown', 'lock_limit', 'main']
+from umd_run.experiments.acquisition import lock_limit
+
+__all__ = ['acquisition_breakdown', 'long_run_breakdown', 'main']
 
 #: the search motion's speeds (the controller node searches at <= 2 Hz)
 SEARCH_HZ = 2.0
-
-
-def lock_limit(gap: float) -> float:
-    """The lock-time limit of the acquisition targets: 5 s at gaps <= 160 mm, 10 s beyond."""
-    return 5.0 if gap <= 0.16 + 1e-9 else 10.0
 
 
 def _locked(r: dict[str, Any], limit: float | None = None) -> bool:
