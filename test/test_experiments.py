@@ -215,6 +215,29 @@ def test_no_two_random_streams_of_an_experiment_are_the_same() -> None:
     assert run0.truth.umd_initial_position != noise14   # it was equal with [seed, 14, 0]
 
 
+def test_the_belief_calibrates_the_drive_it_is_given() -> None:
+    """draw_run's belief knows the drive as a calibration of *that* drive tells it: the
+    experiment's real drive by default, another one (a diagnosis taking parts away) when given,
+    each cached apart."""
+    from umd_run.experiments.acquisition import draw_run
+    base = PhysicalParams()
+    kw = {'prior_half': 0.08, 'gap_error': 0.002, 'belief_sigma': 0.05}
+    real = draw_run(base, 0.16, 3, 0, **kw)
+    clean = draw_run(base, 0.16, 3, 0, **kw, drive={})
+    no_cogging = {k: v for k, v in common.MISMATCH_DRIVE.items()
+                  if k != 'sim_cogging_harmonics'}
+    smooth = draw_run(base, 0.16, 3, 0, **kw, drive=no_cogging)
+    assert real.belief.coulomb_friction == pytest.approx(2e-3, rel=0.02)
+    assert clean.belief.coulomb_friction == pytest.approx(0.0, abs=2e-5)
+    assert smooth.belief.coulomb_friction == pytest.approx(2e-3, rel=0.02)
+    # the 2x cogging of the real drive is (0.3, 0.8) mN*m; without it the map is flat
+    assert math.hypot(*real.belief.cogging_harmonics[2:4]) == pytest.approx(0.854e-3, rel=0.02)
+    assert math.hypot(*smooth.belief.cogging_harmonics[2:4]) < 2e-5
+    # the truth and the other draws do not depend on the drive
+    assert real.truth == clean.truth == smooth.truth
+    assert real.belief.rotor_inertia == clean.belief.rotor_inertia
+
+
 @pytest.mark.parametrize('closed_loop', [False, True])
 def test_run_cells_equals_run_pipeline(closed_loop: bool) -> None:
     # with the simulator's own noise off, the cell runner is run_pipeline's loop exactly

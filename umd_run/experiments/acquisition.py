@@ -68,15 +68,18 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def draw_run(base: PhysicalParams, gap: float, index: int, seed: int, *, prior_half: float,
-             gap_error: float, belief_sigma: float) -> CellSpec:
-    """One run's truth and belief, from its own seed (independent of chunking)."""
+             gap_error: float, belief_sigma: float,
+             drive: dict[str, Any] | None = None) -> CellSpec:
+    """One run's truth and belief, from its own seed (independent of chunking). ``drive``:
+    the truth's drive when it is not :data:`common.MISMATCH_DRIVE` (diagnoses only)."""
     rng = common.cell_rng(seed, index, common.STREAM_DRAW)
     start = float(rng.uniform(-prior_half, prior_half))
     truth = base.replace(gap=gap, umd_initial_position=start)
     errs = {k: getattr(truth, k) * (1.0 + belief_sigma * float(rng.standard_normal()))
             for k in BELIEF_FIELDS}
-    drive = {k: v for k, v in common.drive_calibration(truth).items() if k not in errs}
-    belief = truth.replace(**errs, **drive, umd_initial_position=base.umd_initial_position,
+    identified = {k: v for k, v in common.drive_calibration(truth, drive).items()
+                  if k not in errs}
+    belief = truth.replace(**errs, **identified, umd_initial_position=base.umd_initial_position,
                            gap=gap + float(rng.uniform(-gap_error, gap_error)))
     return CellSpec(truth, belief, common.MISMATCH_COGGING * common.coupling_amplitude(truth),
                     index)

@@ -84,7 +84,7 @@ MISMATCH_DRIVE: dict[str, Any] = {
     'sim_cogging_harmonics': tuple(1e-3 * v for v in (0.1, -0.05, 0.3, 0.8, 0, 0, 0, 0, 0, 0,
                                                       0.6, -0.2)),
     'ripple_harmonics': (0.0, 0.0, 0.005, 0.0)}
-_DRIVE_CALIBRATIONS: dict[tuple[float, ...], dict[str, Any]] = {}
+_DRIVE_CALIBRATIONS: dict[tuple[Any, ...], dict[str, Any]] = {}
 
 
 # ---------------------------------------------------------------------------------------- specs
@@ -194,16 +194,19 @@ def mismatch_drive(opts: SimOptions) -> SimOptions:
     return replace(opts, **MISMATCH_DRIVE)
 
 
-def drive_calibration(truth: PhysicalParams) -> dict[str, Any]:
+def drive_calibration(truth: PhysicalParams, drive: dict[str, Any] | None = None
+                      ) -> dict[str, Any]:
     """What ``umd_calibrate`` identifies on the mismatch drive with ``truth``'s motor, from a
     no-roller run of the calibration motion at the default sensors (its own noise seed);
-    cached per motor. Shared parameter names -> values."""
+    cached per motor. ``drive`` (SimOptions fields) replaces :data:`MISMATCH_DRIVE`, for
+    diagnoses that take parts of the drive away. Shared parameter names -> values."""
+    drive = MISMATCH_DRIVE if drive is None else drive
     key = tuple(float(getattr(truth, k)) for k in (
         'sample_rate', 'torque_constant', 'rotor_inertia', 'viscous_friction',
-        'winding_resistance', 'winding_inductance'))
+        'winding_resistance', 'winding_inductance')) + (repr(sorted(drive.items())),)
     if key not in _DRIVE_CALIBRATIONS:
         from bags.calibrate import calibrate, simulate_run
-        run = simulate_run(truth, mismatch_drive(SimOptions(seed=101)))
+        run = simulate_run(truth, replace(SimOptions(seed=101), **drive))
         vals = calibrate(run).shared_values()
         _DRIVE_CALIBRATIONS[key] = {k: (tuple(v) if isinstance(v, list) else v)
                                     for k, v in vals.items()}

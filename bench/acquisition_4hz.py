@@ -1,0 +1,153 @@
+"""What makes the acquisition bank lock falsely at 4 Hz (issue 14): the truth's effects one by one.
+
+    python bench/acquisition_4hz.py [--gap G] [--hz F] [--runs N] [--jobs N] [--variants A,B]
+    python bench/acquisition_4hz.py --residual [--variants A,B]
+
+The acquisition experiment's runs (``umd_experiment acquisition``: a start drawn over +-80 mm, a
+belief drawn per run, the search motion at F Hz reversing every 2 s, 25 s, the bank
+``acquire:mode=2d,gap_sigma=0.002``) at one cell, with the truth's unmodelled effects switched
+off or the encoder made finer, one variant at a time. Every variant runs the same N draws
+(starts, beliefs, noise). Per variant it prints the false locks (``acquired`` while |error| >
+5 mm), the runs locked within 5 s, the mean |error| over the whole run and the 2-sigma coverage;
+runs whose roller stepped out in the truth are left out, as in the experiment. A diagnosis, not
+a test: docs/acquisition.md quotes its output.
+
+``--residual`` prints what each variant leaves in the observer's torque without the roller: the
+magnet spun at 2 and 4 Hz in each direction for 6 s on that variant's drive and encoder, the
+observer configured as the experiment's belief centre (the calibrated friction and cogging, the
+datasheet J and B), and the 2-theta Fourier component of its output over the last 4 s, against
+the encoder angle (amplitude in mN*m @ phase in rad). The coupling's own 2-theta amplitude is
+about 0.5 mN*m at 160 mm.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from msg_defs.params import PhysicalParams
+from rpm_sim.model import SimOptions
+from umd_run.experiments import acquisition as acq
+from umd_run.experiments import common
+
+FINE = 16384   #: counts/rev of the finer encoder (a 4096-line quadrature encoder)
+DRIVE_PARTS = {
+    'coulomb': ('sim_coulomb_friction', 'sim_coulomb_asymmetry'),
+    'stribeck': ('stribeck_torque',),
+    'cogging': ('sim_cogging_harmonics',),
+    'ripple': ('ripple_harmonics',),
+}
+#: key -> (what it is, encoder counts, drive parts off, truth effects off, belief errors on)
+VARIANTS: dict[str, tuple[str, int, tuple[str, ...], tuple[str, ...], bool]] = {
+    'baseline': ('as in the experiment', 2000, (), (), True),
+    'fine': (f'encoder {FINE} counts/rev', FINE, (), (), True),
+    'effects-off': ('tube and magnet effects off', 2000, (), tuple(acq.TRUTH_EFFECTS), True),
+    'belief-exact': ('no belief errors', 2000, (), (), False),
+    'drive-off': ('the real drive off', 2000, tuple(DRIVE_PARTS), (), True),
+    'fine-drive-off': (f'the real drive off, encoder {FINE}', FINE, tuple(DRIVE_PARTS), (),
+                       True),
+    'coulomb-off': ('Coulomb friction off', 2000, ('coulomb',), (), True),
+    'stribeck-off': ('Stribeck rise off', 2000, ('stribeck',), (), True),
+    'cogging-off': ('cogging off', 2000, ('cogging',), (), True),
+    'ripple-off': ('torque ripple off', 2000, ('ripple',), (), True),
+    'cogging-ripple-off': ('cogging and ripple off', 2000, ('cogging', 'ripple'), (), True),
+    'coulomb-only': ('Coulomb friction only', 2000, ('stribeck', 'cogging', 'ripple'), (), True),
+}
+_OFF = {'slip_variation': 0.0, 'slip_speed': 0.0, 'tube_tilt': 0.0, 'magnet_shape': 'dipole'}
+
+
+def _drive(drive_off: tuple[str, ...]) -> dict[str, Any]:
+    """The experiment's real drive without the parts in ``drive_off``."""
+    off = {f for part in drive_off for f in DRIVE_PARTS[part]}
+    return {k: v for k, v in common.MISMATCH_DRIVE.items() if k not in off}
+
+
+def _options(counts: int, drive: dict[str, Any], effects_off: tuple[str, ...]) -> SimOptions:
+    effects = acq.TRUTH_EFFECTS | {k: _OFF[k] for k in effects_off}
+    return replace(SimOptions(encoder_counts=counts), **drive, **effects)
+
+
+def run_variant(name: str, *, gap: float, hz: float, runs: int, jobs: int,
+                seed: int = 0) -> dict[str, Any]:
+    _, counts, drive_off, effects_off, beliefs = VARIANTS[name]
+    base = PhysicalParams()
+    sigma, gap_err = (0.05, 0.002) if beliefs else (0.0, 0.0)
+    drive = _drive(drive_off)
+    # the belief's drive is what a calibration of this drive identifies (at the default sensors)
+    cells = [acq.draw_run(base, gap, i, seed, prior_half=0.08, gap_error=gap_err,
+                          belief_sigma=sigma, drive=drive) for i in range(runs)]
+    est = f'acquire:mode=2d,gap_sigma=0.002,encoder_counts={counts}'
+    specs = common.parse_estimators(est)
+    opts = _options(counts, drive, effects_off)
+    chunks = common.split(list(range(runs)), max(1, jobs))
+    tasks = [acq._Task([cells[i] for i in ch], [2 * math.pi * hz] * len(ch), 25.0, 2.0,
+                       specs, opts, seed) for ch in chunks]
+    parts = common.run_chunks(acq._work, tasks, jobs=jobs)
+    rows = [r for p in parts for r in p['rows'] if r['slips'] == 0]
+    lock = [r['lock_time'] for r in rows]
+    return {'variant': VARIANTS[name][0], 'runs': len(rows),
+            'false_locks': sum(bool(r['false_lock']) for r in rows),
+            'locked_5s': float(np.mean([math.isfinite(t) and t <= 5.0 for t in lock])),
+            'locked': float(np.mean([math.isfinite(t) for t in lock])),
+            'mae': float(np.mean([r['mae'] for r in rows])),
+            'coverage': float(np.mean([r['coverage_2sigma'] for r in rows]))}
+
+
+def residual_2theta(name: str, hz: float, direction: int) -> complex:
+    """The observer's 2-theta residual (N*m, complex, against the encoder angle) without the
+    roller at a constant ``direction * hz``, on variant ``name``'s drive and encoder."""
+    from bags.calibrate import simulate_run
+    from rpm_observer.dob import DisturbanceObserver, DobConfig
+    _, counts, drive_off, _, _ = VARIANTS[name]
+    base = PhysicalParams()
+    drive = _drive(drive_off)
+    cal = common.drive_calibration(base, drive)
+    belief = base.replace(**{k: v for k, v in cal.items()
+                             if k not in acq.BELIEF_FIELDS})
+    w = direction * 2 * math.pi * hz
+    run = simulate_run(base, replace(SimOptions(seed=3, encoder_counts=counts), **drive),
+                       command=lambda t: w, duration=6.0)
+    torque = DisturbanceObserver(DobConfig.from_params(belief)).run(
+        run.effort, run.omega, run.theta)
+    k = int(2 * base.sample_rate)
+    t, th = torque[k:] - torque[k:].mean(), run.theta[k:]
+    return complex(2 * np.mean(t * np.exp(-2j * th)))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    ap.add_argument('--gap', type=float, default=0.16, help='m')
+    ap.add_argument('--hz', type=float, default=4.0, help='search speed, Hz')
+    ap.add_argument('--runs', type=int, default=60)
+    ap.add_argument('--jobs', type=int, default=2)
+    ap.add_argument('--variants', default='', help='comma-separated keys (default: all): ' + ', '.join(VARIANTS))
+    ap.add_argument('--residual', action='store_true',
+                    help="the observer's 2-theta residual without the roller, per variant")
+    a = ap.parse_args(argv)
+    names = [v.strip() for v in a.variants.split(',') if v.strip()] or list(VARIANTS)
+    for n in names:
+        if n not in VARIANTS:
+            ap.error(f'unknown variant {n!r}; known: {", ".join(VARIANTS)}')
+    if a.residual:
+        print('| variant | +2 Hz | -2 Hz | +4 Hz | -4 Hz |')
+        print('|---|---|---|---|---|')
+        for n in names:
+            cs = [residual_2theta(n, hz, d) for hz in (2.0, 4.0) for d in (1, -1)]
+            print(f'| {VARIANTS[n][0]} | ' + ' | '.join(
+                f'{abs(c) * 1e3:.3f} @ {np.angle(c):+.2f}' for c in cs) + ' |', flush=True)
+        return 0
+    print(f'gap {a.gap * 1e3:.0f} mm, {a.hz:g} Hz, {a.runs} draws')
+    print('| variant | runs | false locks | locked within 5 s | locked in 25 s | MAE mm | in 2σ |')
+    print('|---|---|---|---|---|---|---|')
+    for n in names:
+        r = run_variant(n, gap=a.gap, hz=a.hz, runs=a.runs, jobs=a.jobs)
+        print(f"| {r['variant']} | {r['runs']} | {r['false_locks']} | {r['locked_5s']:.0%} | "
+              f"{r['locked']:.0%} | {r['mae'] * 1e3:.2f} | {r['coverage']:.0%} |", flush=True)
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())
