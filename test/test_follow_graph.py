@@ -16,7 +16,6 @@ stall. (The same rules at the stream level: test_follow.py.)
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections import OrderedDict
 
@@ -111,9 +110,6 @@ class Listener:
         return None if self.rel is None or self.magnet is None else self.true_world
 
 
-@pytest.mark.skipif(os.environ.get('UMD_FLAKY_GRAPH') != '1',
-                    reason='in a full make test on a slow 2-core machine the roller stepped out '
-                           'mid-move even at 250 Hz (docs/testing.md); UMD_FLAKY_GRAPH=1 runs it')
 def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node: object) -> None:
     import signal
     from geometry_msgs.msg import PointStamped
