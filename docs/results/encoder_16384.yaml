@@ -1,0 +1,3 @@
+/**:
+  ros__parameters:
+    encoder_counts: 16384
