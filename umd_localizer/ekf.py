@@ -70,7 +70,9 @@ class EkfOptions:
     current_noise: float = param(3e-3, 'A', 'current-sense noise (rms per sample) assumed in R',
                                  0.0, 10.0)
     encoder_counts: int = param(2000, 'counts/rev', 'encoder resolution, for the quantisation '
-                                'part of R', 4, 1 << 30)
+                                'part of R (keep 2000 with a finer encoder: under the '
+                                'mismatch truth that part also covers model error at '
+                                '160-200 mm, docs/acquisition.md)', 4, 1 << 30)
     model_error: float = param(0.02, '-', 'relative model error of the torque (fraction of its '
                                '2 Omega amplitude), added to R', 0.0, 1.0)
     substeps: int = param(2, '-', 'roller-rotation sub-steps per sample in the process model',
