@@ -8,7 +8,8 @@ belief drawn per run, the search motion at F Hz reversing every 2 s, 25 s, the b
 ``acquire:mode=2d,gap_sigma=0.002``) at one cell, with the truth's unmodelled effects switched
 off or the encoder made finer, one variant at a time. Every variant runs the same N draws
 (starts, beliefs, noise). Per variant it prints the false locks (``acquired`` while |error| >
-5 mm), the runs locked within 5 s, the mean |error| over the whole run and the 2-sigma coverage;
+5 mm), the runs locked within 5 s, the mean |error| over the whole run and the 2-sigma coverage,
+beside dead reckoning from the same prior on the same data;
 runs whose roller stepped out in the truth are left out, as in the experiment. A diagnosis, not
 a test: docs/acquisition.md quotes its output.
 
@@ -79,21 +80,25 @@ def run_variant(name: str, *, gap: float, hz: float, runs: int, jobs: int,
     # the belief's drive is what a calibration of this drive identifies (at the default sensors)
     cells = [acq.draw_run(base, gap, i, seed, prior_half=0.08, gap_error=gap_err,
                           belief_sigma=sigma, drive=drive) for i in range(runs)]
-    est = f'acquire:mode=2d,gap_sigma=0.002,encoder_counts={counts}'
+    # dead reckoning from the same prior on the same data stands beside the bank
+    est = f'acquire:mode=2d,gap_sigma=0.002,encoder_counts={counts}+deadreckoning:sigma_p0=0.046'
     specs = common.parse_estimators(est)
     opts = _options(counts, drive, effects_off)
     chunks = common.split(list(range(runs)), max(1, jobs))
     tasks = [acq._Task([cells[i] for i in ch], [2 * math.pi * hz] * len(ch), 25.0, 2.0,
                        specs, opts, seed) for ch in chunks]
     parts = common.run_chunks(acq._work, tasks, jobs=jobs)
-    rows = [r for p in parts for r in p['rows'] if r['slips'] == 0]
+    coupled = [r for p in parts for r in p['rows'] if r['slips'] == 0]
+    rows = [r for r in coupled if r['estimator'] == specs[0].label]
+    dead = [r['mae'] for r in coupled if r['estimator'] == specs[1].label]
     lock = [r['lock_time'] for r in rows]
     return {'variant': VARIANTS[name][0], 'runs': len(rows),
             'false_locks': sum(bool(r['false_lock']) for r in rows),
             'locked_5s': float(np.mean([math.isfinite(t) and t <= 5.0 for t in lock])),
             'locked': float(np.mean([math.isfinite(t) for t in lock])),
             'mae': float(np.mean([r['mae'] for r in rows])),
-            'coverage': float(np.mean([r['coverage_2sigma'] for r in rows]))}
+            'coverage': float(np.mean([r['coverage_2sigma'] for r in rows])),
+            'deadreckoning_mae': float(np.mean(dead))}
 
 
 def residual_2theta(name: str, hz: float, direction: int) -> complex:
@@ -140,12 +145,14 @@ def main(argv: list[str] | None = None) -> int:
                 f'{abs(c) * 1e3:.3f} @ {np.angle(c):+.2f}' for c in cs) + ' |', flush=True)
         return 0
     print(f'gap {a.gap * 1e3:.0f} mm, {a.hz:g} Hz, {a.runs} draws')
-    print('| variant | runs | false locks | locked within 5 s | locked in 25 s | MAE mm | in 2σ |')
-    print('|---|---|---|---|---|---|---|')
+    print('| variant | runs | false locks | locked within 5 s | locked in 25 s | MAE mm | in 2σ '
+          '| dead reckoning MAE mm |')
+    print('|---|---|---|---|---|---|---|---|')
     for n in names:
         r = run_variant(n, gap=a.gap, hz=a.hz, runs=a.runs, jobs=a.jobs)
         print(f"| {r['variant']} | {r['runs']} | {r['false_locks']} | {r['locked_5s']:.0%} | "
-              f"{r['locked']:.0%} | {r['mae'] * 1e3:.2f} | {r['coverage']:.0%} |", flush=True)
+              f"{r['locked']:.0%} | {r['mae'] * 1e3:.2f} | {r['coverage']:.0%} | "
+              f"{r['deadreckoning_mae'] * 1e3:.1f} |", flush=True)
     return 0
 
 
