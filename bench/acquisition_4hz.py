@@ -57,7 +57,6 @@ VARIANTS: dict[str, tuple[str, int, tuple[str, ...], tuple[str, ...], bool]] = {
     'cogging-ripple-off': ('cogging and ripple off', 2000, ('cogging', 'ripple'), (), True),
     'coulomb-only': ('Coulomb friction only', 2000, ('stribeck', 'cogging', 'ripple'), (), True),
 }
-_OFF = {'slip_variation': 0.0, 'slip_speed': 0.0, 'tube_tilt': 0.0, 'magnet_shape': 'dipole'}
 
 
 def _drive(drive_off: tuple[str, ...]) -> dict[str, Any]:
@@ -67,7 +66,8 @@ def _drive(drive_off: tuple[str, ...]) -> dict[str, Any]:
 
 
 def _options(counts: int, drive: dict[str, Any], effects_off: tuple[str, ...]) -> SimOptions:
-    effects = acq.TRUTH_EFFECTS | {k: _OFF[k] for k in effects_off}
+    default = SimOptions()   # an effect switched off is the simulator's default
+    effects = acq.TRUTH_EFFECTS | {k: getattr(default, k) for k in effects_off}
     return replace(SimOptions(encoder_counts=counts), **drive, **effects)
 
 
