@@ -3,6 +3,7 @@ a truth that is not the model (real drive, varying slip, tilted tube, a belief d
 says when it has, and says when it is lost; with a point prior it is the single EKF."""
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -27,6 +28,20 @@ def test_hypotheses_cover_the_prior_inside_the_tube() -> None:
     assert g.max() <= 0.25 and g.min() == pytest.approx(0.12)
     assert _grid(0.03, 0.004, 0.08, 0.01, 0.25).tolist() == [0.03]   # a point prior: one
     assert 'acquire' in ESTIMATORS
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize('gap_sigma', [0.002, 0.008])
+def test_one_gap_hypothesis_starts_at_the_priors_own_sigma(gap_sigma: float) -> None:
+    # a gap known to +-2 mm is seeded with 2 mm, not the EKF's 5 mm default (which made the
+    # published p_y sigma cover 99-100 % at <= 2 Hz: the gap's sigma projected onto p_y)
+    from umd_localizer.ekf import IDX
+    bank = AcquiringLocalizer([PhysicalParams(gap=0.14)], mode='2d', gap_sigma=gap_sigma)
+    assert bank.H == 17
+    out = bank.update(np.zeros(1), np.zeros(1), np.zeros(1))   # the filter starts
+    pz = IDX['pz']
+    np.testing.assert_allclose(np.sqrt(bank.ekf.P[:, pz, pz]), gap_sigma, rtol=1e-6)
+    assert math.sqrt(out.cov[0, 2, 2]) == pytest.approx(gap_sigma, rel=1e-6)
 
 
 @pytest.mark.unit

@@ -126,7 +126,7 @@ class AcquiringLocalizer:
         self._sig_y = o.spacing if ys.size > 1 else float(ekf_opts.get('sigma_p0', 1e-3))
         self._sig_g = o.gap_spacing if gs.size > 1 else float(ekf_opts.get('sigma_gap0', 5e-3))
         if ys.size > 1 and mode == '2d' and gs.size == 1:
-            self._sig_g = max(self._sig_g, o.gap_sigma)
+            self._sig_g = o.gap_sigma     # one gap hypothesis: the prior's own sigma
         inner = [p.replace(umd_initial_position=p.umd_initial_position + dy, gap=p.gap + dg)
                  for p in params for dy, dg in zip(off_y, off_g)]
         ekf_opts.update(cell_sigma_p0=self._sig_y, cell_sigma_gap0=self._sig_g,
