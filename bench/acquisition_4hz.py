@@ -72,7 +72,7 @@ def _options(counts: int, drive: dict[str, Any], effects_off: tuple[str, ...]) -
 
 
 def run_variant(name: str, *, gap: float, hz: float, runs: int, jobs: int,
-                seed: int = 0) -> dict[str, Any]:
+                seed: int = 0, options: str = '') -> dict[str, Any]:
     _, counts, drive_off, effects_off, beliefs = VARIANTS[name]
     base = PhysicalParams()
     sigma, gap_err = (0.05, 0.002) if beliefs else (0.0, 0.0)
@@ -81,7 +81,9 @@ def run_variant(name: str, *, gap: float, hz: float, runs: int, jobs: int,
     cells = [acq.draw_run(base, gap, i, seed, prior_half=0.08, gap_error=gap_err,
                           belief_sigma=sigma, drive=drive) for i in range(runs)]
     # dead reckoning from the same prior on the same data stands beside the bank
-    est = f'acquire:mode=2d,gap_sigma=0.002,encoder_counts={counts}+deadreckoning:sigma_p0=0.046'
+    extra = f',{options}' if options else ''
+    est = (f'acquire:mode=2d,gap_sigma=0.002,encoder_counts={counts}{extra}'
+           '+deadreckoning:sigma_p0=0.046')
     specs = common.parse_estimators(est)
     opts = _options(counts, drive, effects_off)
     chunks = common.split(list(range(runs)), max(1, jobs))
@@ -129,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--runs', type=int, default=60)
     ap.add_argument('--jobs', type=int, default=2)
     ap.add_argument('--variants', default='', help='comma-separated keys (default: all): ' + ', '.join(VARIANTS))
+    ap.add_argument('--options', default='',
+                    help="extra options of the bank, 'key=value,key=value' (default: none)")
     ap.add_argument('--residual', action='store_true',
                     help="the observer's 2-theta residual without the roller, per variant")
     a = ap.parse_args(argv)
@@ -149,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
           '| dead reckoning MAE mm |')
     print('|---|---|---|---|---|---|---|---|')
     for n in names:
-        r = run_variant(n, gap=a.gap, hz=a.hz, runs=a.runs, jobs=a.jobs)
+        r = run_variant(n, gap=a.gap, hz=a.hz, runs=a.runs, jobs=a.jobs, options=a.options)
         print(f"| {r['variant']} | {r['runs']} | {r['false_locks']} | {r['locked_5s']:.0%} | "
               f"{r['locked']:.0%} | {r['mae'] * 1e3:.2f} | {r['coverage']:.0%} | "
               f"{r['deadreckoning_mae'] * 1e3:.1f} |", flush=True)

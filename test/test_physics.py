@@ -221,3 +221,39 @@ class TestDrag:
         c = drag.rotational_drag(viscosity=1.0, radius=6e-3, film_thickness=10e-6,
                                  slip_factor=1.76e-4)
         assert c > 8.0 * math.pi * 6e-3**3
+
+
+@pytest.mark.parametrize('hz', [1.07, 2.13])
+def test_quantisation_noise_is_a_moving_average_of_the_boundaries(hz: float) -> None:
+    """R's quantisation part, measured on the observer's output without a roller.
+
+    At a speed where a block is not a whole number of counts, the block mean of the DOB torque
+    has about the per-block variance R assumes (current noise plus the two boundaries'
+    quantisation, ``r_noise``), but what carries the position is its power at the 2 Omega
+    carrier, and there the moving average q_k - q_(k-1) has far less: the white model
+    overstates it about ten times; ``carrier_r`` stays above it (conservative) and within a
+    factor of four."""
+    from bags.calibrate import simulate_run
+    from msg_defs.params import PhysicalParams
+    from rpm_observer.dob import DisturbanceObserver, DobConfig
+    from rpm_sim.model import SimOptions
+    from umd_localizer.registry import make_estimator
+    prm = PhysicalParams()
+    w = 2 * math.pi * hz
+    run = simulate_run(prm, SimOptions(seed=5), command=lambda t: w, duration=40.0)
+    tq = DisturbanceObserver(DobConfig.from_params(prm)).run(run.effort, run.omega, run.theta)
+    est = make_estimator('ekf', prm, 1, quantisation_r='carrier', model_error_floor=0.0,
+                         pattern_error=0.0)       # the noise alone
+    nb, k0 = est.block, 1000
+    m = (tq.size - k0) // nb
+    z = tq[k0:k0 + m * nb].reshape(m, nb).mean(1)
+    th = run.theta[k0:k0 + m * nb].reshape(m, nb).mean(1)
+    z = z - z.mean()
+    win = int(round(2.0 * prm.sample_rate / nb))            # 2 s lock-in windows
+    zc = np.array([2 * np.mean(z[i:i + win] * np.exp(-2j * th[i:i + win]))
+                   for i in range(0, m - win + 1, win)])
+    power = np.mean(np.abs(zc - zc.mean()) ** 2) * win / 4   # white-equivalent variance
+    r_c, r_block = (float(v[0]) for v in est.carrier_r(np.array([w])))
+    assert 0.6 < z.var() / r_block < 1.2
+    assert power < r_block / 5                  # the white model overstates the carrier's noise
+    assert 0.25 < power / r_c < 1.1

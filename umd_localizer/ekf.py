@@ -75,6 +75,17 @@ class EkfOptions:
                                 '160-200 mm, docs/acquisition.md)', 4, 1 << 30)
     model_error: float = param(0.02, '-', 'relative model error of the torque (fraction of its '
                                '2 Omega amplitude), added to R', 0.0, 1.0)
+    quantisation_r: str = param('carrier', '', "R's encoder-quantisation part: 'white' (its "
+                                "per-block variance), or 'carrier' (its power at the 2 Omega "
+                                'carrier: a moving average, far less at low speed; '
+                                'docs/acquisition.md)', choices=('white', 'carrier'))
+    model_error_floor: float = param(1e-5, 'N*m', "absolute model error of the torque at the "
+                                     "2 Omega carrier, added to R (what the drive's "
+                                     'calibration leaves, docs/acquisition.md)', 0.0, 1.0)
+    pattern_error: float = param(6.0, '-', "the encoder's quantisation pattern at speed, in "
+                                 'R: this times J (2 Omega)^2 sigma_q |Q(2 Omega)|, the 2 Omega '
+                                 "residual a drive's speed ripple leaves (docs/acquisition.md)",
+                                 0.0, 1e3)
     substeps: int = param(2, '-', 'roller-rotation sub-steps per sample in the process model',
                           1, 1000)
     sigma_p0: float = param(1e-3, 'm', 'initial standard deviation of p_y', 0.0, 10.0)
@@ -240,8 +251,19 @@ class EkfLocalizer:
         # differences telescope to the two boundary quantisation errors (sigma_q each)
         sig_q = 2.0 * math.pi / float(o.encoder_counts) / math.sqrt(12.0)
         jg = p0.rotor_inertia * p0.observer_cutoff
-        self._r_noise = ((kt * o.current_noise) ** 2 / self.block
-                         + 2.0 * (jg * sig_q / (self.block * self.h)) ** 2)
+        #: the quantisation's boundary term, sigma^2 per boundary: the block noise is
+        #: q_k - q_(k-1) (variance 2 r_quant, but moving-average: its power is
+        #: 4 r_quant sin^2(w T_b / 2) at frequency w, nothing at DC), see :meth:`carrier_r`
+        self._r_quant = (jg * sig_q / (self.block * self.h)) ** 2
+        self._r_white = (kt * o.current_noise) ** 2 / self.block + o.model_error_floor ** 2
+        #: the white-equivalent block variance (transients, re-alignment)
+        self._r_noise = self._r_white + 2.0 * self._r_quant
+        self._t_block = self.block * self.h
+        self._carrier = o.quantisation_r == 'carrier'
+        #: the quantisation pattern's amplitude per (rad/s)^2 at 2 Omega, J sigma_q, times
+        #: pattern_error (its variance, a sinusoid's, is half its amplitude squared)
+        self._pat = float(o.pattern_error) * p0.rotor_inertia * sig_q
+        self._g = float(p0.observer_cutoff)
         self._model_error = float(o.model_error)
         qd = np.zeros(_D)
         qd[IDX['py']] = o.q_py
@@ -571,7 +593,8 @@ class EkfLocalizer:
         hv[:, IDX['j']] = acc
         zhat = self.x[:, IDX['A']] / nb + self.x[:, IDX['j']] * acc
         pa = np.einsum('nij,nj->ni', self.P, hv)               # P H^T, (n, D)
-        r = (self._r_noise + (self._model_error * self.amp) ** 2
+        r_c, r_block = self.carrier_r(wmean)
+        r = (r_c + (self._model_error * self.amp) ** 2
              + (self.x[:, IDX['j']] * self._sigma_acc) ** 2)
         s = np.einsum('ni,ni->n', hv, pa) + r
         innov = z - zhat
@@ -603,7 +626,8 @@ class EkfLocalizer:
             self.P[back, IDX['psi'], :] = 0.0
             self.P[back, :, IDX['psi']] = 0.0
             self.P[back, IDX['psi'], IDX['psi']] = 0.3
-        self.kf_update(innov, hv, r, live & self.coupled & spinning, pht=pa, s=s)
+        self.kf_update(innov, hv, r, live & self.coupled & spinning, pht=pa, s=s,
+                       s_nis=s + (r_block - r_c))
         # reset the block accumulator
         self.x[:, IDX['A']] = 0.0
         self.P[:, IDX['A'], :] = 0.0
@@ -612,12 +636,35 @@ class EkfLocalizer:
         self._zcnt = np.zeros(n)
         self.P = 0.5 * (self.P + self.P.transpose(0, 2, 1))
 
+    def carrier_r(self, omega: ArrayLike) -> tuple[Array, Array]:
+        """The block measurement's noise variance at the 2 Omega carrier, and per block.
+
+        The current noise is white (``r_white``). The encoder's quantisation enters the block
+        mean as q_k - q_(k-1), the two boundaries' errors: per block its variance is
+        2 r_quant, but its power at frequency w is 4 r_quant sin^2(w T_b / 2), and the
+        position is carried by the 2 Omega component. So the filter's R takes the power at
+        w = 2 Omega, 2 r_quant * 2 sin^2(Omega T_b): at 1 Hz 0.07 of the per-block variance,
+        at 4 Hz 0.93. Its NIS is judged against the per-block variance (second output).
+        With ``quantisation_r = 'white'`` both are the per-block variance. ``pattern_error``
+        adds, to both, the pattern a drive's speed ripple makes of the quantisation at speed.
+        """
+        w = np.asarray(omega, dtype=float)
+        fq = (np.where(np.isfinite(w), 2.0 * np.sin(w * self._t_block) ** 2, 1.0)
+              if self._carrier else np.ones_like(w))
+        pat = np.zeros_like(w)
+        if self._pat > 0.0:
+            w2 = np.where(np.isfinite(w), 2.0 * w, 0.0)
+            pat = (self._pat * w2 * w2 * self._g / np.sqrt(self._g ** 2 + w2 * w2)) ** 2 / 2.0
+        return (self._r_white + 2.0 * self._r_quant * fq + pat,
+                np.broadcast_to(self._r_noise, np.shape(w)) + pat)
+
     def kf_update(self, y: Array, H: Array, R: Array, mask: NDArray[np.bool_], *, pht: Array,
-                  s: Array) -> None:
+                  s: Array, s_nis: Array | None = None) -> None:
         """The measurement update (filterpy's names), for the cells in ``mask``.
 
         y : (n,) innovation z - H x;  H : (n, D);  R : (n,) measurement variance;
-        pht : (n, D) P H^T and s : (n,) S = H P H^T + R, both from the predicted covariance.
+        pht : (n, D) P H^T and s : (n,) S = H P H^T + R, both from the predicted covariance;
+        s_nis : (n,) the innovation's variance the NIS is judged against (default ``s``).
         K = P H^T / S, x += K y, and the Joseph form P = (I - K H) P (I - K H)^T + K R K^T,
         which stays symmetric positive semi-definite.
         """
@@ -626,7 +673,8 @@ class EkfLocalizer:
         self.y, self.S, self.K = y, s, gain
         self.updated = np.asarray(mask, dtype=bool).copy()
         b = self._nis_beta
-        self.nis = np.where(self.updated, b * self.nis + (1.0 - b) * y * y / s, self.nis)
+        sn = s if s_nis is None else s_nis
+        self.nis = np.where(self.updated, b * self.nis + (1.0 - b) * y * y / sn, self.nis)
         dx = gain * np.where(mask, y, 0.0)[:, None]
         self.x += dx
         ikh = np.broadcast_to(np.eye(_D), (n, _D, _D)).copy()
@@ -736,6 +784,9 @@ class EkfLocalizer:
                 self.h, self._alpha, self.substeps, self.block, float(self.mode == '2d'))
             k0[[K.C_RNOISE, K.C_MODEL_ERR, K.C_SIG_B0, K.C_SIG_J0]] = (
                 self._r_noise, self._model_error, self._sigma_b0, self._sigma_j0)
+            k0[[K.C_RWHITE, K.C_RQUANT, K.C_TBLOCK, K.C_CARRIER, K.C_PAT, K.C_G]] = (
+                self._r_white, self._r_quant, self._t_block, float(self._carrier), self._pat,
+                self._g)
             mon = self.monitor
             k0[[K.C_ACC_BETA, K.C_SIG_ACC, K.C_COH_BB, K.C_COH_LO, K.C_COH_HI, K.C_MEAN_BB,
                 K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, mon.blk_beta, mon.low,

@@ -36,7 +36,12 @@ _field_yz = field_yz          # compiled by _compile() where numba is there
  C_COH_HI, C_MEAN_BB, C_COH_HOLD, C_ACC_GATE, C_OMEGA_MIN, C_TUBE, C_MAX_STEP, C_HOLDOFF,
  C_STEPOUT, C_A0, C_PY0, C_NIS_BETA, C_BIAS_DIR, C_QC) = range(32)
 C_MAGY = C_QC + 10          # the magnet's displacement along y in world (tube bounds)
-C_LEN = C_MAGY + 1
+# R's parts (EkfLocalizer.carrier_r): white current noise, the quantisation's boundary term,
+# the block's duration, and 1.0 when R takes the quantisation's power at the carrier
+C_RWHITE, C_RQUANT, C_TBLOCK, C_CARRIER = C_MAGY + 1, C_MAGY + 2, C_MAGY + 3, C_MAGY + 4
+# the quantisation pattern's amplitude per (rad/s)^2 and the observer's cutoff
+C_PAT, C_G = C_MAGY + 5, C_MAGY + 6
+C_LEN = C_G + 1
 #: the entries of c that differ between cells, in the order EkfLocalizer._kernel_pack sets them
 C_PER_CELL = [C_KAPPA0, C_MM, C_GAP, C_A0, C_PY0, C_SIG_P0, C_SIG_GAP0, C_MAGY]
 # scalar state vector s (S_Y, S_S, S_UPD: the last update's innovation, its variance, and
@@ -253,7 +258,15 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
         for k in range(_D):
             v += P[i, k] * hv[k]
         pa[i] = v
-    r = (c[C_RNOISE] + (c[C_MODEL_ERR] * s[S_AMP]) ** 2 + (x[J] * c[C_SIG_ACC]) ** 2)
+    fq = 1.0
+    if c[C_CARRIER] > 0.5 and math.isfinite(wmean):
+        fq = 2.0 * math.sin(wmean * c[C_TBLOCK]) ** 2
+    pat = 0.0
+    if c[C_PAT] > 0.0:
+        w2 = 2.0 * wmean if math.isfinite(wmean) else 0.0
+        pat = (c[C_PAT] * w2 * w2 * c[C_G] / math.sqrt(c[C_G] ** 2 + w2 * w2)) ** 2 / 2.0
+    r_c = c[C_RWHITE] + 2.0 * c[C_RQUANT] * fq + pat
+    r = (r_c + (c[C_MODEL_ERR] * s[S_AMP]) ** 2 + (x[J] * c[C_SIG_ACC]) ** 2)
     sv = 0.0
     for i in range(_D):
         sv += hv[i] * pa[i]
@@ -319,7 +332,8 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
         gain[i] = pa[i] / sv
     if use:
         nb_ = c[C_NIS_BETA]
-        s[S_NIS] = nb_ * s[S_NIS] + (1.0 - nb_) * innov * innov / sv
+        s[S_NIS] = nb_ * s[S_NIS] + (1.0 - nb_) * innov * innov / (
+            sv + c[C_RNOISE] + pat - r_c)
         for i in range(_D):
             x[i] += gain[i] * innov
         ikh = np.zeros((_D, _D))

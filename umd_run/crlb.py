@@ -6,6 +6,7 @@ an estimator registered from outside may instead define ``crlb()`` in its own mo
 """
 from __future__ import annotations
 
+import math
 from typing import Any, Callable
 
 import numpy as np
@@ -48,8 +49,10 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
     filter's static unknowns: p_y(0), (p_z in 2-D), ls, lc, a and b, with the filter's own
     priors as prior information (a Bayesian bound: in 2-D the coupling scale and the gap are
     not separable without a prior, ``docs/physics.md`` §2). The measurements are the same block
-    means of the Q-filtered model torque that the filter uses, with the white-noise part of R
-    (current noise and encoder quantisation; no model error), blocks around velocity reversals
+    means of the Q-filtered model torque that the filter uses, each with the noise at the 2 Omega
+    carrier (current noise, and the encoder quantisation's power there,
+    :meth:`EkfLocalizer.carrier_r`, whichever R the filter itself assumes; no model error),
+    blocks around velocity reversals
     excluded as in the filter. Process noise is ignored, so this bounds any unbiased estimator
     that knows the model exactly. The DOB residual j is not a parameter here: the triangle runs
     at constant speed between its reversals, whose blocks are excluded, so j has no effect.
@@ -68,6 +71,9 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
         opts.setdefault('current_noise', getattr(sim_options, 'current_noise', 3e-3))
         opts.setdefault('encoder_counts', getattr(sim_options, 'encoder_counts', 2000))
     opts['substeps'] = 1   # sensitivities only; one sub-step is ample and 2x faster
+    # the bound is the data's, whichever R a filter assumes: the quantisation's power at the
+    # carrier (above what test_physics measures; the per-block variance overstates it there)
+    opts['quantisation_r'] = 'carrier'
     est = EkfLocalizer([params], mode=mode, **opts)
     sim = Simulator(params, SimOptions(current_noise=0.0))
     h = sim.h
@@ -119,7 +125,9 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
             wprev, wsum = wm, 0.0
             if gate < 0:
                 d = (acc[1:] - acc[0]) / nb
-                sens.append(d / np.array([eps[i] for i in names]))
+                # each block weighed by its noise at the 2 Omega carrier (the filter's R)
+                r_k = float(est.carrier_r(wm)[0])
+                sens.append(d / np.array([eps[i] for i in names]) / math.sqrt(r_k))
             used_flags.append(gate < 0)
             acc[:] = 0.0
             gp = (X[0, 1:, IDX['py']] - X[0, 0, IDX['py']]) / np.array([eps[i] for i in names])
@@ -129,13 +137,13 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
     prior = np.diag([1.0 / prior_sd[i] ** 2 for i in names])
     g = np.array(grads)                                  # (blocks, 2, params)
     if not causal:
-        cov = np.linalg.inv(jac.T @ jac / est._r_noise + prior)
+        cov = np.linalg.inv(jac.T @ jac + prior)
         var = np.einsum('bip,pq,biq->bi', g, cov, g)
     else:   # the information of the blocks up to each block only (a filter's bound)
         used = np.cumsum(np.array(used_flags))           # measurements up to each block
         cum = np.concatenate([np.zeros((1, len(names), len(names))),
                               np.cumsum(jac[:, :, None] * jac[:, None, :], axis=0)])
-        cov = np.linalg.inv(cum[used] / est._r_noise + prior[None])
+        cov = np.linalg.inv(cum[used] + prior[None])
         var = np.einsum('bip,bpq,biq->bi', g, cov, g)
     t_b = h * nb * np.arange(1, len(grads) + 1)
     return t_b, np.sqrt(np.maximum(var, 0.0))
