@@ -257,3 +257,43 @@ def test_quantisation_noise_is_a_moving_average_of_the_boundaries(hz: float) -> 
     assert 0.6 < z.var() / r_block < 1.2
     assert power < r_block / 5                  # the white model overstates the carrier's noise
     assert 0.25 < power / r_c < 1.1
+
+
+@pytest.mark.parametrize('hz', [2.0, 4.0])
+def test_the_drives_quantisation_pattern_has_the_closed_forms_size(hz: float) -> None:
+    """What R's ``pattern_error`` weighs: without a roller, on the experiments' real drive (its
+    cogging calibrated out of the observer) and the 2000-count encoder, the observer's output
+    keeps a 2 theta component against the encoder angle. Its size, in each direction, is that
+    of J (2 Omega)^2 sigma_q |Q(2 Omega)| within a factor of two (measured 0.015-0.016 mN*m at
+    2 Hz against 0.017, 0.031-0.073 at 4 Hz against 0.054); without the drive it is a third or
+    less (0.003-0.005 mN*m)."""
+    from dataclasses import replace
+
+    from bags.calibrate import simulate_run
+    from msg_defs.params import PhysicalParams
+    from rpm_observer.dob import DisturbanceObserver, DobConfig
+    from rpm_sim.model import SimOptions
+    from umd_run.experiments import acquisition as acq
+    from umd_run.experiments import common
+    base = PhysicalParams()
+    sig_q = 2 * math.pi / 2000 / math.sqrt(12)
+    w2 = 2 * 2 * math.pi * hz
+    g = base.observer_cutoff
+    closed = base.rotor_inertia * w2 ** 2 * sig_q * g / math.hypot(g, w2)
+
+    def residual(drive: dict, direction: int) -> float:
+        cal = common.drive_calibration(base, drive)
+        belief = base.replace(**{k: v for k, v in cal.items() if k not in acq.BELIEF_FIELDS})
+        w = direction * 2 * math.pi * hz
+        run = simulate_run(base, replace(SimOptions(seed=3), **drive), command=lambda t: w,
+                           duration=6.0)
+        tq = DisturbanceObserver(DobConfig.from_params(belief)).run(run.effort, run.omega,
+                                                                    run.theta)
+        k = int(2 * base.sample_rate)
+        t, th = tq[k:] - tq[k:].mean(), run.theta[k:]
+        return abs(2 * np.mean(t * np.exp(-2j * th)))
+
+    for direction in (1, -1):
+        real = residual(common.MISMATCH_DRIVE, direction)
+        assert closed / 2 < real < 2 * closed, (direction, real, closed)
+        assert residual({}, direction) < real / 3

@@ -74,6 +74,7 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
     # the bound is the data's, whichever R a filter assumes: the quantisation's power at the
     # carrier (above what test_physics measures; the per-block variance overstates it there)
     opts['quantisation_r'] = 'carrier'
+    opts['model_error_floor'] = opts['pattern_error'] = 0.0   # model error, not noise
     est = EkfLocalizer([params], mode=mode, **opts)
     sim = Simulator(params, SimOptions(current_noise=0.0))
     h = sim.h
