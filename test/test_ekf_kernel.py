@@ -90,7 +90,7 @@ def test_kernel_matches_numpy_with_other_r_settings(run: dict[str, np.ndarray], 
     assert np.max(np.abs(got.p - ref.p)) < 1e-8
     assert np.max(np.abs(got.cov - ref.cov)) < 1e-6 * np.max(np.abs(ref.cov))
     assert abs(float(a.nis[0]) - float(b.nis[0])) < 1e-6 * max(1.0, abs(float(a.nis[0])))
-    # and it is a different filter from the white one (the options are not ignored)
+    # and it is a different filter from the default, white one (the options are not ignored)
     white = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode=mode, quantisation_r='white',
                            model_error_floor=0.0, pattern_error=0.0)
     other = white.run_sequence(run['th'], run['w'], run['tq'], run['gaps'])

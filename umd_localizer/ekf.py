@@ -75,14 +75,14 @@ class EkfOptions:
                                 '160-200 mm, docs/acquisition.md)', 4, 1 << 30)
     model_error: float = param(0.02, '-', 'relative model error of the torque (fraction of its '
                                '2 Omega amplitude), added to R', 0.0, 1.0)
-    quantisation_r: str = param('carrier', '', "R's encoder-quantisation part: 'white' (its "
+    quantisation_r: str = param('white', '', "R's encoder-quantisation part: 'white' (its "
                                 "per-block variance), or 'carrier' (its power at the 2 Omega "
                                 'carrier: a moving average, far less at low speed; '
                                 'docs/acquisition.md)', choices=('white', 'carrier'))
-    model_error_floor: float = param(1e-5, 'N*m', "absolute model error of the torque at the "
+    model_error_floor: float = param(0.0, 'N*m', "absolute model error of the torque at the "
                                      "2 Omega carrier, added to R (what the drive's "
                                      'calibration leaves, docs/acquisition.md)', 0.0, 1.0)
-    pattern_error: float = param(6.0, '-', "the encoder's quantisation pattern at speed, in "
+    pattern_error: float = param(0.0, '-', "the encoder's quantisation pattern at speed, in "
                                  'R: this times J (2 Omega)^2 sigma_q |Q(2 Omega)|, the 2 Omega '
                                  "residual a drive's speed ripple leaves (docs/acquisition.md)",
                                  0.0, 1e3)
@@ -645,8 +645,9 @@ class EkfLocalizer:
         position is carried by the 2 Omega component. So the filter's R takes the power at
         w = 2 Omega, 2 r_quant * 2 sin^2(Omega T_b): at 1 Hz 0.07 of the per-block variance,
         at 4 Hz 0.93. Its NIS is judged against the per-block variance (second output).
-        With ``quantisation_r = 'white'`` both are the per-block variance. ``pattern_error``
-        adds, to both, the pattern a drive's speed ripple makes of the quantisation at speed.
+        With ``quantisation_r = 'white'`` (the default) both are the per-block variance.
+        ``pattern_error`` adds, to both, the pattern a drive's speed ripple makes of the
+        quantisation at speed.
         """
         w = np.asarray(omega, dtype=float)
         fq = (np.where(np.isfinite(w), 2.0 * np.sin(w * self._t_block) ** 2, 1.0)
