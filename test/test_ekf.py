@@ -163,3 +163,20 @@ def test_known_start_dob_acceleration_residual_is_learned_not_position() -> None
     with_j, without_j = err['ekf:omega_min=0.0'], err['ekf:omega_min=0.0,sigma_j0=0.0']
     assert with_j < 0.3e-3, err
     assert without_j > 1.0e-3, err
+
+
+def test_the_pattern_weighs_in_r_but_not_in_the_nis() -> None:
+    # R's pattern term is a weight against a persistent error, not noise: it must not dull the
+    # NIS that declares 'lost' (with it there, a long run's step-out went unnoticed)
+    prm = PhysicalParams()
+    w = np.array([2 * math.pi * 2.0])
+    plain = make_estimator('ekf', prm, 1, quantisation_r='carrier')
+    weighed = make_estimator('ekf', prm, 1, quantisation_r='carrier', pattern_error=6.0)
+    (rc0, rb0), (rc6, rb6) = plain.carrier_r(w), weighed.carrier_r(w)
+    amp = 6.0 * prm.rotor_inertia * (2 * math.pi / 2000 / math.sqrt(12)) * (2 * w[0]) ** 2 \
+        * prm.observer_cutoff / math.hypot(prm.observer_cutoff, 2 * w[0])
+    assert rc6[0] - rc0[0] == pytest.approx(amp ** 2 / 2, rel=1e-9)   # a sinusoid's variance
+    assert rb6[0] == rb0[0] == pytest.approx(plain._r_noise)
+    # and the default R is the per-block variance, with nothing added
+    default = make_estimator('ekf', prm, 1)
+    assert default.carrier_r(w)[0][0] == default.carrier_r(w)[1][0] == default._r_noise

@@ -646,8 +646,9 @@ class EkfLocalizer:
         w = 2 Omega, 2 r_quant * 2 sin^2(Omega T_b): at 1 Hz 0.07 of the per-block variance,
         at 4 Hz 0.93. Its NIS is judged against the per-block variance (second output).
         With ``quantisation_r = 'white'`` (the default) both are the per-block variance.
-        ``pattern_error`` adds, to both, the pattern a drive's speed ripple makes of the
-        quantisation at speed.
+        ``pattern_error`` adds to the first the pattern a drive's speed ripple makes of the
+        quantisation at speed; not to the second, so that its weight does not dull the NIS
+        that declares ``lost`` (with it there, a step-out in the long run went unnoticed).
         """
         w = np.asarray(omega, dtype=float)
         fq = (np.where(np.isfinite(w), 2.0 * np.sin(w * self._t_block) ** 2, 1.0)
@@ -657,7 +658,7 @@ class EkfLocalizer:
             w2 = np.where(np.isfinite(w), 2.0 * w, 0.0)
             pat = (self._pat * w2 * w2 * self._g / np.sqrt(self._g ** 2 + w2 * w2)) ** 2 / 2.0
         return (self._r_white + 2.0 * self._r_quant * fq + pat,
-                np.broadcast_to(self._r_noise, np.shape(w)) + pat)
+                np.broadcast_to(self._r_noise, np.shape(w)))
 
     def kf_update(self, y: Array, H: Array, R: Array, mask: NDArray[np.bool_], *, pht: Array,
                   s: Array, s_nis: Array | None = None) -> None:

@@ -332,8 +332,7 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
         gain[i] = pa[i] / sv
     if use:
         nb_ = c[C_NIS_BETA]
-        s[S_NIS] = nb_ * s[S_NIS] + (1.0 - nb_) * innov * innov / (
-            sv + c[C_RNOISE] + pat - r_c)
+        s[S_NIS] = nb_ * s[S_NIS] + (1.0 - nb_) * innov * innov / (sv + c[C_RNOISE] - r_c)
         for i in range(_D):
             x[i] += gain[i] * innov
         ikh = np.zeros((_D, _D))
