@@ -192,8 +192,7 @@ def test_compiled_update_matches_numpy_update(run: dict[str, np.ndarray], mode: 
             n_blocks += 1
             n_applied += int(a.updated[0])
             assert b.updated[0] == a.updated[0]
-            # (the absolute part is rounding: measured <= 1.7e-11 N*m, on |y| up to 4e-5)
-            assert abs(b.y[0] - a.y[0]) <= 1e-6 * abs(a.y[0]) + 1e-10
+            assert abs(b.y[0] - a.y[0]) <= 1e-6 * abs(a.y[0]) + 1e-12
             assert abs(b.S[0] - a.S[0]) <= 1e-6 * a.S[0]
             assert abs(b.nis[0] - a.nis[0]) <= 1e-6 * a.nis[0]
     # the comparison covers updates applied and withheld (gates, step-out)
