@@ -98,6 +98,47 @@ def test_stepout_flagged_and_estimate_stays_sane(trace: tuple[str, Trace]) -> No
     assert np.all(np.isfinite(tr.p_est[i]))
 
 
+def _burst_run(**options: object) -> tuple[Trace, float]:
+    """2 Hz, then 1.5 s at three times the true step-out frequency (4-5.5 s), then 2 Hz: the
+    over-speed a controller's mistake or a bad set point makes. The EKF starts 3 mm off."""
+    from umd_physics.stepout import StepoutModel
+    truth = PhysicalParams(gap=0.12)
+    belief = truth.replace(rpm_moment=truth.rpm_moment * 0.95, umd_initial_position=3e-3)
+    burst = 3.0 * float(StepoutModel.from_params(truth).omega_c(truth.gap))
+    w = 2.0 * math.pi * 2.0
+
+    def schedule(t: float) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([burst if 4.0 <= t < 5.5 else w]), np.array([np.nan])
+    tr = run_pipeline(truth=[truth], belief=[belief], schedule=schedule, duration=9.0,
+                      sim_options=SimOptions(seed=5), estimator='ekf',
+                      estimator_options={'sigma_p0': 4e-3, **options}, record_every=5)
+    return tr, burst
+
+
+def test_an_overspeed_burst_is_flagged_within_it_and_not_dead_reckoned_at_the_magnets_rate(
+        ) -> None:
+    """The coupling monitor needs 1.8 s of statistics after a speed jump, longer than the
+    burst; the over-speed rule (faster than 1.3 x the belief's step-out frequency) flags it at
+    once. Meanwhile the estimate moves at most at the slip rate (Adler's), not at half the
+    magnet's as before: the truth barely moves. After the burst the roller is coupled again."""
+    tr, _ = _burst_run()
+    t, out = tr.t, ~tr.coupled_est[0]
+    assert tr.slips[0] > 0                                 # the truth really stepped out
+    inside = (t >= 4.3) & (t < 5.5)
+    assert out[inside].mean() > 0.9, f'flagged in {out[inside].mean():.0%} of the burst'
+    assert not out[(t > 1.0) & (t < 4.0)].any(), 'false step-out before the burst'
+    assert not out[t > 6.5].any(), 'not coupled again after the burst'
+    i0, i1 = np.searchsorted(t, 4.0), np.searchsorted(t, 5.5)
+    moved_est = abs(tr.p_est[0, i1, 1] - tr.p_est[0, i0, 1])
+    moved_true = abs(tr.p_true[0, i1, 1] - tr.p_true[0, i0, 1])
+    assert moved_true < 5e-3 and moved_est < 10e-3, (moved_true, moved_est)
+    err = abs(tr.p_est[0, i1, 1] - tr.p_true[0, i1, 1])
+    assert err <= 3.0 * math.sqrt(tr.cov[0, i1, 1, 1]), 'sigma does not cover the burst'
+    # without the rule the monitor alone does not see the burst at all (what the rule fixes)
+    blind, _ = _burst_run(overspeed_factor=0.0)
+    assert not (~blind.coupled_est[0][inside]).any()
+
+
 def test_known_start_ekf_beats_thesis_baseline_by_far() -> None:
     """Same input, same cell, both given the true start: the EKF's error is a fraction of the
     thesis estimator's."""

@@ -1,4 +1,4 @@
-"""Global acquisition: a bank of EKFs over the prior, weighted by how well each explains the torque.
+"""Global acquisition: a bank of EKFs over the prior, weighed by how well each explains the torque.
 
 Why a bank (``docs/acquisition.md``): the torque's 2 Omega component gives the distance from its
 amplitude and the bearing from its phase. One EKF linearises that phase, so it converges only

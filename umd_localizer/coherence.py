@@ -9,8 +9,10 @@ demodulates the mean-removed torque at 2 theta and tracks, with exponential wind
 
 1 for a pure 2 Omega sinusoid locked to the angle, 0 for noise or an unlocked roller. With
 hysteresis: coupled -> stepped out below ``low``, stepped out -> coupled above ``high``. The
-statistics restart at velocity reversals (the lag, so the phase, flips) and count only blocks of
-a spinning magnet, past a hold-off after a transient.
+statistics restart at velocity jumps (a reversal flips the lag, so the phase) and count only
+blocks of a spinning magnet, past a hold-off after a transient. So the monitor cannot see an
+over-speed burst shorter than its warm-up; the EKF's over-speed rule sets the state then
+(:meth:`CoherenceMonitor.force`).
 """
 from __future__ import annotations
 
@@ -71,6 +73,15 @@ class CoherenceMonitor:
     def restart(self, mask: NDArray[np.bool_]) -> None:
         """Forget the statistics where ``mask`` (a velocity reversal flips the 2 Omega phase)."""
         self.n_blocks = np.where(mask, 0.0, self.n_blocks)
+
+    def force(self, *, out: NDArray[np.bool_], back: NDArray[np.bool_]) -> None:
+        """Set the state from outside: stepped out where ``out`` (the statistics restart),
+        coupled where ``back`` (the EKF's over-speed rule, which knows the step-out
+        frequency)."""
+        if not self.enabled:
+            return
+        self.coupled = np.where(out, False, np.where(back, True, self.coupled))
+        self.n_blocks = np.where(out, 0.0, self.n_blocks)
 
     def end_block(self, z: Array, cnt: Array, *, live: NDArray[np.bool_],
                   spinning: NDArray[np.bool_], since_transient_s: Array) -> NDArray[np.bool_]:

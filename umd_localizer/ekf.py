@@ -47,6 +47,7 @@ from msg_defs.params import PhysicalParams, check_fields, known_fields, param
 from umd_physics.dipole import MU0_4PI, field_yz, inverse_powers
 from umd_physics.drag import rotational_drag
 from umd_physics.qfilter import q_coefficient
+from umd_physics.stepout import EPS_C
 from umd_localizer.base import LocalizerOutput
 from umd_localizer.coherence import CoherenceMonitor
 
@@ -118,6 +119,10 @@ class EkfOptions:
                                     10.0, lo_open=True)
     omega_min: float = param(3.0, 'rad/s', 'below this speed the torque carries no position '
                              'update', 0.0, 1e4)
+    overspeed_factor: float = param(1.3, '-', "a block faster than this times the belief's "
+                                    'step-out frequency at the estimate is a step-out, '
+                                    'without waiting for the coupling monitor (0: off)', 0.0,
+                                    1e3)
     bias_model: str = param('constant', '', "the torque bias b: 'constant', or 'direction' "
                             '(b sign(Omega): a Coulomb friction error, which flips with the '
                             'direction)', choices=('constant', 'direction'))
@@ -244,6 +249,12 @@ class EkfLocalizer:
                                            film_thickness=p.film_thickness,
                                            slip_factor=p.slip_factor))
         self._kappa0 = self._Mm / cr                     # rad/s per unit normalised torque
+        #: the belief's step-out frequency times |p|^3 (umd_physics.stepout.StepoutModel's
+        #: coefficient, EPS_C |M| |m| mu0/4pi / c_r), rad/s * m^3
+        self._omc = EPS_C * self._kappa0
+        self._overspeed = float(o.overspeed_factor)
+        #: cells spinning faster than overspeed_factor x their step-out frequency
+        self._over = np.zeros(n, dtype=bool)
         self._gap = col(lambda p: p.gap)
         kt = p0.torque_constant
         # R: white current noise through Q, averaged over a block (low-frequency equivalent)
@@ -299,7 +310,8 @@ class EkfLocalizer:
         self._tube = float(o.tube_half_length)
         self._bias_dir = o.bias_model == 'direction'
         self._sgn = np.ones(n)
-        #: a larger angle step between two updates means samples were lost (rad)
+        #: an angle step between two updates this much (rad) longer than 1.5 x the measured
+        #: speed's means samples were lost
         self._max_step = 0.5
         self._wabs = np.zeros(n)
         self._t_out = np.zeros(n)
@@ -351,6 +363,21 @@ class EkfLocalizer:
         return self.monitor.coherence
 
     # ----------------------------------------------------------------- model
+    @staticmethod
+    def _slip_rate_fraction(w: Array, omc: Array, py: Array, pz: Array) -> Array:
+        """The fastest mean rate a stepped-out roller can keep, as a fraction of |Omega| = w.
+
+        Below its step-out frequency Omega_c the roller may follow anywhere up to the magnet's
+        rate. Above it, it slips, and its mean rate is Adler's w - sqrt(w^2 - Omega_c^2), which
+        falls as the magnet speeds up (about Omega_c^2 / 2w far above). The bound is twice
+        that (so the mid-guess, half the bound, is Adler's rate), never above w."""
+        r2 = py * py + pz * pz
+        wc = omc / (r2 * np.sqrt(r2))
+        with np.errstate(divide='ignore', invalid='ignore'):
+            q = np.where(w > wc, wc / np.maximum(w, 1e-300), 1.0)
+            f = 2.0 * (1.0 - np.sqrt(1.0 - q * q))
+        return np.where(w > wc, np.minimum(f, 1.0), 1.0)
+
     def _roller_eq_angle(self, th: Array, py: Array, pz: Array) -> Array:
         by, bz, _, _ = _unit_fields(th, py, pz)
         return np.arctan2(bz, by)
@@ -445,7 +472,10 @@ class EkfLocalizer:
             self._th_prev = th
             self._begin_block()
             return self._output()
-        jump = np.abs(th - self._th_prev) > self._max_step
+        # a step longer than the measured speed explains (by more than _max_step) means lost
+        # samples; a fixed bound alone would take every sample above 250 rad/s for a gap
+        w_abs = np.abs(np.nan_to_num(np.broadcast_to(np.asarray(omega, dtype=float), (n,))))
+        jump = np.abs(th - self._th_prev) > self._max_step + 1.5 * self.h * w_abs
         if jump.any():
             self._jump(jump, self._th_prev, th)
         if self._bias_dir:
@@ -529,7 +559,11 @@ class EkfLocalizer:
             # average rate between 0 and the magnet's; move p_y at half the synchronous speed
             # (the middle of that range) instead of dead-reckoning full speed
             held = ~self.coupled[:, None]
-            half = X[..., IDX['py']] + 0.5 * X[..., IDX['a']] * (th1 - th0)[:, None]
+            d = (th1 - th0)[:, None]
+            f = self._slip_rate_fraction(np.abs(d) / self.h, self._omc[:, None],
+                                         X[..., IDX['py']], X[..., IDX['pz']])
+            half = X[..., IDX['py']] + 0.5 * X[..., IDX['a']] * d * f
+            self._wabs += np.where(self.coupled, 0.0, np.abs(th1 - th0) * (f[:, 0] - 1.0))
             py = np.where(held, half, py)
             pz = np.where(held, X[..., IDX['pz']], pz)
         lo, hi = self.tube_bounds()
@@ -620,6 +654,18 @@ class EkfLocalizer:
         spinning = np.abs(wmean) > self._omega_min
         back = self.monitor.end_block(z, cnt, live=live, spinning=spinning,
                                       since_transient_s=self._since_gate * nb * self.h)
+        if self._overspeed > 0.0 and self.monitor.enabled:
+            # faster than the step-out frequency at the estimate (the belief's, with a margin
+            # for its error): the roller cannot follow. The monitor needs seconds of statistics
+            # to see it; an over-speed burst is shorter. Once the speed is back below, the
+            # roller locks again at once: that is a re-coupling (the bank re-acquires)
+            r2 = self.x[:, IDX['py']] ** 2 + self.x[:, IDX['pz']] ** 2
+            wc = self._omc / (r2 * np.sqrt(r2))
+            over = spinning & (np.abs(wmean) > self._overspeed * wc)
+            ended = self._over & ~over
+            self.monitor.force(out=over, back=ended)
+            back = (back & ~over) | ended
+            self._over = over
         if back.any():   # re-acquire: the model's roller may have slipped meanwhile
             self.x[back, IDX['psi']] = self._roller_eq_angle(
                 self._th_prev[back], self.x[back, IDX['py']], self.x[back, IDX['pz']])
@@ -794,9 +840,9 @@ class EkfLocalizer:
                 K.C_COH_HOLD]] = (self._acc_beta, self._sigma_acc, mon.blk_beta, mon.low,
                                   mon.high, mon.mean_blk_beta, mon.HOLDOFF)
             k0[[K.C_ACC_GATE, K.C_OMEGA_MIN, K.C_TUBE, K.C_MAX_STEP, K.C_HOLDOFF, K.C_STEPOUT,
-                K.C_NIS_BETA, K.C_BIAS_DIR]] = (
+                K.C_NIS_BETA, K.C_BIAS_DIR, K.C_OVER]] = (
                 self._accel_gate, self._omega_min, self._tube, self._max_step, self._holdoff,
-                float(mon.enabled), self._nis_beta, float(self._bias_dir))
+                float(mon.enabled), self._nis_beta, float(self._bias_dir), self._overspeed)
             k0[K.C_QC:K.C_QC + _D] = self._Qc
             self._kc = k0
         c = self._kc_rep          # the constants per cell (the kernel only reads c)
@@ -845,7 +891,7 @@ class EkfLocalizer:
             self._w_lp, self._since_gate, mon.tmean, mon.tvar, mon.n_blocks, mon.coherence,
             self._wabs, self._t_out, self._wsum, self._wprev, self._gate, self._zsum,
             self._zcnt, self._zlast, self._have_y, self.coupled, self.amp, self.nis, self.y,
-            self.S, self.updated]
+            self.S, self.updated, self._over]
 
     def _kernel_unpack(self, s: Array, x: Array, P: Array, X: Array) -> None:
         from umd_localizer import ekf_kernel as K

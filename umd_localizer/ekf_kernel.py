@@ -25,6 +25,7 @@ from typing import Any, Callable
 import numpy as np
 
 from umd_physics.dipole import field_yz
+from umd_physics.stepout import EPS_C
 
 __all__ = ['AVAILABLE', 'run_kernel', 'run_kernel_cells', 'warm_up', 'C_LEN', 'S_LEN']
 
@@ -41,20 +42,23 @@ C_MAGY = C_QC + 10          # the magnet's displacement along y in world (tube b
 C_RWHITE, C_RQUANT, C_TBLOCK, C_CARRIER = C_MAGY + 1, C_MAGY + 2, C_MAGY + 3, C_MAGY + 4
 # the quantisation pattern's amplitude per (rad/s)^2 and the observer's cutoff
 C_PAT, C_G = C_MAGY + 5, C_MAGY + 6
-C_LEN = C_G + 1
+# the over-speed rule's factor (EkfOptions.overspeed_factor)
+C_OVER = C_G + 1
+C_LEN = C_OVER + 1
 #: the entries of c that differ between cells, in the order EkfLocalizer._kernel_pack sets them
 C_PER_CELL = [C_KAPPA0, C_MM, C_GAP, C_A0, C_PY0, C_SIG_P0, C_SIG_GAP0, C_MAGY]
 # scalar state vector s (S_Y, S_S, S_UPD: the last update's innovation, its variance, and
 # whether it was applied, as EkfLocalizer.y, .S and .updated)
 (S_STARTED, S_TH_PREV, S_W_LP, S_SINCE_GATE, S_C2R, S_C2I, S_DSR, S_DSI, S_ESR, S_ESI,
  S_TMEAN, S_TVAR, S_COH_N, S_COH, S_WABS, S_T_OUT, S_WSUM, S_WPREV, S_GATE, S_ZSUM, S_ZCNT,
- S_ZLAST, S_HAVE_Y, S_COUNT, S_COUPLED, S_AMP, S_RESYNC, S_NIS, S_Y, S_S, S_UPD) = range(31)
-S_LEN = 31
+ S_ZLAST, S_HAVE_Y, S_COUNT, S_COUPLED, S_AMP, S_RESYNC, S_NIS, S_Y, S_S, S_UPD,
+ S_OVER) = range(32)
+S_LEN = 32
 #: the entries of s that mirror one per-cell array each of the numpy class, in the order of
 #: EkfLocalizer._kernel_scalars
 S_MIRRORED = [S_W_LP, S_SINCE_GATE, S_TMEAN, S_TVAR, S_COH_N, S_COH, S_WABS, S_T_OUT, S_WSUM,
               S_WPREV, S_GATE, S_ZSUM, S_ZCNT, S_ZLAST, S_HAVE_Y, S_COUPLED, S_AMP, S_NIS, S_Y,
-              S_S, S_UPD]
+              S_S, S_UPD, S_OVER]
 
 # state indices (as umd_localizer.ekf.IDX)
 PY, PZ, PSI, Y, A, LS, LC, AA, B, J = range(10)
@@ -93,6 +97,17 @@ def _inverse_powers(py: float, pz: float) -> tuple[float, float]:
     return inv3, inv3 / r2
 
 
+def _slip_rate_fraction(w: float, omc: float, py: float, pz: float) -> float:
+    """EkfLocalizer._slip_rate_fraction for one copy."""
+    r2 = py * py + pz * pz
+    wc = omc / (r2 * math.sqrt(r2))
+    if not w > wc:
+        return 1.0
+    q = wc / _maximum(w, 1e-300)
+    f = 2.0 * (1.0 - math.sqrt(1.0 - q * q))
+    return f if f < 1.0 else 1.0
+
+
 def _eq_angle(th: float, py: float, pz: float) -> float:
     by, bz = _unit_field(th, py, pz)
     return math.atan2(bz, by)
@@ -110,6 +125,8 @@ def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float, sgn: float) -> No
     is2d = c[C_2D] > 0.5
     my_, mz_ = math.cos(th1), math.sin(th1)
     t0 = 0.0
+    f0 = 1.0
+    omc = EPS_C * c[C_KAPPA0]
     for k in range(_K):
         py, pz, psi = X[k, PY], X[k, PZ], X[k, PSI]
         ls, lc, a = X[k, LS], X[k, LC], X[k, AA]
@@ -128,8 +145,11 @@ def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float, sgn: float) -> No
         if not is2d:
             pz = X[k, PZ]
         if not coupled:
-            py = X[k, PY] + 0.5 * X[k, AA] * (th1 - th0)
+            f = _slip_rate_fraction(abs(th1 - th0) / h, omc, X[k, PY], X[k, PZ])
+            py = X[k, PY] + 0.5 * X[k, AA] * (th1 - th0) * f
             pz = X[k, PZ]
+            if k == 0:
+                f0 = f
         py = _clip(py, lo, hi)
         X[k, PY], X[k, PZ], X[k, PSI] = py, pz, psi
         y = al * X[k, Y] + (1.0 - al) * (t + X[k, B] * sgn)
@@ -137,6 +157,8 @@ def _propagate(c: Any, s: Any, X: Any, th0: float, th1: float, sgn: float) -> No
         X[k, A] += y
         if k == 0:
             t0 = t
+    if not coupled:
+        s[S_WABS] += abs(th1 - th0) * (f0 - 1.0)
     s[S_WABS] += abs(th1 - th0)
     amp = abs(t0)
     if math.isnan(s[S_AMP]):
@@ -318,8 +340,20 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
         now = was
         if warm:
             now = s[S_COH] > c[C_COH_LO] if was else s[S_COH] > c[C_COH_HI]
+        ended = False
+        if c[C_OVER] > 0.0:
+            r2 = x[PY] * x[PY] + x[PZ] * x[PZ]
+            wc = EPS_C * c[C_KAPPA0] / (r2 * math.sqrt(r2))
+            over = spinning and abs(wmean) > c[C_OVER] * wc
+            ended = s[S_OVER] > 0.5 and not over
+            if over:
+                now = False
+                s[S_COH_N] = 0.0
+            elif ended:
+                now = True
+            s[S_OVER] = 1.0 if over else 0.0
         s[S_COUPLED] = 1.0 if now else 0.0
-        if now and not was:
+        if (now and not was) or ended:
             x[PSI] = _eq_angle(s[S_TH_PREV], x[PY], x[PZ])
             for k in range(_D):
                 P[PSI, k] = 0.0
@@ -416,9 +450,10 @@ def _run(c: Any, s: Any, x: Any, P: Any, X: Any, theta: Any, omega: Any, torque:
             s[S_TH_PREV] = th
             _begin_block(s, x, X)
         else:
-            if abs(th - s[S_TH_PREV]) > c[C_MAX_STEP]:
-                _jump(c, s, P, X, s[S_TH_PREV], th)
             w_j = omega[j]
+            w_abs = abs(w_j) if math.isfinite(w_j) else 0.0
+            if abs(th - s[S_TH_PREV]) > c[C_MAX_STEP] + 1.5 * c[C_H] * w_abs:
+                _jump(c, s, P, X, s[S_TH_PREV], th)
             sgn = 1.0
             if c[C_BIAS_DIR] > 0.5:
                 sgn = 1.0 if w_j > 0.0 else (-1.0 if w_j < 0.0 else 0.0)
@@ -471,9 +506,9 @@ def _compile() -> tuple[bool, Callable[..., None], Callable[..., None]]:
     jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model='numpy')
     g = globals()
     g['_field_yz'] = jit(field_yz)
-    for name in ('_maximum', '_clip', '_inverse_powers', '_unit_field', '_eq_angle',
-                 '_propagate', '_start', '_begin_block', '_sandwich', '_end_block', '_correct',
-                 '_jump', '_output', '_run'):
+    for name in ('_maximum', '_clip', '_inverse_powers', '_unit_field', '_slip_rate_fraction',
+                 '_eq_angle', '_propagate', '_start', '_begin_block', '_sandwich', '_end_block',
+                 '_correct', '_jump', '_output', '_run'):
         g[name] = jit(g[name])
     return True, g['_run'], jit(_run_cells)
 
