@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from umd_run.experiments import breakdown
@@ -50,6 +51,14 @@ def test_the_command_reads_a_long_run_and_refuses_other_experiments(tmp_path: Pa
     assert breakdown.main([str(RESULTS / 'long_run.json')]) == 0
     out = capsys.readouterr().out
     assert 'acquire: first lock' in out and '200-400 s max' in out
+    # inside the step-out windows, from the same trace: the largest |error| there
+    payload = json.loads((RESULTS / 'long_run.json').read_text())
+    row = payload['rows'][0]
+    e = np.abs(np.asarray(row['error_trace_mm']))
+    t = np.linspace(0.0, payload['duration'], e.size)
+    ts, tc = payload['stepouts'][0], payload['recoupled_at'][0]
+    peak = e[(t >= ts) & (t < tc + 5.0)].max()
+    assert f'step-out at {ts:.0f} s: max {peak:.2f} mm' in out
     other = tmp_path / 'r.json'
     other.write_text(json.dumps({'experiment': 'thesis-grid'}))
     assert breakdown.main([str(other)]) == 2

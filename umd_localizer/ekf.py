@@ -661,7 +661,11 @@ class EkfLocalizer:
             # roller locks again at once: that is a re-coupling (the bank re-acquires)
             r2 = self.x[:, IDX['py']] ** 2 + self.x[:, IDX['pz']] ** 2
             wc = self._omc / (r2 * np.sqrt(r2))
-            over = spinning & (np.abs(wmean) > self._overspeed * wc)
+            fast = spinning & (np.abs(wmean) > self._overspeed * wc)
+            # ... once the slow-down's transient has passed the monitor's hold-off (0.3 s):
+            # the observer's output right after it would weigh the re-seeded hypotheses
+            settled = self._since_gate * nb * self.h >= self.monitor.HOLDOFF
+            over = fast | (self._over & ~settled)
             ended = self._over & ~over
             self.monitor.force(out=over, back=ended)
             back = (back & ~over) | ended

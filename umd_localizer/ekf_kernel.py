@@ -344,7 +344,9 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
         if c[C_OVER] > 0.0:
             r2 = x[PY] * x[PY] + x[PZ] * x[PZ]
             wc = EPS_C * c[C_KAPPA0] / (r2 * math.sqrt(r2))
-            over = spinning and abs(wmean) > c[C_OVER] * wc
+            fast = spinning and abs(wmean) > c[C_OVER] * wc
+            settled = s[S_SINCE_GATE] * nb * h >= c[C_COH_HOLD]
+            over = fast or (s[S_OVER] > 0.5 and not settled)
             ended = s[S_OVER] > 0.5 and not over
             if over:
                 now = False

@@ -98,7 +98,8 @@ def acquisition_breakdown(payload: dict[str, Any], label: str | None = None) -> 
 
 
 def long_run_breakdown(payload: dict[str, Any]) -> list[str]:
-    """Where each estimator's |error| peaks: before the first lock and between the step-outs."""
+    """Where each estimator's |error| peaks: before the first lock, between the step-outs and
+    inside each step-out's window."""
     dur = float(payload['duration'])
     edges = [0.0, *[float(s) for s in payload['stepouts']], dur]
     out = []
@@ -120,6 +121,15 @@ def long_run_breakdown(payload: dict[str, Any]) -> list[str]:
             if w.any():
                 i = int(np.argmax(np.where(w, np.abs(e), -1.0)))
                 parts.append(f'{lo:.0f}-{hi:.0f} s max {abs(e[i]):.2f} mm at {t[i]:.0f} s')
+        # inside each step-out window (the burst to 5 s after the truth is coupled again),
+        # which the rows' maximum leaves out: how far the estimate went while stepped out
+        for ts, tc in zip(payload['stepouts'], payload.get('recoupled_at') or []):
+            end = float(tc) + 5.0 if tc is not None and np.isfinite(tc) else dur
+            w = (t >= float(ts)) & (t < end)
+            if w.any():
+                i = int(np.argmax(np.where(w, np.abs(e), -1.0)))
+                parts.append(f'step-out at {float(ts):.0f} s: max {abs(e[i]):.2f} mm at '
+                             f'{t[i]:.1f} s')
         out.append(head + '; ' + '; '.join(parts) + ' (from the stored 5 Hz error trace)')
     return out
 
