@@ -114,6 +114,40 @@ def test_finds_the_roller_from_an_unknown_start_on_the_mismatch_truth() -> None:
 
 
 @pytest.mark.physics
+def test_an_overspeed_burst_is_ridden_through_and_reacquired() -> None:
+    """Acquired, then 1.5 s at three times the true step-out frequency (long-run's burst): the
+    bank follows the stepped-out roller at the slip rate, re-seeds when the speed is back and
+    acquires again, never far off. Before the over-speed rule it dead-reckoned 70 mm away at
+    the magnet's rate and learnt of it only from its NIS after the roller had locked again."""
+    from umd_physics.stepout import StepoutModel
+    cell = replace(draw_run(PhysicalParams(), 0.12, 0, 5, prior_half=0.08, gap_error=0.002,
+                            belief_sigma=0.05), truth=None)
+    cell = replace(cell, truth=PhysicalParams().replace(gap=0.12, umd_initial_position=0.03))
+    burst = 3.0 * float(StepoutModel.from_params(cell.truth).omega_c(0.12))
+    w = np.array([2 * np.pi * 2.0])
+
+    def cmd(t: float) -> np.ndarray:
+        c = search_command(t, w, 2.0)
+        return np.sign(c) * burst if 9.0 <= t < 10.5 else c
+    opts = replace(common.mismatch_drive(SimOptions()), **TRUTH_EFFECTS)
+    run = common.run_cells([cell], duration=18.0, command=cmd, estimators=[SPECS['acquire']],
+                           sim_options=opts, seed=5)
+    t, lab = run.t, L['acquire']
+    assert run.slips[0] > 0                                   # the truth stepped out
+    e = np.abs(run.p_est[lab][0, :, 1] - run.p_true[0, :, 1])
+    acq = run.acquired[lab][0]
+    assert acq[(t > 8.0) & (t < 9.0)].all(), 'not acquired before the burst'
+    assert not acq[(t > 10.5) & (t < 11.0)].all(), 'the burst left the bank acquired'
+    assert acq[t > 15.0].all(), 'not acquired again'
+    sd = np.sqrt(run.var[lab][0, :, 1])
+    during = (t >= 9.0) & (t < 10.5)
+    assert e[during].max() < 5e-3, e[during].max()            # the roller barely moves
+    after = t >= 9.0            # re-seeded, the mixture's sigma spans its hypotheses
+    assert np.all(e[after] <= 3.0 * sd[after]), (e / sd)[after].max()
+    assert e[t > 15.0].max() < 2e-3, e[t > 15.0].max()
+
+
+@pytest.mark.physics
 def test_an_unexplained_torque_is_lost_then_reacquired() -> None:
     """A step of Coulomb friction of 1 mN*m at 6 s, which the observer does not compensate (a
     torque the model cannot explain): the bank reports `lost` within 2 s, the stream's state says
