@@ -29,8 +29,9 @@ signal; R follows from the configured current noise, plus a relative model-error
 Coupling is monitored model-free, by the coherence of the 2 Omega torque component with the
 encoder angle over a sliding window: when the roller steps out its torque beats against the
 magnet and the lock-in averages out; the filter then stops updating, reports ``coupled =
-False``, moves p_y at half the synchronous speed and lets its variance grow until coherence
-returns.
+False``, moves p_y at the middle of the rates a stepped-out roller can keep and lets its
+variance grow until coherence returns. A spin faster than ``overspeed_factor`` times the
+belief's step-out frequency is a step-out at once (the monitor needs seconds of statistics).
 """
 from __future__ import annotations
 
@@ -556,8 +557,9 @@ class EkfLocalizer:
             pz = X[..., IDX['pz']]
         if not self.coupled.all():
             # stepped out: the roller no longer follows the field and turns at an unknown
-            # average rate between 0 and the magnet's; move p_y at half the synchronous speed
-            # (the middle of that range) instead of dead-reckoning full speed
+            # average rate between 0 and the fastest it can keep (the magnet's below its
+            # step-out frequency, twice Adler's slip rate above it); move p_y at the middle of
+            # that range instead of dead-reckoning full speed
             held = ~self.coupled[:, None]
             d = (th1 - th0)[:, None]
             f = self._slip_rate_fraction(np.abs(d) / self.h, self._omc[:, None],
