@@ -468,6 +468,7 @@ class EkfLocalizer:
         n = self.n
         th = np.broadcast_to(np.asarray(theta, dtype=float), (n,)).copy()
         tau = np.broadcast_to(np.asarray(torque, dtype=float), (n,)).copy()
+        om = np.broadcast_to(np.asarray(omega, dtype=float), (n,))
         if self._th_prev is None:
             self._start(th, tau)
             self._th_prev = th
@@ -475,12 +476,12 @@ class EkfLocalizer:
             return self._output()
         # a step longer than the measured speed explains (by more than _max_step) means lost
         # samples; a fixed bound alone would take every sample above 250 rad/s for a gap
-        w_abs = np.abs(np.nan_to_num(np.broadcast_to(np.asarray(omega, dtype=float), (n,))))
-        jump = np.abs(th - self._th_prev) > self._max_step + 1.5 * self.h * w_abs
+        jump = np.abs(th - self._th_prev) > self._max_step + 1.5 * self.h * np.abs(
+            np.nan_to_num(om))
         if jump.any():
             self._jump(jump, self._th_prev, th)
         if self._bias_dir:
-            self._sgn = np.sign(np.broadcast_to(np.asarray(omega, dtype=float), (n,)))
+            self._sgn = np.sign(om)
         self._propagate(self._th_prev, th)
         self._th_prev = th
         have = np.isfinite(tau)
@@ -494,7 +495,7 @@ class EkfLocalizer:
         self._zsum += np.where(have, tau, 0.0)
         self._zcnt += have
         self._zlast = np.where(have, tau, self._zlast)
-        self._wsum += np.broadcast_to(np.asarray(omega, dtype=float), (n,))
+        self._wsum += om
         self._count += 1
         self.block_done = self._count % self.block == 0
         if self.block_done:
