@@ -365,6 +365,12 @@ class EkfLocalizer:
 
     # ----------------------------------------------------------------- model
     @staticmethod
+    def _step_out_frequency(omc: Array, py: Array, pz: Array) -> Array:
+        """Omega_c at (p_y, p_z) from its coefficient ``omc`` = Omega_c |p|^3 (rad/s)."""
+        r2 = py * py + pz * pz
+        return omc / (r2 * np.sqrt(r2))
+
+    @staticmethod
     def _slip_rate_fraction(w: Array, omc: Array, py: Array, pz: Array) -> Array:
         """The fastest mean rate a stepped-out roller can keep, as a fraction of |Omega| = w.
 
@@ -372,8 +378,7 @@ class EkfLocalizer:
         rate. Above it, it slips, and its mean rate is Adler's w - sqrt(w^2 - Omega_c^2), which
         falls as the magnet speeds up (about Omega_c^2 / 2w far above). The bound is twice
         that (so the mid-guess, half the bound, is Adler's rate), never above w."""
-        r2 = py * py + pz * pz
-        wc = omc / (r2 * np.sqrt(r2))
+        wc = EkfLocalizer._step_out_frequency(omc, py, pz)
         with np.errstate(divide='ignore', invalid='ignore'):
             q = np.where(w > wc, wc / np.maximum(w, 1e-300), 1.0)
             f = 2.0 * (1.0 - np.sqrt(1.0 - q * q))
@@ -662,8 +667,7 @@ class EkfLocalizer:
             # for its error): the roller cannot follow. The monitor needs seconds of statistics
             # to see it; an over-speed burst is shorter. Once the speed is back below, the
             # roller locks again at once: that is a re-coupling (the bank re-acquires)
-            r2 = self.x[:, IDX['py']] ** 2 + self.x[:, IDX['pz']] ** 2
-            wc = self._omc / (r2 * np.sqrt(r2))
+            wc = self._step_out_frequency(self._omc, self.x[:, IDX['py']], self.x[:, IDX['pz']])
             fast = spinning & (np.abs(wmean) > self._overspeed * wc)
             # ... once the slow-down's transient has passed the monitor's hold-off (0.3 s):
             # the observer's output right after it would weigh the re-seeded hypotheses

@@ -97,10 +97,15 @@ def _inverse_powers(py: float, pz: float) -> tuple[float, float]:
     return inv3, inv3 / r2
 
 
+def _step_out_frequency(omc: float, py: float, pz: float) -> float:
+    """EkfLocalizer._step_out_frequency for one copy."""
+    r2 = py * py + pz * pz
+    return omc / (r2 * math.sqrt(r2))
+
+
 def _slip_rate_fraction(w: float, omc: float, py: float, pz: float) -> float:
     """EkfLocalizer._slip_rate_fraction for one copy."""
-    r2 = py * py + pz * pz
-    wc = omc / (r2 * math.sqrt(r2))
+    wc = _step_out_frequency(omc, py, pz)
     if not w > wc:
         return 1.0
     q = wc / _maximum(w, 1e-300)
@@ -342,8 +347,7 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
             now = s[S_COH] > c[C_COH_LO] if was else s[S_COH] > c[C_COH_HI]
         ended = False
         if c[C_OVER] > 0.0:
-            r2 = x[PY] * x[PY] + x[PZ] * x[PZ]
-            wc = EPS_C * c[C_KAPPA0] / (r2 * math.sqrt(r2))
+            wc = _step_out_frequency(EPS_C * c[C_KAPPA0], x[PY], x[PZ])
             fast = spinning and abs(wmean) > c[C_OVER] * wc
             settled = s[S_SINCE_GATE] * nb * h >= c[C_COH_HOLD]
             over = fast or (s[S_OVER] > 0.5 and not settled)
@@ -508,9 +512,9 @@ def _compile() -> tuple[bool, Callable[..., None], Callable[..., None]]:
     jit = numba.njit(cache=True, fastmath=False, nogil=True, error_model='numpy')
     g = globals()
     g['_field_yz'] = jit(field_yz)
-    for name in ('_maximum', '_clip', '_inverse_powers', '_unit_field', '_slip_rate_fraction',
-                 '_eq_angle', '_propagate', '_start', '_begin_block', '_sandwich', '_end_block',
-                 '_correct', '_jump', '_output', '_run'):
+    for name in ('_maximum', '_clip', '_inverse_powers', '_unit_field', '_step_out_frequency',
+                 '_slip_rate_fraction', '_eq_angle', '_propagate', '_start', '_begin_block',
+                 '_sandwich', '_end_block', '_correct', '_jump', '_output', '_run'):
         g[name] = jit(g[name])
     return True, g['_run'], jit(_run_cells)
 
