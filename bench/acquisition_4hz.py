@@ -1,7 +1,7 @@
 """What makes the acquisition bank lock falsely at 4 Hz (issue 14): the truth's effects one by one.
 
     python bench/acquisition_4hz.py [--gap G] [--hz F] [--runs N] [--jobs N] [--variants A,B]
-    python bench/acquisition_4hz.py --residual [--variants A,B]
+    python bench/acquisition_4hz.py --residual [--variants A,B] [--residual-hz 2,4,8,16]
 
 The acquisition experiment's runs (``umd_experiment acquisition``: a start drawn over +-80 mm, a
 belief drawn per run, the search motion at F Hz reversing every 2 s, 25 s, the bank
@@ -130,23 +130,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--hz', type=float, default=4.0, help='search speed, Hz')
     ap.add_argument('--runs', type=int, default=60)
     ap.add_argument('--jobs', type=int, default=2)
-    ap.add_argument('--variants', default='', help='comma-separated keys (default: all): ' + ', '.join(VARIANTS))
+    ap.add_argument('--variants', default='',
+                    help='comma-separated keys (default: all): ' + ', '.join(VARIANTS))
     ap.add_argument('--options', default='',
                     help="extra options of the bank, 'key=value,key=value' (default: none)")
     ap.add_argument('--residual', action='store_true',
                     help="the observer's 2-theta residual without the roller, per variant")
+    ap.add_argument('--residual-hz', default='2,4',
+                    help='with --residual: the speeds, Hz, comma-separated (default: 2,4)')
     a = ap.parse_args(argv)
     names = [v.strip() for v in a.variants.split(',') if v.strip()] or list(VARIANTS)
     for n in names:
         if n not in VARIANTS:
             ap.error(f'unknown variant {n!r}; known: {", ".join(VARIANTS)}')
     if a.residual:
-        print('| variant | +2 Hz | -2 Hz | +4 Hz | -4 Hz |')
-        print('|---|---|---|---|---|')
+        speeds = [float(v) for v in a.residual_hz.split(',') if v.strip()]
+        print('| variant | ' + ' | '.join(f'{s * f:+g} Hz' for f in speeds for s in (1, -1))
+              + ' |')
+        print('|---|' + '---|' * (2 * len(speeds)))
         for n in names:
-            cs = [residual_2theta(n, hz, d) for hz in (2.0, 4.0) for d in (1, -1)]
+            cs = [residual_2theta(n, hz, d) for hz in speeds for d in (1, -1)]
             print(f'| {VARIANTS[n][0]} | ' + ' | '.join(
                 f'{abs(c) * 1e3:.3f} @ {np.angle(c):+.2f}' for c in cs) + ' |', flush=True)
+        prm = PhysicalParams()
+        sig_q = 2 * math.pi / 2000 / math.sqrt(12.0)
+        g = prm.observer_cutoff
+        form = [prm.rotor_inertia * (4 * math.pi * f) ** 2 * sig_q * g / math.hypot(
+            g, 4 * math.pi * f) for f in speeds for _ in (1, -1)]
+        print('| closed form J (2 Omega)^2 sigma_q abs(Q(2 Omega)), 2000 counts | '
+              + ' | '.join(f'{v * 1e3:.3f}' for v in form) + ' |')
         return 0
     print(f'gap {a.gap * 1e3:.0f} mm, {a.hz:g} Hz, {a.runs} draws')
     print('| variant | runs | false locks | locked within 5 s | locked in 25 s | MAE mm | in 2σ '

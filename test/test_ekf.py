@@ -211,13 +211,17 @@ def test_the_pattern_weighs_in_r_but_not_in_the_nis() -> None:
     # NIS that declares 'lost' (with it there, a long run's step-out went unnoticed)
     prm = PhysicalParams()
     w = np.array([2 * math.pi * 2.0])
-    plain = make_estimator('ekf', prm, 1, quantisation_r='carrier')
+    plain = make_estimator('ekf', prm, 1, quantisation_r='carrier', pattern_error=0.0)
     weighed = make_estimator('ekf', prm, 1, quantisation_r='carrier', pattern_error=6.0)
     (rc0, rb0), (rc6, rb6) = plain.carrier_r(w), weighed.carrier_r(w)
     amp = 6.0 * prm.rotor_inertia * (2 * math.pi / 2000 / math.sqrt(12)) * (2 * w[0]) ** 2 \
         * prm.observer_cutoff / math.hypot(prm.observer_cutoff, 2 * w[0])
     assert rc6[0] - rc0[0] == pytest.approx(amp ** 2 / 2, rel=1e-9)   # a sinusoid's variance
     assert rb6[0] == rb0[0] == pytest.approx(plain._r_noise)
-    # and the default R is the per-block variance, with nothing added
+    # the default R is the per-block variance plus the pattern at six times its size; without
+    # the pattern, nothing is added
     default = make_estimator('ekf', prm, 1)
-    assert default.carrier_r(w)[0][0] == default.carrier_r(w)[1][0] == default._r_noise
+    assert default.carrier_r(w)[0][0] == pytest.approx(plain._r_noise + amp ** 2 / 2, rel=1e-9)
+    assert default.carrier_r(w)[1][0] == default._r_noise
+    bare = make_estimator('ekf', prm, 1, pattern_error=0.0)
+    assert bare.carrier_r(w)[0][0] == bare.carrier_r(w)[1][0] == bare._r_noise

@@ -7,6 +7,7 @@ angle-jump dead-reckoning).
 """
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -192,7 +193,8 @@ def test_compiled_update_matches_numpy_update(run: dict[str, np.ndarray], mode: 
             n_blocks += 1
             n_applied += int(a.updated[0])
             assert b.updated[0] == a.updated[0]
-            assert abs(b.y[0] - a.y[0]) <= 1e-6 * abs(a.y[0]) + 1e-12
+            # against the innovation's own scale: near a zero crossing |y| is no scale
+            assert abs(b.y[0] - a.y[0]) <= 1e-6 * math.sqrt(a.S[0])
             assert abs(b.S[0] - a.S[0]) <= 1e-6 * a.S[0]
             assert abs(b.nis[0] - a.nis[0]) <= 1e-6 * a.nis[0]
     # the comparison covers updates applied and withheld (gates, step-out)

@@ -84,10 +84,10 @@ class EkfOptions:
     model_error_floor: float = param(0.0, 'N*m', "absolute model error of the torque at the "
                                      "2 Omega carrier, added to R (what the drive's "
                                      'calibration leaves, docs/acquisition.md)', 0.0, 1.0)
-    pattern_error: float = param(0.0, '-', "the encoder's quantisation pattern at speed, in "
+    pattern_error: float = param(6.0, '-', "the encoder's quantisation pattern at speed, in "
                                  'R: this times J (2 Omega)^2 sigma_q |Q(2 Omega)|, the 2 Omega '
-                                 "residual a drive's speed ripple leaves (docs/acquisition.md)",
-                                 0.0, 1e3)
+                                 "residual a real drive's cogging ripple leaves; 0 for a drive "
+                                 'without cogging (docs/acquisition.md)', 0.0, 1e3)
     substeps: int = param(2, '-', 'roller-rotation sub-steps per sample in the process model',
                           1, 1000)
     sigma_p0: float = param(1e-3, 'm', 'initial standard deviation of p_y', 0.0, 10.0)
