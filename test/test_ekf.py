@@ -16,9 +16,11 @@ import pytest
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
-from rpm_sim.model import SimOptions
+from rpm_observer.dob import DisturbanceObserver, DobConfig
+from rpm_sim.model import SimOptions, Simulator
 from umd_run.pipeline import Trace, run_pipeline
 from umd_run.scenarios import triangle_command
+from umd_localizer.ekf import EkfOptions
 from umd_localizer.registry import make_estimator
 from umd_run.crlb import ekf_crlb as crlb
 
@@ -204,6 +206,31 @@ def test_known_start_dob_acceleration_residual_is_learned_not_position() -> None
     with_j, without_j = err['ekf:omega_min=0.0'], err['ekf:omega_min=0.0,sigma_j0=0.0']
     assert with_j < 0.3e-3, err
     assert without_j > 1.0e-3, err
+
+
+@pytest.mark.parametrize('compiled', [False, True])
+def test_the_pattern_lock_is_found_from_the_speed(compiled: bool) -> None:
+    # with pattern_lock the pattern weighs fully only where a sample is a whole number of
+    # encoder counts (4.00 Hz: 16), and at pattern_unlocked of its size elsewhere (4.05 Hz:
+    # 16.2 counts); the detector reads the measured speed, so the drive's ripple is in it
+    prm = PhysicalParams(gap=0.16)
+    u = EkfOptions().pattern_unlocked
+    for hz, want in ((4.0, 1.0), (4.05, u)):
+        sim = Simulator(prm, SimOptions(cogging_torque=2e-4, seed=1))
+        dob = DisturbanceObserver(DobConfig.from_params(prm))
+        e = make_estimator('ekf', prm, 1, pattern_lock=0.02, compiled=compiled)
+        for k in range(1500):
+            s = sim.step(2 * math.pi * hz)
+            e.update(s.theta[0], s.omega[0], dob.update(s.effort, s.omega)[0])
+        f = e._lock_factor()
+        assert f is not None and f[0] == pytest.approx(want, abs=0.05), (hz, f)
+    # and R takes it: the pattern's share scales with the factor squared
+    w = np.array([2 * math.pi * 4.05])
+    bare = make_estimator('ekf', prm, 1, pattern_error=0.0).carrier_r(w)[0][0]
+    full = e.carrier_r(w)[0][0] - bare
+    assert e.carrier_r(w, lock=np.array([u]))[0][0] - bare == pytest.approx(u * u * full)
+    # without the option there is no factor, and the pattern weighs alike at every speed
+    assert make_estimator('ekf', prm, 1)._lock_factor() is None
 
 
 def test_the_pattern_weighs_in_r_but_not_in_the_nis() -> None:

@@ -82,7 +82,8 @@ def test_kernel_matches_numpy_filter(run: dict[str, np.ndarray], mode: str) -> N
 def test_kernel_matches_numpy_with_other_r_settings(run: dict[str, np.ndarray], mode: str) -> None:
     # R's quantisation part at the 2 Omega carrier, its pattern at speed and an absolute
     # floor set away from their defaults, in both ports
-    opts = dict(mode=mode, quantisation_r='carrier', model_error_floor=2e-5, pattern_error=3.0)
+    opts = dict(mode=mode, quantisation_r='carrier', model_error_floor=2e-5, pattern_error=3.0,
+                pattern_lock=0.02, pattern_unlocked=0.3)
     a = make_estimator('ekf', PhysicalParams(gap=GAP), 1, compiled=False, **opts)
     b = make_estimator('ekf', PhysicalParams(gap=GAP), 1, **opts)
     ref = a._run_loop(run['th'], run['w'], run['tq'], run['gaps'])

@@ -88,6 +88,13 @@ class EkfOptions:
                                  'R: this times J (2 Omega)^2 sigma_q |Q(2 Omega)|, the 2 Omega '
                                  "residual a real drive's cogging ripple leaves; 0 for a drive "
                                  'without cogging (docs/acquisition.md)', 0.0, 1e3)
+    pattern_lock: float = param(0.0, 'counts/sample', "the pattern locks only near a whole "
+                                'number of encoder counts per sample: this wide (e.g. 0.02) '
+                                "in the running mean speed since the last transient; 0: "
+                                'weigh it alike at every speed', 0.0, 0.5)
+    pattern_unlocked: float = param(0.2, '-', 'with pattern_lock, the pattern away from a lock, '
+                                    'as a fraction of its size at one (measured 0.15-0.27)',
+                                    0.0, 1.0)
     substeps: int = param(2, '-', 'roller-rotation sub-steps per sample in the process model',
                           1, 1000)
     sigma_p0: float = param(1e-3, 'm', 'initial standard deviation of p_y', 0.0, 10.0)
@@ -275,6 +282,15 @@ class EkfLocalizer:
         #: the quantisation pattern's amplitude per (rad/s)^2 at 2 Omega, J sigma_q, times
         #: pattern_error (its variance, a sinusoid's, is half its amplitude squared)
         self._pat = float(o.pattern_error) * p0.rotor_inertia * sig_q
+        #: the lock detector: counts per sample per rad/s, the lock's width and the unlocked
+        #: fraction, and the running mean |speed| over at most ~1 s since the last transient
+        #: (trusted after 100 samples: its resolution is 1 / samples counts per sample)
+        self._cps = self.h * float(o.encoder_counts) / (2.0 * math.pi)
+        self._lock_w = float(o.pattern_lock)
+        self._unlocked = float(o.pattern_unlocked)
+        self._lock_mem = max(1.0, round(1.0 / (self.block * self.h)))
+        self._lock_min = max(1.0, math.ceil(100.0 / self.block))
+        self._w_lock = np.zeros(n)
         self._g = float(p0.observer_cutoff)
         self._model_error = float(o.model_error)
         qd = np.zeros(_D)
@@ -635,13 +651,18 @@ class EkfLocalizer:
         hv[:, IDX['j']] = acc
         zhat = self.x[:, IDX['A']] / nb + self.x[:, IDX['j']] * acc
         pa = np.einsum('nij,nj->ni', self.P, hv)               # P H^T, (n, D)
-        r_c, r_block = self.carrier_r(wmean)
+        r_c, r_block = self.carrier_r(wmean, lock=self._lock_factor())
         r = (r_c + (self._model_error * self.amp) ** 2
              + (self.x[:, IDX['j']] * self._sigma_acc) ** 2)
         s = np.einsum('ni,ni->n', hv, pa) + r
         innov = z - zhat
         # gate: the discrete DOB is inexact while the motor accelerates hard (start, reversal);
         # skip those blocks and a hold-off after them, then re-align the model's Q state.
+        if self._lock_w > 0.0:     # the running mean |speed| since the last transient
+            k = np.minimum(self._since_gate + 1.0, self._lock_mem)
+            self._w_lock = np.where(np.isfinite(wmean), np.where(
+                k <= 1.0, np.abs(wmean), self._w_lock + (np.abs(wmean) - self._w_lock) / k),
+                self._w_lock)
         jump = np.abs(wmean - self._wprev) > self._accel_gate
         self._wprev = wmean
         self._wsum = np.zeros(n)
@@ -693,7 +714,20 @@ class EkfLocalizer:
         self._zcnt = np.zeros(n)
         self.P = 0.5 * (self.P + self.P.transpose(0, 2, 1))
 
-    def carrier_r(self, omega: ArrayLike) -> tuple[Array, Array]:
+    def _lock_factor(self) -> Array | None:
+        """With ``pattern_lock``, the pattern's amplitude factor per cell: 1 at a whole number
+        of counts per sample, ``pattern_unlocked`` away from one (Gaussian in the distance, of
+        the lock's width), and 1 until the running mean speed is long enough to tell."""
+        if self._lock_w <= 0.0:
+            return None
+        cps = self._w_lock * self._cps
+        d = np.abs(cps - np.round(cps))
+        u = self._unlocked
+        f = u + (1.0 - u) * np.exp(-(d / self._lock_w) ** 2)
+        return np.where(self._since_gate >= self._lock_min, f, 1.0)
+
+    def carrier_r(self, omega: ArrayLike, lock: ArrayLike | None = None
+                  ) -> tuple[Array, Array]:
         """The block measurement's noise variance at the 2 Omega carrier, and per block.
 
         The current noise is white (``r_white``). The encoder's quantisation enters the block
@@ -706,6 +740,7 @@ class EkfLocalizer:
         ``pattern_error`` adds to the first the pattern a drive's speed ripple makes of the
         quantisation at speed; not to the second, so that its weight does not dull the NIS
         that declares ``lost`` (with it there, a step-out in the long run went unnoticed).
+        ``lock`` scales the pattern's amplitude (:meth:`_lock_factor`).
         """
         w = np.asarray(omega, dtype=float)
         fq = (np.where(np.isfinite(w), 2.0 * np.sin(w * self._t_block) ** 2, 1.0)
@@ -714,6 +749,8 @@ class EkfLocalizer:
         if self._pat > 0.0:
             w2 = np.where(np.isfinite(w), 2.0 * w, 0.0)
             pat = (self._pat * w2 * w2 * self._g / np.sqrt(self._g ** 2 + w2 * w2)) ** 2 / 2.0
+            if lock is not None:
+                pat = pat * np.asarray(lock, dtype=float) ** 2
         return (self._r_white + 2.0 * self._r_quant * fq + pat,
                 np.broadcast_to(self._r_noise, np.shape(w)))
 
@@ -854,6 +891,8 @@ class EkfLocalizer:
                 K.C_NIS_BETA, K.C_BIAS_DIR, K.C_OVER]] = (
                 self._accel_gate, self._omega_min, self._tube, self._max_step, self._holdoff,
                 float(mon.enabled), self._nis_beta, float(self._bias_dir), self._overspeed)
+            k0[[K.C_CPS, K.C_LOCKW, K.C_UNLOCKED, K.C_LOCKMEM, K.C_LOCKMIN]] = (
+                self._cps, self._lock_w, self._unlocked, self._lock_mem, self._lock_min)
             k0[K.C_QC:K.C_QC + _D] = self._Qc
             self._kc = k0
         c = self._kc_rep          # the constants per cell (the kernel only reads c)
@@ -902,7 +941,7 @@ class EkfLocalizer:
             self._w_lp, self._since_gate, mon.tmean, mon.tvar, mon.n_blocks, mon.coherence,
             self._wabs, self._t_out, self._wsum, self._wprev, self._gate, self._zsum,
             self._zcnt, self._zlast, self._have_y, self.coupled, self.amp, self.nis, self.y,
-            self.S, self.updated, self._over]
+            self.S, self.updated, self._over, self._w_lock]
 
     def _kernel_unpack(self, s: Array, x: Array, P: Array, X: Array) -> None:
         from umd_localizer import ekf_kernel as K

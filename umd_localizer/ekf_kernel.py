@@ -44,7 +44,10 @@ C_RWHITE, C_RQUANT, C_TBLOCK, C_CARRIER = C_MAGY + 1, C_MAGY + 2, C_MAGY + 3, C_
 C_PAT, C_G = C_MAGY + 5, C_MAGY + 6
 # the over-speed rule's factor (EkfOptions.overspeed_factor)
 C_OVER = C_G + 1
-C_LEN = C_OVER + 1
+# the pattern's lock detector (EkfLocalizer._lock_factor): counts per sample per rad/s, the
+# lock's width (0: off), the unlocked fraction, the mean's memory and its least length, blocks
+C_CPS, C_LOCKW, C_UNLOCKED, C_LOCKMEM, C_LOCKMIN = range(C_OVER + 1, C_OVER + 6)
+C_LEN = C_LOCKMIN + 1
 #: the entries of c that differ between cells, in the order EkfLocalizer._kernel_pack sets them
 C_PER_CELL = [C_KAPPA0, C_MM, C_GAP, C_A0, C_PY0, C_SIG_P0, C_SIG_GAP0, C_MAGY]
 # scalar state vector s (S_Y, S_S, S_UPD: the last update's innovation, its variance, and
@@ -52,13 +55,13 @@ C_PER_CELL = [C_KAPPA0, C_MM, C_GAP, C_A0, C_PY0, C_SIG_P0, C_SIG_GAP0, C_MAGY]
 (S_STARTED, S_TH_PREV, S_W_LP, S_SINCE_GATE, S_C2R, S_C2I, S_DSR, S_DSI, S_ESR, S_ESI,
  S_TMEAN, S_TVAR, S_COH_N, S_COH, S_WABS, S_T_OUT, S_WSUM, S_WPREV, S_GATE, S_ZSUM, S_ZCNT,
  S_ZLAST, S_HAVE_Y, S_COUNT, S_COUPLED, S_AMP, S_RESYNC, S_NIS, S_Y, S_S, S_UPD,
- S_OVER) = range(32)
-S_LEN = 32
+ S_OVER, S_WLOCK) = range(33)
+S_LEN = 33
 #: the entries of s that mirror one per-cell array each of the numpy class, in the order of
 #: EkfLocalizer._kernel_scalars
 S_MIRRORED = [S_W_LP, S_SINCE_GATE, S_TMEAN, S_TVAR, S_COH_N, S_COH, S_WABS, S_T_OUT, S_WSUM,
               S_WPREV, S_GATE, S_ZSUM, S_ZCNT, S_ZLAST, S_HAVE_Y, S_COUPLED, S_AMP, S_NIS, S_Y,
-              S_S, S_UPD, S_OVER]
+              S_S, S_UPD, S_OVER, S_WLOCK]
 
 # state indices (as umd_localizer.ekf.IDX)
 PY, PZ, PSI, Y, A, LS, LC, AA, B, J = range(10)
@@ -292,6 +295,12 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
     if c[C_PAT] > 0.0:
         w2 = 2.0 * wmean if math.isfinite(wmean) else 0.0
         pat = (c[C_PAT] * w2 * w2 * c[C_G] / math.sqrt(c[C_G] ** 2 + w2 * w2)) ** 2 / 2.0
+        if c[C_LOCKW] > 0.0 and s[S_SINCE_GATE] >= c[C_LOCKMIN]:
+            cps = s[S_WLOCK] * c[C_CPS]
+            d = abs(cps - math.floor(cps + 0.5))
+            u = c[C_UNLOCKED]
+            f = u + (1.0 - u) * math.exp(-(d / c[C_LOCKW]) ** 2)
+            pat *= f * f
     r_c = c[C_RWHITE] + 2.0 * c[C_RQUANT] * fq + pat
     r = (r_c + (c[C_MODEL_ERR] * s[S_AMP]) ** 2 + (x[J] * c[C_SIG_ACC]) ** 2)
     sv = 0.0
@@ -299,6 +308,9 @@ def _correct(c: Any, s: Any, x: Any, P: Any) -> None:
         sv += hv[i] * pa[i]
     sv += r
     innov = z - zhat
+    if c[C_LOCKW] > 0.0 and math.isfinite(wmean):
+        kl = min(s[S_SINCE_GATE] + 1.0, c[C_LOCKMEM])
+        s[S_WLOCK] = abs(wmean) if kl <= 1.0 else s[S_WLOCK] + (abs(wmean) - s[S_WLOCK]) / kl
     jump = abs(wmean - s[S_WPREV]) > c[C_ACC_GATE]
     s[S_WPREV] = wmean
     s[S_WSUM] = 0.0
