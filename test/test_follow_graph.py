@@ -201,8 +201,14 @@ def test_follow_moves_the_roller_0p3_m_with_the_stage(procs: object, rclpy_node:
     while k > 0 and after[k - 1][1] >= after[k][1] - 1e-9:
         k -= 1
     t_stop = after[k][0] - t_kill
-    print(f'the spin stops rising {t_stop:.2f} s after the kill, at {after[k][1]:.2f} rad/s')
-    assert t_stop < 1.0, after[max(0, k - 5):k + 5]
+    # and in the controller's own time: it answers each estimate (RATE Hz) with one command, so
+    # the k commands it sent after the kill until the peak took k / RATE s. A probe starved on
+    # a loaded 2-core machine once received them as one burst 3 s late (0.3 ms apart), so
+    # either clock may show the stop, and a controller that kept rising fails both
+    t_count = k / RATE
+    print(f'the spin stops rising {t_stop:.2f} s after the kill by receipt ({k} commands: '
+          f'{t_count:.2f} s at {RATE:g} Hz), at {after[k][1]:.2f} rad/s')
+    assert min(t_stop, t_count) < 1.0, after[max(0, k - 5):k + 5]
     # the stage: its first zero command within 1 s of the kill, and zero from then on (the two
     # topics are delivered independently, so its zero is not ordered with the spin's peak)
     stage_after = [(t, v) for t, v in lis.stage_cmds[n_stage:]]
