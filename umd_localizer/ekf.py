@@ -656,13 +656,13 @@ class EkfLocalizer:
              + (self.x[:, IDX['j']] * self._sigma_acc) ** 2)
         s = np.einsum('ni,ni->n', hv, pa) + r
         innov = z - zhat
-        # gate: the discrete DOB is inexact while the motor accelerates hard (start, reversal);
-        # skip those blocks and a hold-off after them, then re-align the model's Q state.
         if self._lock_w > 0.0:     # the running mean |speed| since the last transient
             k = np.minimum(self._since_gate + 1.0, self._lock_mem)
             self._w_lock = np.where(np.isfinite(wmean), np.where(
                 k <= 1.0, np.abs(wmean), self._w_lock + (np.abs(wmean) - self._w_lock) / k),
                 self._w_lock)
+        # gate: the discrete DOB is inexact while the motor accelerates hard (start, reversal);
+        # skip those blocks and a hold-off after them, then re-align the model's Q state.
         jump = np.abs(wmean - self._wprev) > self._accel_gate
         self._wprev = wmean
         self._wsum = np.zeros(n)
