@@ -74,3 +74,7 @@ def test_profile_values(kind: str) -> None:
         assert types == {tid: 'UDPv4'}
     else:
         assert builtin is None
+        # the topics over UDP on every interface: not shared memory (a restarted node waited
+        # for its data, docs/deployment.md section 3), and not 127.0.0.1 (two hosts need it)
+        locs = part.findall('f:rtps/f:defaultUnicastLocatorList/f:locator', NS)
+        assert [loc.findtext('f:udpv4/f:address', '', NS) for loc in locs] == ['0.0.0.0']

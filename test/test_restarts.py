@@ -14,11 +14,11 @@ Python's start-up is included) until the data flowing through it resumes at its 
 * ``umd_controller``: ten commands from the new controller (it got the estimates and the
   goal; one command per estimate).
 
-The project's profile (0.5 s announcements) keeps discovery short. Not in ``make test``: on the
-2-core development machine several of the 40 restarts of a run still take 2-6.3 s
-(docs/deployment.md, section 3). ``UMD_FLAKY_GRAPH=1`` runs it. A restart slower
-than 2 s prints the restarted node's log tail. ``UMD_RESTART_ROUNDS`` changes
-the number of rounds.
+The project's profile keeps discovery short (0.5 s announcements) and sends the topics over
+UDP, not shared memory: with shared-memory topics several of the 40 restarts of a run took
+2-6.7 s on the 2-core development machine (docs/deployment.md, section 3). A restart slower
+than 2 s prints the restarted node's log tail. ``UMD_RESTART_ROUNDS`` changes the number of
+rounds.
 """
 from __future__ import annotations
 
@@ -38,9 +38,6 @@ RESUME_BOUND = 2.0
 
 
 @pytest.mark.graph
-@pytest.mark.skipif(os.environ.get('UMD_FLAKY_GRAPH') != '1',
-                    reason='the 2 s criterion is not met reliably on a loaded 2-core machine '
-                           '(docs/deployment.md, section 3); UMD_FLAKY_GRAPH=1 runs it')
 def test_every_node_restart_resumes_within_2_s(procs: Procs, rclpy_node: Any) -> None:
     from geometry_msgs.msg import PointStamped, PoseWithCovarianceStamped
     from std_msgs.msg import Float64MultiArray

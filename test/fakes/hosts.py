@@ -90,7 +90,9 @@ class Hosts:
     def env(self, host: str, **extra: str) -> dict[str, str]:
         """The environment of a process on ``host``: its DDS settings for a real network."""
         env = dict(os.environ)
-        udp = str(profile_path('udp'))
+        # UMD_HOSTS_PROFILE=default tries the project's default profile instead (its topics go
+        # over UDP too, but discovery may use the shared memory the namespaces share)
+        udp = str(profile_path(os.environ.get('UMD_HOSTS_PROFILE', 'udp')))
         peers = [ip for h, ip in self.addr.items() if h != host]
         env.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
                     'ROS_STATIC_PEERS': ';'.join(peers),
