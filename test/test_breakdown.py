@@ -31,6 +31,12 @@ def test_a_synthetic_result_gives_the_figures_worked_out_by_hand() -> None:
     assert '4 Hz: locked in the limit 0.0 % of 1, false locks 1, 2sigma coverage 20.0 %' in text
     assert 'gaps <= 140 mm at <= 2 Hz: 50.0 % of 2 locked within 5 s' in text
     assert 'false locks: 1 at (gap mm, Hz) [(100, 4.0)]' in text
+    assert 'while acquired' not in text        # rows stored before the field: nothing made up
+    rows[0].update(coverage_acquired=1.0, sigma_acquired=8e-4, abs_err_acquired=2e-4)
+    rows[1].update(coverage_acquired=0.8, sigma_acquired=6e-4, abs_err_acquired=4e-4)
+    text = '\n'.join(breakdown.acquisition_breakdown({'summary': {'bank': {}}, 'rows': rows}))
+    assert ('1 Hz: locked in the limit 66.7 % of 3, false locks 0, 2sigma coverage 95.0 % '
+            '(90.0 % while acquired, 2 runs: sigma 0.70 mm, |error| 0.30 mm, medians)') in text
     with pytest.raises(ValueError, match='no rows'):
         breakdown.acquisition_breakdown({'summary': {'bank': {}}, 'rows': rows}, 'other')
 

@@ -130,7 +130,9 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
                 t_acq = float(t[np.argmax(a)]) if a.any() else math.nan
                 false = bool(np.any(a & (np.abs(err) > FALSE_LOCK)))
             else:
+                a = np.zeros_like(valid)
                 t_acq, false = math.nan, False
+            inside = np.abs(err) <= 2 * sig
             settled = valid & (t >= lk + SETTLE) if math.isfinite(lk) else np.zeros_like(valid)
             after = valid & (t >= lk) if math.isfinite(lk) else np.zeros_like(valid)
             gap_err = pe[valid, 2] - run.p_true[i, valid, 2]   # p_z = -gap in both
@@ -144,8 +146,14 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
                 'max_after_lock': float(np.abs(err[after]).max()) if after.any() else None,
                 'mae': float(np.abs(err[valid]).mean()) if valid.any() else None,
                 'gap_mae': float(np.abs(gap_err).mean()) if gap_err.size else None,
-                'coverage_2sigma': float(np.mean(np.abs(err[valid]) <= 2 * sig[valid]))
-                if valid.any() else None,
+                'coverage_2sigma': float(np.mean(inside[valid])) if valid.any() else None,
+                # the same over the samples the localizer declared acquired only: the filter's
+                # own sigma, without the acquisition's hypothesis-spanning one
+                'coverage_acquired': float(np.mean(inside[valid & a]))
+                if (valid & a).any() else None,
+                'sigma_acquired': float(np.median(sig[valid & a])) if (valid & a).any() else None,
+                'abs_err_acquired': float(np.median(np.abs(err[valid & a])))
+                if (valid & a).any() else None,
                 'slips': int(run.slips[i])})
     env = {}
     k = max(1, t.size // 300)
@@ -272,9 +280,15 @@ def summarise(rows: list[dict[str, Any]], estimators: list[EstimatorSpec], durat
                 'settled_mae': float(np.mean(settled)) if settled else None,
                 'mae': float(np.mean([r['mae'] for r in sel if r['mae'] is not None])),
                 'coverage_2sigma': float(np.mean([r['coverage_2sigma'] for r in sel
-                                                  if r['coverage_2sigma'] is not None]))}
+                                                  if r['coverage_2sigma'] is not None])),
+                'coverage_acquired': _mean_of(sel, 'coverage_acquired')}
         out[spec.label] = per
     return out
+
+
+def _mean_of(rows: list[dict[str, Any]], key: str) -> float | None:
+    vals = [r[key] for r in rows if r.get(key) is not None]
+    return float(np.mean(vals)) if vals else None
 
 
 def plot(res: dict[str, Any], ctx: Context) -> list[str]:
@@ -323,5 +337,6 @@ def summary_text(payload: dict[str, Any]) -> str:
                          f"{s['locked_in_limit'] * 100:.1f} %, never {s['never_locked']}, "
                          f"false locks {s['false_locks']}, settled MAE "
                          f"{f(s['settled_mae'], 1e3)} mm, MAE {f(s['mae'], 1e3)} mm, "
-                         f"2sigma {s['coverage_2sigma'] * 100:.1f} %")
+                         f"2sigma {s['coverage_2sigma'] * 100:.1f} % "
+                         f"(acquired {f(s.get('coverage_acquired'), 100)} %)")
     return '\n'.join(lines)

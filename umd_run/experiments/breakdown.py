@@ -38,6 +38,18 @@ def _mm(v: float) -> str:
     return f'{v * 1e3:.2f}'
 
 
+def _acquired_sigma(rows: list[dict[str, Any]]) -> str:
+    """While acquired: the 2 sigma coverage, and the median sigma against the median |error|
+    (rows stored before these fields existed give '')."""
+    sel = [r for r in rows if r.get('coverage_acquired') is not None]
+    if not sel:
+        return ''
+    return (f' ({100 * np.mean([r["coverage_acquired"] for r in sel]):.1f} % while acquired, '
+            f'{len(sel)} runs: sigma {_mm(float(np.median([r["sigma_acquired"] for r in sel])))} '
+            f'mm, |error| {_mm(float(np.median([r["abs_err_acquired"] for r in sel])))} mm, '
+            'medians)')
+
+
 def acquisition_breakdown(payload: dict[str, Any], label: str | None = None) -> list[str]:
     """Text lines of the cross-gap figures of one estimator (default: the first)."""
     labels = list(payload['summary'])
@@ -54,7 +66,8 @@ def acquisition_breakdown(payload: dict[str, Any], label: str | None = None) -> 
         sel = [r for r in coupled if r['omega_hz'] == hz]
         out.append(f'  {hz:g} Hz: locked in the limit {100 * np.mean([_locked(r) for r in sel]):.1f} % '
                    f'of {len(sel)}, false locks {sum(r["false_lock"] for r in sel)}, 2sigma '
-                   f'coverage {100 * np.mean([r["coverage_2sigma"] for r in sel]):.1f} %')
+                   f'coverage {100 * np.mean([r["coverage_2sigma"] for r in sel]):.1f} %'
+                   + _acquired_sigma(sel))
     for gmax in (0.14, 0.16):
         sel = [r for r in coupled if r['gap'] <= gmax + 1e-9 and r['omega_hz'] <= SEARCH_HZ]
         if sel:
