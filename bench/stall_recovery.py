@@ -11,9 +11,9 @@ takes every ``umd/pose_estimate``. ROUNDS times it freezes the localizer with SI
 * ``lost``: the samples of the stall window that never got an estimate.
 
 While a process is frozen, its UDP receive buffers overflow and datagrams are dropped; a
-reliable reader then holds every later sample until the writer repairs the hole, which it
-does when it next sends a heartbeat (Fast DDS: every 3 s by default; the project's profile
-sets 0.1 s). Run it in a private network namespace, e.g.::
+reliable reader then holds every later sample until the writer repairs the hole or declares
+it gone (a 500 Hz writer piggybacks heartbeats on its data; the periodic one is every 3 s by
+Fast DDS's default). Run it in a private network namespace, e.g.::
 
     unshare -n sh -c 'ip link set lo up; export ROS_DOMAIN_ID=74 \\
       ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST; .venv/bin/python bench/stall_recovery.py'

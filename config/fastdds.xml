@@ -4,19 +4,19 @@
   loads it unless FASTRTPS_DEFAULT_PROFILES_FILE or FASTDDS_DEFAULT_PROFILES_FILE is set
   (msg_defs/dds.py; UMD_DDS_PROFILE=none opts out). docs/deployment.md explains each value.
 
-  Transports: Fast DDS's built-in ones, but user data (the topics) goes over UDPv4 on every
-  interface, loopback included, also between processes of one host; discovery may still use
-  shared memory. With shared memory for the topics, a node restarted after a crash often waited
-  2-6 s for its first data (most likely the dead process's shared-memory port, which the
-  restarted one reuses); over UDP every measured restart resumed within 1.4 s
-  (docs/deployment.md, section 3).
+  Transports: Fast DDS's built-in ones, but user data (the topics) goes over UDPv4, also
+  between processes of one host; discovery may still use shared memory. With shared memory for
+  the topics, a node restarted after a crash waited 2-6.7 s for its first data in 2-10 of 40
+  restarts per run (most likely the dead process's shared-memory port, which the restarted one
+  reuses); over UDP every measured restart resumed within 1.41 s (docs/deployment.md, section 3).
 -->
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <participant profile_name="umd_rpm_participant" is_default_profile="true">
       <rtps>
-        <!-- User data over UDPv4, any address (Fast DDS expands 0.0.0.0 to every interface):
-             no shared-memory ports for the topics (see the header). -->
+        <!-- User data over UDPv4 on any address: Fast DDS expands 0.0.0.0 to the host's
+             non-loopback IPv4 addresses (127.0.0.1 when it has none), as for its own default
+             UDP locators. No shared-memory ports for the topics (see the header). -->
         <defaultUnicastLocatorList>
           <locator>
             <udpv4>

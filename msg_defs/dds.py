@@ -5,7 +5,8 @@ Every entry point calls :func:`use_dds_profile` before ``rclpy.init``. It points
 ``FASTDDS_DEFAULT_PROFILES_FILE`` (Fast DDS 3.x) at ``config/fastdds.xml``, unless the user set
 either variable already: a user's own profile always wins. ``UMD_DDS_PROFILE`` selects:
 
-* unset or ``default``: ``config/fastdds.xml`` (faster discovery; built-in transports);
+* unset or ``default``: ``config/fastdds.xml`` (faster discovery; built-in transports, the
+  topics over UDPv4);
 * ``udp``: ``config/fastdds_udp.xml`` (the same, with UDPv4 only: no shared memory);
 * ``none``: no profile (Fast DDS's own defaults).
 

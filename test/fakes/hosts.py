@@ -10,7 +10,8 @@ started (SIGINT, then SIGKILL), then whatever else still runs in the namespaces
 
 Processes inside get DDS settings for a real network: ``ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET``
 plus ``ROS_STATIC_PEERS`` = the other host's address, and the project's UDPv4-only Fast DDS
-profile (no shared memory, which the namespaces of one machine would otherwise use). That is
+profile (no shared memory, which the namespaces of one machine would otherwise use;
+``UMD_HOSTS_PROFILE=default`` gives them the project's default profile instead). That is
 allowed only because these namespaces exist for the test alone.
 """
 from __future__ import annotations
@@ -92,11 +93,12 @@ class Hosts:
         env = dict(os.environ)
         # UMD_HOSTS_PROFILE=default tries the project's default profile instead (its topics go
         # over UDP too, but discovery may use the shared memory the namespaces share)
-        udp = str(profile_path(os.environ.get('UMD_HOSTS_PROFILE', 'udp')))
+        profile = str(profile_path(os.environ.get('UMD_HOSTS_PROFILE') or 'udp'))
         peers = [ip for h, ip in self.addr.items() if h != host]
         env.update({'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET',
                     'ROS_STATIC_PEERS': ';'.join(peers),
-                    'FASTRTPS_DEFAULT_PROFILES_FILE': udp, 'FASTDDS_DEFAULT_PROFILES_FILE': udp,
+                    'FASTRTPS_DEFAULT_PROFILES_FILE': profile,
+                    'FASTDDS_DEFAULT_PROFILES_FILE': profile,
                     'PYTHONUNBUFFERED': '1'})
         env.update(extra)
         return env

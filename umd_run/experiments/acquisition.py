@@ -286,6 +286,10 @@ def summarise(rows: list[dict[str, Any]], estimators: list[EstimatorSpec], durat
     return out
 
 
+def _pct1(v: float | None) -> str:
+    return '-' if v is None else f'{100 * v:.1f}'
+
+
 def _mean_of(rows: list[dict[str, Any]], key: str) -> float | None:
     vals = [r[key] for r in rows if r.get(key) is not None]
     return float(np.mean(vals)) if vals else None
@@ -338,5 +342,5 @@ def summary_text(payload: dict[str, Any]) -> str:
                          f"false locks {s['false_locks']}, settled MAE "
                          f"{f(s['settled_mae'], 1e3)} mm, MAE {f(s['mae'], 1e3)} mm, "
                          f"2sigma {s['coverage_2sigma'] * 100:.1f} % "
-                         f"(acquired {f(s.get('coverage_acquired'), 100)} %)")
+                         f"(acquired {_pct1(s.get('coverage_acquired'))} %)")
     return '\n'.join(lines)
