@@ -133,6 +133,7 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
                 a = np.zeros_like(valid)
                 t_acq, false = math.nan, False
             inside = np.abs(err) <= 2 * sig
+            held = valid & a                      # the samples declared acquired
             settled = valid & (t >= lk + SETTLE) if math.isfinite(lk) else np.zeros_like(valid)
             after = valid & (t >= lk) if math.isfinite(lk) else np.zeros_like(valid)
             gap_err = pe[valid, 2] - run.p_true[i, valid, 2]   # p_z = -gap in both
@@ -149,11 +150,9 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
                 'coverage_2sigma': float(np.mean(inside[valid])) if valid.any() else None,
                 # the same over the samples the localizer declared acquired only: the filter's
                 # own sigma, without the acquisition's hypothesis-spanning one
-                'coverage_acquired': float(np.mean(inside[valid & a]))
-                if (valid & a).any() else None,
-                'sigma_acquired': float(np.median(sig[valid & a])) if (valid & a).any() else None,
-                'abs_err_acquired': float(np.median(np.abs(err[valid & a])))
-                if (valid & a).any() else None,
+                'coverage_acquired': float(np.mean(inside[held])) if held.any() else None,
+                'sigma_acquired': float(np.median(sig[held])) if held.any() else None,
+                'abs_err_acquired': float(np.median(np.abs(err[held]))) if held.any() else None,
                 'slips': int(run.slips[i])})
     env = {}
     k = max(1, t.size // 300)
