@@ -37,6 +37,19 @@ def test_a_synthetic_result_gives_the_figures_worked_out_by_hand() -> None:
     text = '\n'.join(breakdown.acquisition_breakdown({'summary': {'bank': {}}, 'rows': rows}))
     assert ('1 Hz: locked in the limit 66.7 % of 3, false locks 0, 2sigma coverage 95.0 % '
             '(90.0 % while acquired, 2 runs: sigma 0.70 mm, |error| 0.30 mm, medians)') in text
+    assert 'settled (from 10 s' not in text and 'last 10 s' not in text
+    for r, (gm, sg, lm, lg) in zip(rows, ((1e-3, 2e-3, 4e-4, 1e-3), (3e-3, None, 6e-4, 5e-3),
+                                          (2e-3, 4e-3, 8e-4, 3e-3), (9e-3, None, 2e-2, 9e-3),
+                                          (1e-3, 1e-3, 1e-3, 1e-3))):
+        r.update(gap_mae=gm, settled_gap_mae=sg, late_mae=lm, late_gap_mae=lg,
+                 gap_belief_error=0.01)
+    rows[1]['settled_mae'] = None
+    text = '\n'.join(breakdown.acquisition_breakdown({'summary': {'bank': {}}, 'rows': rows}))
+    # coupled rows only: settled over rows 0 and 2; late over rows 0-3
+    assert ('settled (from 10 s after the lock), 2 runs that locked: gap MAE 3.00 mm, '
+            'p_y MAE 0.50 mm') in text
+    assert ('last 10 s of every coupled run (4, locked or not): gap MAE 4.50 mm, '
+            'p_y MAE 5.45 mm') in text
     with pytest.raises(ValueError, match='no rows'):
         breakdown.acquisition_breakdown({'summary': {'bank': {}}, 'rows': rows}, 'other')
 

@@ -355,6 +355,11 @@ def test_acquisition_quick(tmp_path: Path) -> None:
     assert np.mean([r['mae'] for r in bank]) < np.mean([r['mae'] for r in dr]) / 3
     # the gap is known to +-2 mm and estimated (2-D): its error stays of that order
     assert all(r['gap_mae'] < 0.01 for r in bank), [r['gap_mae'] for r in bank]
+    # the settled gap error is over the settled p_y's samples; the late ones over every run's
+    # last seconds, locked or not
+    assert all((r['settled_gap_mae'] is None) == (r['settled_mae'] is None) for r in rows)
+    assert all(r['late_mae'] is not None and r['late_gap_mae'] is not None for r in rows)
+    assert np.mean([r['late_mae'] for r in bank]) < np.mean([r['late_mae'] for r in dr]) / 3
     # while acquired: the filter's own sigma and coverage (dead reckoning is never acquired)
     got = [r for r in bank if r['coverage_acquired'] is not None]
     assert got and all(0.0 <= r['coverage_acquired'] <= 1.0 and r['sigma_acquired'] > 0

@@ -42,6 +42,8 @@ GAPS = (0.10, 0.12, 0.14, 0.16, 0.18, 0.20)
 OMEGAS_HZ = (0.5, 1.0, 2.0, 4.0)
 QUICK = ((0.12, 2.0), (0.18, 1.0))
 LOCK, FALSE_LOCK, SETTLE = 2e-3, 5e-3, 10.0
+#: s, the end window of the late_* fields (the last 10 s of a run)
+LATE = 10.0
 #: what the truth adds beyond the real drive (SimOptions fields), on in every acquisition run:
 #: a slip varying along the tube and with speed, a tube that is not level, a finite magnet
 TRUTH_EFFECTS: dict[str, Any] = {'slip_variation': 0.05, 'slip_speed': 0.002, 'tube_tilt': 0.002,
@@ -136,7 +138,8 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
             held = valid & a                      # the samples declared acquired
             settled = valid & (t >= lk + SETTLE) if math.isfinite(lk) else np.zeros_like(valid)
             after = valid & (t >= lk) if math.isfinite(lk) else np.zeros_like(valid)
-            gap_err = pe[valid, 2] - run.p_true[i, valid, 2]   # p_z = -gap in both
+            gap_err = pe[:, 2] - run.p_true[i, :, 2]           # p_z = -gap in both
+            late = valid & (t >= t[-1] - LATE)    # every run's last seconds, locked or not
             rows.append({
                 'estimator': lab, 'gap': c.truth.gap, 'omega_hz': task.omegas[i] / (2 * math.pi),
                 'run': c.index, 'start': c.truth.umd_initial_position,
@@ -146,7 +149,13 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
                 'settled_mae': float(np.abs(err[settled]).mean()) if settled.any() else None,
                 'max_after_lock': float(np.abs(err[after]).max()) if after.any() else None,
                 'mae': float(np.abs(err[valid]).mean()) if valid.any() else None,
-                'gap_mae': float(np.abs(gap_err).mean()) if gap_err.size else None,
+                'gap_mae': float(np.abs(gap_err[valid]).mean()) if valid.any() else None,
+                # the gap's error over the same settled samples as settled_mae, and both errors
+                # over every run's last LATE seconds (no survivors' choice: unlocked runs too)
+                'settled_gap_mae': (float(np.abs(gap_err[settled]).mean()) if settled.any()
+                                    else None),
+                'late_mae': float(np.abs(err[late]).mean()) if late.any() else None,
+                'late_gap_mae': float(np.abs(gap_err[late]).mean()) if late.any() else None,
                 'coverage_2sigma': float(np.mean(inside[valid])) if valid.any() else None,
                 # the same over the samples the localizer declared acquired only: the filter's
                 # own sigma, without the acquisition's hypothesis-spanning one
@@ -202,7 +211,8 @@ def run(ctx: Context) -> dict[str, Any]:
         ctx, sorted({(r['gap'], r['omega_hz']) for r in rows}), dur)
     for r in rows:
         b = bounds.get((r['gap'], r['omega_hz']))
-        r['crlb_5s'], r['crlb_10s'], r['crlb_end'] = b if b else (None, None, None)
+        (r['crlb_5s'], r['crlb_10s'], r['crlb_end'], r['crlb_gap_10s'],
+         r['crlb_gap_end']) = b if b else (None,) * 5
     summary = summarise(rows, ctx.estimators, dur)
     env = {s.label: np.concatenate([p['envelope'][s.label] for p in parts])
            for s in ctx.estimators}
@@ -213,16 +223,21 @@ def run(ctx: Context) -> dict[str, Any]:
 
 
 def cell_bounds(ctx: Context, cells: list[tuple[float, float]], duration: float
-                ) -> dict[tuple[float, float], tuple[float, float, float]]:
+                ) -> dict[tuple[float, float], tuple[float, ...]]:
     """The Cramer-Rao bound of p_y (m) at 5 s, 10 s and the run's end for a filter that knows
     the model exactly, from the prior (uniform over +-prior_half: sigma = prior_half / sqrt 3;
     the gap's sigma gap_error / sqrt 3), under the search motion, the roller starting at the
-    prior's centre (2-D: p_y, gap and the nuisance scales unknown)."""
+    prior's centre (2-D: p_y, gap and the nuisance scales unknown); then the gap's bound at
+    10 s and at the end. p_y's bound takes the filter's own priors on the nuisance scales; the
+    gap's, which those priors set (a, gap and p_y scale together, :func:`ekf_crlb_series`),
+    takes the spread the beliefs are drawn from (:func:`belief_nuisance_sd`), so it bounds
+    the gap's MSE over this experiment's draws."""
     from umd_controller.search import search_command
     from umd_run.crlb import ekf_crlb_series
     half = float(ctx.extra.get('prior_half', 0.08))
     gerr = float(ctx.extra.get('gap_error', 0.002))
     rev = float(ctx.extra.get('reverse') or 2.0)
+    bsig = float(ctx.extra.get('belief_sigma', 0.05))
     out = {}
     for gap, hz in cells:
         w = 2.0 * math.pi * hz
@@ -231,9 +246,25 @@ def cell_bounds(ctx: Context, cells: list[tuple[float, float]], duration: float
                                 causal=True, sigma_p0=half / math.sqrt(3.0),
                                 sigma_gap0=max(gerr, 1e-4) / math.sqrt(3.0),
                                 current_noise=ctx.sim_options.current_noise)
+        tg, sg = ekf_crlb_series(ctx.params.replace(gap=gap), duration=duration, mode='2d',
+                                 command=lambda tt, w=w: float(search_command(tt, w, rev)),
+                                 causal=True, sigma_p0=half / math.sqrt(3.0),
+                                 sigma_gap0=max(gerr, 1e-4) / math.sqrt(3.0),
+                                 current_noise=ctx.sim_options.current_noise,
+                                 nuisance_sd=belief_nuisance_sd(bsig))
         at = lambda x: float(sd[min(np.searchsorted(t, x), t.size - 1), 0])  # noqa: E731
-        out[(gap, hz)] = (at(5.0), at(10.0), float(sd[-1, 0]))
+        out[(gap, hz)] = (at(5.0), at(10.0), float(sd[-1, 0]),
+                          float(sg[min(np.searchsorted(tg, 10.0), tg.size - 1), 1]),
+                          float(sg[-1, 1]))
     return out
+
+
+def belief_nuisance_sd(belief_sigma: float) -> dict[str, float]:
+    """The spread of the filter's nuisance states over the drawn beliefs: the torque's scale
+    (ls) carries |M|, |m| and K_t, the lag's (lc) |M|, |m| and eta, each drawn at
+    ``belief_sigma``; the slip factor a at ``belief_sigma`` (relative)."""
+    three = math.sqrt(3.0) * belief_sigma
+    return {'ls': three, 'lc': three, 'a': belief_sigma}
 
 
 def lock_limit(gap: float) -> float:

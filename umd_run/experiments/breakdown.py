@@ -107,6 +107,16 @@ def acquisition_breakdown(payload: dict[str, Any], label: str | None = None) -> 
         out.append(f'  p_y MAE {_mm(float(np.mean([r["mae"] for r in coupled])))} mm over whole '
                    f'runs; settled {_mm(float(np.mean(locked))) if locked else "-"} mm in '
                    f'{len(locked)} runs that locked')
+        sg = [r['settled_gap_mae'] for r in coupled if r.get('settled_gap_mae') is not None]
+        if sg:
+            out.append(f'  settled (from 10 s after the lock), {len(sg)} runs that locked: '
+                       f'gap MAE {_mm(float(np.mean(sg)))} mm, '
+                       f'p_y MAE {_mm(float(np.mean(locked)))} mm')
+        late = [r for r in coupled if r.get('late_gap_mae') is not None]
+        if late:
+            out.append(f'  last 10 s of every coupled run ({len(late)}, locked or not): gap MAE '
+                       f'{_mm(float(np.mean([r["late_gap_mae"] for r in late])))} mm, p_y MAE '
+                       f'{_mm(float(np.mean([r["late_mae"] for r in late])))} mm')
     return out
 
 
