@@ -23,10 +23,12 @@ pytestmark = pytest.mark.physics
 
 
 def _scale_floor(gap: float, sd: dict[str, float]) -> float:
-    return gap / math.sqrt(1.0 / sd['a'] ** 2 + 9.0 / sd['ls'] ** 2 + 9.0 / sd['lc'] ** 2)
+    return gap / math.sqrt(1.0 / sd['sigma_a0'] ** 2 + 9.0 / sd['sigma_ls0'] ** 2
+                           + 9.0 / sd['sigma_lc0'] ** 2)
 
 
-@pytest.mark.parametrize('sd', [{'ls': 0.15, 'lc': 0.3, 'a': 0.1},      # the filter's own
+@pytest.mark.parametrize('sd', [{'sigma_ls0': 0.15, 'sigma_lc0': 0.3,   # the filter's own
+                                 'sigma_a0': 0.1},
                                 belief_nuisance_sd(0.05)],               # the experiment's
                          ids=['filter priors', 'belief spread'])
 def test_the_gap_bound_sits_on_the_scale_floor_and_does_not_shrink(sd: dict[str, float]) -> None:
@@ -34,7 +36,7 @@ def test_the_gap_bound_sits_on_the_scale_floor_and_does_not_shrink(sd: dict[str,
     t, b = ekf_crlb_series(PhysicalParams(gap=gap), duration=20.0, mode='2d', causal=True,
                            command=lambda tt: float(search_command(tt, w, 2.0)),
                            sigma_p0=0.08 / math.sqrt(3.0), sigma_gap0=0.05 / math.sqrt(3.0),
-                           nuisance_sd=sd)
+                           **sd)
     floor = _scale_floor(gap, sd)
     at10 = float(b[np.searchsorted(t, 10.0), 1])
     assert floor <= at10 <= 1.15 * floor, (at10, floor)

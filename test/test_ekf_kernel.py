@@ -81,9 +81,10 @@ def test_kernel_matches_numpy_filter(run: dict[str, np.ndarray], mode: str) -> N
 @pytest.mark.parametrize('mode', ['1d', '2d'])
 def test_kernel_matches_numpy_with_other_r_settings(run: dict[str, np.ndarray], mode: str) -> None:
     # R's quantisation part at the 2 Omega carrier, its pattern at speed and an absolute
-    # floor set away from their defaults, in both ports
+    # floor set away from their defaults, in both ports; so are the nuisance states' priors
     opts = dict(mode=mode, quantisation_r='carrier', model_error_floor=2e-5, pattern_error=3.0,
-                pattern_lock=0.02, pattern_unlocked=0.3)
+                pattern_lock=0.02, pattern_unlocked=0.3, sigma_ls0=0.09, sigma_lc0=0.1,
+                sigma_a0=0.05)
     a = make_estimator('ekf', PhysicalParams(gap=GAP), 1, compiled=False, **opts)
     b = make_estimator('ekf', PhysicalParams(gap=GAP), 1, **opts)
     ref = a._run_loop(run['th'], run['w'], run['tq'], run['gaps'])
@@ -96,6 +97,10 @@ def test_kernel_matches_numpy_with_other_r_settings(run: dict[str, np.ndarray], 
     white = make_estimator('ekf', PhysicalParams(gap=GAP), 1, mode=mode, quantisation_r='white',
                            model_error_floor=0.0, pattern_error=0.0)
     other = white.run_sequence(run['th'], run['w'], run['tq'], run['gaps'])
+    assert np.max(np.abs(other.cov - ref.cov)) > 1e-3 * np.max(np.abs(ref.cov))
+    priors = {k: v for k, v in opts.items() if not k.startswith('sigma_')}
+    wide = make_estimator('ekf', PhysicalParams(gap=GAP), 1, **priors)
+    other = wide.run_sequence(run['th'], run['w'], run['tq'], run['gaps'])
     assert np.max(np.abs(other.cov - ref.cov)) > 1e-3 * np.max(np.abs(ref.cov))
 
 

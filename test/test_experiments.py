@@ -346,8 +346,11 @@ def test_acquisition_quick(tmp_path: Path) -> None:
     assert len(rows) == 3 * len(runs) >= 6
     for r in rows:
         assert {'lock_time', 'false_lock', 'settled_mae', 'mae', 'coverage_2sigma',
-                'start_error', 'crlb_10s'} <= set(r)
+                'start_error', 'crlb_10s', 'crlb_gap_10s'} <= set(r)
         assert r['crlb_10s'] > 0
+        # the gap's bound: the data add little to its +-2 mm prior (sigma 2 mm / sqrt 3), as
+        # gap, p_y and the slip factor scale together (test_crlb.py)
+        assert 0.0 < r['crlb_gap_end'] <= r['crlb_gap_10s'] * 1.001 < 0.002 / math.sqrt(3.0)
     bank = [r for r in rows if r['estimator'] == labels[0]]
     dr = [r for r in rows if r['estimator'] == labels[-1]]
     # starts drawn over +-80 mm: the bank finds them, dead reckoning keeps the start error

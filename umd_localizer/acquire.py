@@ -281,7 +281,8 @@ class AcquiringLocalizer:
     def _after_block(self) -> None:
         n, H, o, e = self.n, self.H, self.options, self.ekf
         upd = e.updated.reshape(n, H) & self.alive
-        y, S = e.y.reshape(n, H), e.S.reshape(n, H)
+        y = e.y.reshape(n, H)
+        S = np.where(upd, e.S.reshape(n, H), 1.0)   # the others' S may be unset (0, NaN)
         ll = -0.5 * (y * y / S + np.log(S))
         any_upd = upd.any(axis=1)
         # the weights forget, and only the hypotheses that were updated are compared

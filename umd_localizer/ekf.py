@@ -110,6 +110,13 @@ class EkfOptions:
                             1.0)
     sigma_j0: float = param(1e-5, 'kg*m^2', 'initial standard deviation of the DOB residual '
                             'inertia j', 0.0, 1.0)
+    sigma_ls0: float = param(0.15, '-', "initial standard deviation of the log coupling "
+                             "scale: how well |M| |m| K_t are known (in 2-D the gap's accuracy "
+                             'rests on it, docs/acquisition.md)', 0.0, 10.0)
+    sigma_lc0: float = param(0.3, '-', 'initial standard deviation of the log lag constant: '
+                             'how well |M| |m| / eta are known', 0.0, 10.0)
+    sigma_a0: float = param(0.1, '-', 'initial standard deviation of the slip factor, as a '
+                            'fraction of it', 0.0, 10.0)
     q_j: float = param(0.0, 'kg^2*m^4/s', 'process noise of j', 0.0, 1.0)
     accel_tau: float = param(0.2, 's', "low-pass time constant of j's acceleration regressor",
                              0.0, 100.0, lo_open=True)
@@ -311,6 +318,8 @@ class EkfLocalizer:
             self._sigma_gap0 = np.broadcast_to(np.asarray(sg0, dtype=float), (n,)).copy()
         self._sigma_b0 = float(o.sigma_b0)
         self._sigma_j0 = float(o.sigma_j0)
+        self._sigma_ls0, self._sigma_lc0 = float(o.sigma_ls0), float(o.sigma_lc0)
+        self._sigma_a0 = float(o.sigma_a0)
         # j's regressor: d/dt of the block velocity low-passed with accel_tau; its quantisation
         # noise is about (1 - beta) sqrt(2) sigma_q / T_b^2
         t_b = self.block * self.h
@@ -419,9 +428,9 @@ class EkfLocalizer:
         sd[:, IDX['pz']] = self._sigma_gap0 if self.mode == '2d' else 0.0
         sd[:, IDX['psi']] = 0.3
         sd[:, IDX['y']] = 1e-4
-        sd[:, IDX['ls']] = 0.15
-        sd[:, IDX['lc']] = 0.3
-        sd[:, IDX['a']] = 0.1 * float(np.mean(self._a0))
+        sd[:, IDX['ls']] = self._sigma_ls0
+        sd[:, IDX['lc']] = self._sigma_lc0
+        sd[:, IDX['a']] = self._sigma_a0 * float(np.mean(self._a0))
         sd[:, IDX['b']] = self._sigma_b0
         sd[:, IDX['j']] = self._sigma_j0
         self.P[:] = 0.0
@@ -880,6 +889,8 @@ class EkfLocalizer:
                 self.h, self._alpha, self.substeps, self.block, float(self.mode == '2d'))
             k0[[K.C_RNOISE, K.C_MODEL_ERR, K.C_SIG_B0, K.C_SIG_J0]] = (
                 self._r_noise, self._model_error, self._sigma_b0, self._sigma_j0)
+            k0[[K.C_SIG_LS0, K.C_SIG_LC0, K.C_SIG_A0]] = (
+                self._sigma_ls0, self._sigma_lc0, self._sigma_a0)
             k0[[K.C_RWHITE, K.C_RQUANT, K.C_TBLOCK, K.C_CARRIER, K.C_PAT, K.C_G]] = (
                 self._r_white, self._r_quant, self._t_block, float(self._carrier), self._pat,
                 self._g)

@@ -47,7 +47,10 @@ C_OVER = C_G + 1
 # the pattern's lock detector (EkfLocalizer._lock_factor): counts per sample per rad/s, the
 # lock's width (0: off), the unlocked fraction, the mean's memory and its least length, blocks
 C_CPS, C_LOCKW, C_UNLOCKED, C_LOCKMEM, C_LOCKMIN = range(C_OVER + 1, C_OVER + 6)
-C_LEN = C_LOCKMIN + 1
+# the starting sigmas of the log coupling scale, the log lag constant and the slip factor
+# (relative)
+C_SIG_LS0, C_SIG_LC0, C_SIG_A0 = range(C_LOCKMIN + 1, C_LOCKMIN + 4)
+C_LEN = C_SIG_A0 + 1
 #: the entries of c that differ between cells, in the order EkfLocalizer._kernel_pack sets them
 C_PER_CELL = [C_KAPPA0, C_MM, C_GAP, C_A0, C_PY0, C_SIG_P0, C_SIG_GAP0, C_MAGY]
 # scalar state vector s (S_Y, S_S, S_UPD: the last update's innovation, its variance, and
@@ -192,9 +195,9 @@ def _start(c: Any, s: Any, x: Any, P: Any, th: float, tau: float) -> None:
     sd[PZ] = c[C_SIG_GAP0] if c[C_2D] > 0.5 else 0.0
     sd[PSI] = 0.3
     sd[Y] = 1e-4
-    sd[LS] = 0.15
-    sd[LC] = 0.3
-    sd[AA] = 0.1 * c[C_A0]
+    sd[LS] = c[C_SIG_LS0]
+    sd[LC] = c[C_SIG_LC0]
+    sd[AA] = c[C_SIG_A0] * c[C_A0]
     sd[B] = c[C_SIG_B0]
     sd[J] = c[C_SIG_J0]
     for i in range(_D):

@@ -42,8 +42,7 @@ def ekf_crlb(params: PhysicalParams, *, omega: float, duration: float = 32.0,
 
 def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float],
                     duration: float, sim_options: Any = None, mode: str = '1d',
-                    causal: bool = False, nuisance_sd: dict[str, float] | None = None,
-                    **options: Any) -> tuple[Array, Array]:
+                    causal: bool = False, **options: Any) -> tuple[Array, Array]:
     """Cramer-Rao bound of the position over time, at the configured noise.
 
     The roller is driven open loop by ``command`` (t -> Omega_des, rad/s). The parameters are the
@@ -53,16 +52,15 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
     means of the Q-filtered model torque that the filter uses, each with the noise at the 2 Omega
     carrier (current noise, and the encoder quantisation's power there,
     :meth:`EkfLocalizer.carrier_r`, whichever R the filter itself assumes; no model error),
-    blocks around velocity reversals
-    excluded as in the filter. Process noise is ignored, so this bounds any unbiased estimator
-    that knows the model exactly. ``nuisance_sd`` replaces the filter's own prior on the
-    nuisance states: ``ls`` and ``lc`` (log scales) and ``a`` (relative to the slip factor),
-    e.g. the spread an experiment draws its beliefs from, which bounds the MSE over those
-    draws. In 2-D the gap's bound is set by these priors: scaling the gap, p_y and a by one
-    factor leaves the bearings as they were and scales the amplitude as |p|^-3, which only the
-    prior on ls (and lc, through the lag) tells from a stronger coupling. The DOB residual j
-    is not a parameter here: the triangle runs at constant speed between its reversals, whose
-    blocks are excluded, so j has no effect.
+    blocks around velocity reversals excluded as in the filter. Process noise is ignored, so
+    this bounds any unbiased estimator that knows the model exactly. The priors on the nuisance
+    states are the filter's options ``sigma_ls0``, ``sigma_lc0`` and ``sigma_a0``; set to the
+    spread an experiment draws its beliefs from, the bound is on the MSE over those draws.
+    In 2-D they set the gap's bound: scaling the gap, p_y and a by one factor leaves the
+    bearings as they were and scales the amplitude as |p|^-3, which only the prior on ls (and
+    on lc, through the lag's field strength) tells from a stronger coupling
+    (``test_crlb.py``). The DOB residual j is not a parameter here: the triangle runs at
+    constant speed between its reversals, whose blocks are excluded, so j has no effect.
 
     Returns
     -------
@@ -73,7 +71,7 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
     """
     opts = {k: v for k, v in options.items() if k in (
         'block', 'current_noise', 'encoder_counts', 'substeps', 'sigma_p0', 'sigma_gap0',
-        'sigma_b0')}
+        'sigma_b0', 'sigma_ls0', 'sigma_lc0', 'sigma_a0')}
     if sim_options is not None:
         opts.setdefault('current_noise', getattr(sim_options, 'current_noise', 3e-3))
         opts.setdefault('encoder_counts', getattr(sim_options, 'encoder_counts', 2000))
@@ -93,9 +91,8 @@ def ekf_crlb_series(params: PhysicalParams, *, command: Callable[[float], float]
     for k in range(1, k_total + 1):
         s = sim.step(float(command(k * h)))
         th[k], w[k] = s.theta_true[0], s.omega_true[0]
-    nsd = {'ls': 0.15, 'lc': 0.3, 'a': 0.1, **(nuisance_sd or {})}   # the filter's (_start)
-    prior_sd = {0: est._sigma_p0, 1: est._sigma_gap0, 5: nsd['ls'], 6: nsd['lc'],
-                7: nsd['a'] * params.slip_factor, 8: est._sigma_b0}
+    prior_sd = {0: est._sigma_p0, 1: est._sigma_gap0, 5: est._sigma_ls0, 6: est._sigma_lc0,
+                7: est._sigma_a0 * params.slip_factor, 8: est._sigma_b0}
     # a parameter with a zero prior sigma is known: it is not an unknown of the bound
     names = [i for i in ([0, 1, 5, 6, 7, 8] if mode == '2d' else [0, 5, 6, 7, 8])
              if float(np.max(prior_sd[i])) > 0.0]   # x indices

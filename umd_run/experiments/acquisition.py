@@ -251,7 +251,7 @@ def cell_bounds(ctx: Context, cells: list[tuple[float, float]], duration: float
                                  causal=True, sigma_p0=half / math.sqrt(3.0),
                                  sigma_gap0=max(gerr, 1e-4) / math.sqrt(3.0),
                                  current_noise=ctx.sim_options.current_noise,
-                                 nuisance_sd=belief_nuisance_sd(bsig))
+                                 **belief_nuisance_sd(bsig))
         at = lambda x: float(sd[min(np.searchsorted(t, x), t.size - 1), 0])  # noqa: E731
         out[(gap, hz)] = (at(5.0), at(10.0), float(sd[-1, 0]),
                           float(sg[min(np.searchsorted(tg, 10.0), tg.size - 1), 1]),
@@ -260,11 +260,11 @@ def cell_bounds(ctx: Context, cells: list[tuple[float, float]], duration: float
 
 
 def belief_nuisance_sd(belief_sigma: float) -> dict[str, float]:
-    """The spread of the filter's nuisance states over the drawn beliefs: the torque's scale
-    (ls) carries |M|, |m| and K_t, the lag's (lc) |M|, |m| and eta, each drawn at
-    ``belief_sigma``; the slip factor a at ``belief_sigma`` (relative)."""
+    """The spread of the filter's nuisance states over the drawn beliefs, as the EKF's
+    options: the torque's log scale (ls) carries |M|, |m| and K_t, the lag's (lc) |M|, |m| and
+    eta, each drawn at ``belief_sigma``; the slip factor a at ``belief_sigma`` (relative)."""
     three = math.sqrt(3.0) * belief_sigma
-    return {'ls': three, 'lc': three, 'a': belief_sigma}
+    return {'sigma_ls0': three, 'sigma_lc0': three, 'sigma_a0': belief_sigma}
 
 
 def lock_limit(gap: float) -> float:
