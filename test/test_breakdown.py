@@ -47,7 +47,8 @@ def test_a_synthetic_result_gives_the_figures_worked_out_by_hand() -> None:
     text = '\n'.join(breakdown.acquisition_breakdown({'summary': {'bank': {}}, 'rows': rows}))
     # coupled rows only: settled over rows 0 and 2; late over rows 0-3
     assert ('settled (from 10 s after the lock), 2 runs that locked: gap MAE 3.00 mm, '
-            'p_y MAE 0.50 mm') in text
+            'p_y MAE 0.50 mm; gap MAE by gap: 100 mm 2.00 (1), 180 mm 4.00 (1)') in text
+    assert 'Cramer-Rao' not in text                 # no bound stored, none printed
     assert ('last 10 s of every coupled run (4, locked or not): gap MAE 4.50 mm, '
             'p_y MAE 5.45 mm') in text
     with pytest.raises(ValueError, match='no rows'):

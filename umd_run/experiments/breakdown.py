@@ -107,11 +107,22 @@ def acquisition_breakdown(payload: dict[str, Any], label: str | None = None) -> 
         out.append(f'  p_y MAE {_mm(float(np.mean([r["mae"] for r in coupled])))} mm over whole '
                    f'runs; settled {_mm(float(np.mean(locked))) if locked else "-"} mm in '
                    f'{len(locked)} runs that locked')
-        sg = [r['settled_gap_mae'] for r in coupled if r.get('settled_gap_mae') is not None]
+        sg = [r for r in coupled if r.get('settled_gap_mae') is not None]
         if sg:
             out.append(f'  settled (from 10 s after the lock), {len(sg)} runs that locked: '
-                       f'gap MAE {_mm(float(np.mean(sg)))} mm, '
-                       f'p_y MAE {_mm(float(np.mean(locked)))} mm')
+                       f'gap MAE {_mm(float(np.mean([r["settled_gap_mae"] for r in sg])))} mm, '
+                       f'p_y MAE {_mm(float(np.mean(locked)))} mm; gap MAE by gap: ' + ', '.join(
+                           f'{g * 1e3:.0f} mm {_mm(float(np.mean(v)))} ({len(v)})'
+                           for g in sorted({r['gap'] for r in sg})
+                           for v in [[r['settled_gap_mae'] for r in sg if r['gap'] == g]]))
+        bd = [r for r in coupled if r.get('crlb_gap_end') is not None]
+        if bd:
+            out.append("  the gap's Cramer-Rao bound at the run's end (sigma, at the beliefs' "
+                       f'spread): mean {_mm(float(np.mean([r["crlb_gap_end"] for r in bd])))} '
+                       'mm; by gap: ' + ', '.join(
+                           f'{g * 1e3:.0f} mm {_mm(float(np.mean(v)))}'
+                           for g in sorted({r['gap'] for r in bd})
+                           for v in [[r['crlb_gap_end'] for r in bd if r['gap'] == g]]))
         late = [r for r in coupled if r.get('late_gap_mae') is not None]
         if late:
             out.append(f'  last 10 s of every coupled run ({len(late)}, locked or not): gap MAE '
