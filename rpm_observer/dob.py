@@ -32,7 +32,7 @@ from msg_defs.params import ARRAY_SPECS, PHYSICAL_SPECS
 from umd_physics.friction import friction_torque
 from umd_physics.qfilter import q_coefficient, q_filter
 
-__all__ = ['DobConfig', 'DisturbanceObserver', 'q_recursion']
+__all__ = ['DobConfig', 'DisturbanceObserver', 'CellObservers', 'q_recursion']
 
 _SPECS = {s.name: s for s in (*PHYSICAL_SPECS, *ARRAY_SPECS)}
 
@@ -165,3 +165,30 @@ class DisturbanceObserver:
         if c.compensates:
             u = u - c.friction(w, theta)
         return q_filter(u, g=c.observer_cutoff, h=1.0 / c.sample_rate) - jg * w
+
+
+class CellObservers:
+    """One observer per cell, each with its own configuration (a batch of runs whose beliefs
+    differ): cells with equal configurations share one batched :class:`DisturbanceObserver`.
+    With one configuration for all it is that observer, bit for bit."""
+
+    def __init__(self, cfgs: list[DobConfig]) -> None:
+        self.n = len(cfgs)
+        groups: dict[DobConfig, list[int]] = {}
+        for i, c in enumerate(cfgs):
+            groups.setdefault(c, []).append(i)
+        self._groups = [(np.array(idx), DisturbanceObserver(c, len(idx)))
+                        for c, idx in groups.items()]
+
+    def update(self, effort: ArrayLike, omega: ArrayLike, h: float | None = None,
+               theta: ArrayLike | None = None) -> Array:
+        if len(self._groups) == 1:
+            return self._groups[0][1].update(effort, omega, h=h, theta=theta)
+        tau = np.broadcast_to(np.asarray(effort, dtype=float), (self.n,))
+        w = np.broadcast_to(np.asarray(omega, dtype=float), (self.n,))
+        th = (None if theta is None
+              else np.broadcast_to(np.asarray(theta, dtype=float), (self.n,)))
+        out = np.empty(self.n)
+        for idx, dob in self._groups:
+            out[idx] = dob.update(tau[idx], w[idx], h=h, theta=None if th is None else th[idx])
+        return out

@@ -178,6 +178,24 @@ def test_jobs_do_not_change_results(tmp_path: Path) -> None:
     assert rows[0] == rows[1]
 
 
+def test_each_run_observes_with_its_own_belief() -> None:
+    """A batch of runs whose beliefs differ (acquisition draws J, B, K_t ... per run): each
+    run's observer takes its own, so a run's observed torque does not depend on the runs it
+    is batched with (it took the first run's once)."""
+    from umd_run.experiments.acquisition import draw_run
+    cells = [draw_run(PhysicalParams(), 0.12, i, 3, prior_half=0.08, gap_error=0.002,
+                      belief_sigma=0.05) for i in range(2)]
+    assert cells[0].belief.rotor_inertia != cells[1].belief.rotor_inertia
+    opts = common.mismatch_drive(SimOptions())
+
+    def observed(batch: list[CellSpec]) -> np.ndarray:
+        run = common.run_cells(batch, duration=0.5, command=lambda t: np.full(len(batch), 12.0),
+                               sim_options=opts, seed=3)
+        return run.torque_est                       # (cells, samples)
+
+    np.testing.assert_array_equal(observed(cells)[1], observed(cells[1:])[0])
+
+
 def test_seed_changes_noise(tmp_path: Path) -> None:
     maes = []
     for seed in (0, 1):

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from msg_defs.params import PhysicalParams
-from rpm_observer.dob import DisturbanceObserver, DobConfig
+from rpm_observer.dob import CellObservers, DobConfig
 from rpm_sim.model import SimOptions, Simulator
 from umd_controller.pid import PositionController
 from umd_localizer.base import Localizer
@@ -65,7 +65,7 @@ def run_pipeline(*, truth: list[PhysicalParams], belief: list[PhysicalParams] | 
     belief = belief or truth
     n = len(truth)
     sim = Simulator(truth, sim_options or SimOptions(), magnet_path=magnet_path)
-    dob = DisturbanceObserver(DobConfig.from_params(belief[0]), n)
+    dob = CellObservers([DobConfig.from_params(b) for b in belief])
     est = estimator if not isinstance(estimator, str) else make_estimator(
         estimator, belief, n, **(estimator_options or {}))
     h = sim.h

@@ -55,7 +55,7 @@ from numpy.typing import NDArray
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams, load_params_file
-from rpm_observer.dob import DisturbanceObserver, DobConfig
+from rpm_observer.dob import CellObservers, DobConfig
 from rpm_sim.model import SimOptions, Simulator
 from umd_localizer import model as umodel
 from umd_localizer.registry import ESTIMATORS, make_estimator
@@ -435,7 +435,7 @@ def run_cells(cells: Sequence[CellSpec], *, duration: float,
     noise = _Noise(seed, [c.index for c in cells])
     sigma = opts.current_noise
     kt = truth[0].torque_constant
-    dob = DisturbanceObserver(DobConfig.from_params(belief[0]), n)
+    dob = CellObservers([DobConfig.from_params(b) for b in belief])
     ests = [(s.label, make_estimator(s.name, belief, n, **s.options)) for s in estimators]
     ctl = None
     if controller is not None:
