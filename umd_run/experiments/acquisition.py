@@ -241,17 +241,12 @@ def cell_bounds(ctx: Context, cells: list[tuple[float, float]], duration: float
     out = {}
     for gap, hz in cells:
         w = 2.0 * math.pi * hz
-        t, sd = ekf_crlb_series(ctx.params.replace(gap=gap), duration=duration, mode='2d',
-                                command=lambda tt, w=w: float(search_command(tt, w, rev)),
-                                causal=True, sigma_p0=half / math.sqrt(3.0),
-                                sigma_gap0=max(gerr, 1e-4) / math.sqrt(3.0),
-                                current_noise=ctx.sim_options.current_noise)
-        tg, sg = ekf_crlb_series(ctx.params.replace(gap=gap), duration=duration, mode='2d',
-                                 command=lambda tt, w=w: float(search_command(tt, w, rev)),
-                                 causal=True, sigma_p0=half / math.sqrt(3.0),
-                                 sigma_gap0=max(gerr, 1e-4) / math.sqrt(3.0),
-                                 current_noise=ctx.sim_options.current_noise,
-                                 **belief_nuisance_sd(bsig))
+        kw = dict(duration=duration, mode='2d', causal=True,
+                  command=lambda tt, w=w: float(search_command(tt, w, rev)),
+                  sigma_p0=half / math.sqrt(3.0), sigma_gap0=max(gerr, 1e-4) / math.sqrt(3.0),
+                  current_noise=ctx.sim_options.current_noise)
+        t, sd = ekf_crlb_series(ctx.params.replace(gap=gap), **kw)
+        tg, sg = ekf_crlb_series(ctx.params.replace(gap=gap), **kw, **belief_nuisance_sd(bsig))
         at = lambda x: float(sd[min(np.searchsorted(t, x), t.size - 1), 0])  # noqa: E731
         out[(gap, hz)] = (at(5.0), at(10.0), float(sd[-1, 0]),
                           float(sg[min(np.searchsorted(tg, 10.0), tg.size - 1), 1]),

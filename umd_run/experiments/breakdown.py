@@ -50,6 +50,16 @@ def _acquired_sigma(rows: list[dict[str, Any]]) -> str:
             'medians)')
 
 
+def _by_gap(rows: list[dict[str, Any]], key: str, counts: bool = False) -> str:
+    """'100 mm 2.00 (13), 120 mm ...': the mean of ``key`` per gap, in mm (with run counts)."""
+    parts = []
+    for g in sorted({r['gap'] for r in rows}):
+        v = [r[key] for r in rows if r['gap'] == g]
+        parts.append(f'{g * 1e3:.0f} mm {_mm(float(np.mean(v)))}'
+                     + (f' ({len(v)})' if counts else ''))
+    return ', '.join(parts)
+
+
 def acquisition_breakdown(payload: dict[str, Any], label: str | None = None) -> list[str]:
     """Text lines of the cross-gap figures of one estimator (default: the first)."""
     labels = list(payload['summary'])
@@ -111,18 +121,13 @@ def acquisition_breakdown(payload: dict[str, Any], label: str | None = None) -> 
         if sg:
             out.append(f'  settled (from 10 s after the lock), {len(sg)} runs that locked: '
                        f'gap MAE {_mm(float(np.mean([r["settled_gap_mae"] for r in sg])))} mm, '
-                       f'p_y MAE {_mm(float(np.mean(locked)))} mm; gap MAE by gap: ' + ', '.join(
-                           f'{g * 1e3:.0f} mm {_mm(float(np.mean(v)))} ({len(v)})'
-                           for g in sorted({r['gap'] for r in sg})
-                           for v in [[r['settled_gap_mae'] for r in sg if r['gap'] == g]]))
+                       f'p_y MAE {_mm(float(np.mean(locked)))} mm; gap MAE by gap: '
+                       + _by_gap(sg, 'settled_gap_mae', counts=True))
         bd = [r for r in coupled if r.get('crlb_gap_end') is not None]
         if bd:
             out.append("  the gap's Cramer-Rao bound at the run's end (sigma, at the beliefs' "
                        f'spread): mean {_mm(float(np.mean([r["crlb_gap_end"] for r in bd])))} '
-                       'mm; by gap: ' + ', '.join(
-                           f'{g * 1e3:.0f} mm {_mm(float(np.mean(v)))}'
-                           for g in sorted({r['gap'] for r in bd})
-                           for v in [[r['crlb_gap_end'] for r in bd if r['gap'] == g]]))
+                       'mm; by gap: ' + _by_gap(bd, 'crlb_gap_end'))
         late = [r for r in coupled if r.get('late_gap_mae') is not None]
         if late:
             out.append(f'  last 10 s of every coupled run ({len(late)}, locked or not): gap MAE '
