@@ -353,6 +353,33 @@ def test_cli_help_and_errors(tmp_path: Path) -> None:
     assert rc == 2
 
 
+def test_acquisition_speeds(tmp_path: Path) -> None:
+    """``--speeds``: the thesis grid by default, a list of speeds at every gap, or the controller
+    node's own search speed at each gap; anything else is refused with the option's name."""
+    from msg_defs.errors import ParameterError
+    from umd_controller.search import node_search_speed
+    from umd_controller.stream import StreamConfig
+    from umd_run.experiments.acquisition import GAPS, OMEGAS_HZ, grid
+    ctx = Context(tmp_path)
+    assert grid(ctx) == [(g, f) for g in GAPS for f in OMEGAS_HZ]
+    assert grid(Context(tmp_path, extra={'speeds': '0.7,1.9'})) == [
+        (g, f) for g in GAPS for f in (0.7, 1.9)]
+    cells = grid(Context(tmp_path, extra={'speeds': 'search', 'prior_half': 0.08}))
+    live = StreamConfig()
+    assert [g for g, _ in cells] == list(GAPS)
+    for g, f in cells:
+        w = node_search_speed(PhysicalParams(gap=g), speed=0.0, search_range=0.08,
+                              margin=live.search_margin, speed_max=live.search_speed_max,
+                              omega_max=1e9)
+        assert 0.0 < f <= w / (2 * math.pi) + 1e-12
+    # the search slows where the step-out frequency at the prior's far edge falls
+    speeds = [f for _, f in cells]
+    assert speeds == sorted(speeds, reverse=True) and speeds[-1] < speeds[0]
+    for bad in ('fast', '1,-2', 'nan', ''):
+        with pytest.raises(ParameterError, match='--speeds'):
+            grid(Context(tmp_path, extra={'speeds': bad}))
+
+
 def test_acquisition_quick(tmp_path: Path) -> None:
     """The Monte-Carlo from an unknown start: one row per run and estimator with the lock
     figures, the CRLB beside, dead reckoning from the same prior on the same data."""

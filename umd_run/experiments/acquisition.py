@@ -1,6 +1,7 @@
 """acquisition: find the roller from an unknown start, on a truth that is not the model.
 
-A Monte-Carlo run over the thesis grid's gaps and speeds. Each run draws
+A Monte-Carlo run over the thesis grid's gaps and speeds (``--speeds``: other speeds, or
+``search``, the controller node's own search speed at each gap). Each run draws
 
 * the roller's true start uniformly over +-``--prior-half`` (default 80 mm) around the prior's
   centre, p_y = 0, which is all the estimator is told (``umd_initial_position = 0``);
@@ -28,6 +29,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from msg_defs.errors import ParameterError
 from msg_defs.params import PhysicalParams
 from rpm_sim.model import SimOptions
 from umd_run.experiments import common
@@ -67,6 +69,46 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument('--gap-error', type=float, default=0.002, help='gap belief off by U(+-this)')
     p.add_argument('--belief-sigma', type=float, default=0.05, help='relative belief errors')
     p.add_argument('--no-crlb', action='store_true', help='skip the Cramer-Rao bounds')
+    p.add_argument('--speeds', default=None,
+                   help="search speeds in Hz, comma-separated (default the thesis grid's "
+                        "0.5,1,2,4), or 'search': at each gap the speed the controller node's "
+                        "search chooses for the nominal belief and a search range of "
+                        "--prior-half")
+
+
+def search_hz(params: PhysicalParams, gap: float, search_range: float) -> float:
+    """The controller node's search speed (Hz) at ``gap`` for the belief ``params``, with the
+    node's default search settings and ``safe``'s clamp (:func:`node_search_speed`)."""
+    from umd_controller.safe import SafeConfig
+    from umd_controller.search import node_search_speed
+    from umd_controller.stream import StreamConfig
+    live = StreamConfig()
+    w = node_search_speed(params.replace(gap=gap), speed=live.search_speed,
+                          search_range=search_range, margin=live.search_margin,
+                          speed_max=live.search_speed_max, omega_max=SafeConfig().omega_max)
+    return w / (2 * math.pi)
+
+
+def grid(ctx: Context) -> list[tuple[float, float]]:
+    """The (gap m, speed Hz) cells: the thesis grid, ``--speeds`` at every gap, or the node's
+    search speed at each gap (``--speeds search``)."""
+    if ctx.quick:
+        return list(QUICK)
+    spec = ctx.extra.get('speeds')
+    if spec is None:
+        return [(g, f) for g in GAPS for f in OMEGAS_HZ]
+    spec = str(spec).strip()
+    if spec == 'search':
+        half = float(ctx.extra.get('prior_half', 0.08))
+        return [(g, search_hz(ctx.params, g, half)) for g in GAPS]
+    try:
+        hz = [float(x) for x in spec.split(',')]
+    except ValueError:
+        hz = []
+    if not hz or not all(math.isfinite(f) and f > 0 for f in hz):
+        msg = f"--speeds {spec!r}: give positive speeds in Hz, comma-separated, or 'search'"
+        raise ParameterError(msg)
+    return [(g, f) for g in GAPS for f in hz]
 
 
 def draw_run(base: PhysicalParams, gap: float, index: int, seed: int, *, prior_half: float,
@@ -173,7 +215,7 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
 
 def cells_for(ctx: Context) -> tuple[list[CellSpec], list[float]]:
     ex = ctx.extra
-    pairs = list(QUICK) if ctx.quick else [(g, f) for g in GAPS for f in OMEGAS_HZ]
+    pairs = grid(ctx)
     runs = int(ex.get('runs') or 400)
     if ctx.quick:
         runs = min(runs, 2 * len(pairs))
