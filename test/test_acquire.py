@@ -212,6 +212,33 @@ def test_the_search_is_never_faster_than_the_controllers_clamp(controller: str) 
 
 
 @pytest.mark.unit
+def test_search_speed_rounds_down_to_whole_encoder_counts_per_sample() -> None:
+    """``search_encoder_counts``: the automatic search speed falls to the nearest whole number of
+    counts per sample below it (2000 counts at 500 Hz: multiples of 0.25 Hz), never above the
+    speed without it; an explicit ``search_speed`` is kept as given; 0 turns it off."""
+    from umd_controller.registry import make_controller
+    from umd_controller.search import whole_counts
+    from umd_controller.stream import ControlStream, StreamConfig
+    step = 2.0 * math.pi * 500.0 / 2000.0
+    assert whole_counts(1.15 * 2 * math.pi, counts=2000, sample_rate=500.0) == pytest.approx(
+        4 * step)
+    assert whole_counts(8 * step, counts=2000, sample_rate=500.0) == pytest.approx(8 * step)
+    assert whole_counts(0.5 * step, counts=2000, sample_rate=500.0) == 0.5 * step  # none below
+    assert whole_counts(7.3, counts=0, sample_rate=500.0) == 7.3
+    for gap in (0.16, 0.18, 0.20):
+        prm = PhysicalParams(gap=gap)
+        ctl = make_controller('safe', 1, params=[prm], slip_factor=prm.slip_factor)
+        free = ControlStream(ctl, StreamConfig(), sample_rate=500.0, now=0.0, belief=prm)
+        whole = ControlStream(ctl, StreamConfig(search_encoder_counts=2000), sample_rate=500.0,
+                              now=0.0, belief=prm)
+        w, w0 = whole.search.speed[0], free.search.speed[0]
+        assert w0 - step < w <= w0 and w / step == pytest.approx(round(w / step), abs=1e-9)
+        fixed = ControlStream(ctl, StreamConfig(search_speed=7.3, search_encoder_counts=2000),
+                              sample_rate=500.0, now=0.0, belief=prm)
+        assert fixed.search.speed[0] == 7.3
+
+
+@pytest.mark.unit
 def test_controller_searches_until_acquired_then_drives() -> None:
     """ControlStream: ACQUIRING with a goal -> search commands (never toward the goal), and
     the watchdog does not stop them; COUPLED -> the controller; LOST -> searching again."""

@@ -375,6 +375,12 @@ def test_acquisition_speeds(tmp_path: Path) -> None:
     # the search slows where the step-out frequency at the prior's far edge falls
     speeds = [f for _, f in cells]
     assert speeds == sorted(speeds, reverse=True) and speeds[-1] < speeds[0]
+    # rounded down to whole counts per sample of a 2000-count encoder at 500 Hz (0.25 Hz apart)
+    whole = grid(Context(tmp_path, extra={'speeds': 'search', 'prior_half': 0.08,
+                                          'search_encoder_counts': 2000}))
+    for (g, f), (_, f0) in zip(whole, cells):
+        assert f0 - 0.25 < f <= f0 and (4 * f) == pytest.approx(round(4 * f), abs=1e-9), (g, f)
+    assert any(f < f0 for (_, f), (_, f0) in zip(whole, cells))
     for bad in ('fast', '1,-2', 'nan', ''):
         with pytest.raises(ParameterError, match='--speeds'):
             grid(Context(tmp_path, extra={'speeds': bad}))

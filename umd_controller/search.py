@@ -41,16 +41,31 @@ def search_speed(prm: PhysicalParams, *, search_range: float, margin: float, cap
     return float(min(margin * omega_c, cap))
 
 
+def whole_counts(omega: float, *, counts: int, sample_rate: float) -> float:
+    """``omega`` (rad/s) rounded down to a whole number of encoder counts per sample, the
+    speeds where the encoder's count differences are constant and the drive's quantisation
+    is a fixed pattern (``docs/acquisition.md``); ``omega`` itself if no whole count lies below
+    it, or with ``counts`` = 0."""
+    if counts <= 0 or not omega > 0.0:
+        return float(omega)
+    step = 2.0 * math.pi * sample_rate / counts      # one count per sample, rad/s
+    k = math.floor(omega / step * (1.0 + 1e-12))
+    return float(k * step) if k >= 1 else float(omega)
+
+
 def node_search_speed(belief: PhysicalParams | None, *, speed: float, search_range: float,
-                      margin: float, speed_max: float, omega_max: float) -> float:
+                      margin: float, speed_max: float, omega_max: float,
+                      encoder_counts: int = 0) -> float:
     """The controller node's search speed (rad/s): ``speed`` when it is set, otherwise the
-    automatic :func:`search_speed` capped at ``speed_max``; never above the controller's own
-    clamp ``omega_max`` (the search commands the spin too). 0 (no search) without a belief and
-    without ``speed``."""
+    automatic :func:`search_speed` capped at ``speed_max``, rounded down to a whole number of
+    counts per sample when ``encoder_counts`` > 0 (:func:`whole_counts`, at the belief's
+    sample rate); never above the controller's own clamp ``omega_max`` (the search commands the
+    spin too). 0 (no search) without a belief and without ``speed``."""
     fixed = min(speed, omega_max)
     if fixed == 0.0 and belief is not None:
-        return search_speed(belief, search_range=search_range, margin=margin,
-                            cap=min(speed_max, omega_max))
+        w = search_speed(belief, search_range=search_range, margin=margin,
+                         cap=min(speed_max, omega_max))
+        return whole_counts(w, counts=encoder_counts, sample_rate=belief.sample_rate)
     return float(fixed)
 
 

@@ -59,6 +59,9 @@ class StreamConfig:
     search_speed_max: float = param(4.0 * math.pi, 'rad/s', 'the automatic search speed is at '
                                     "most this (2 Hz), and any search at most the controller's "
                                     'omega_max', 0.0, 1e4, lo_open=True)
+    search_encoder_counts: int = param(0, 'counts/rev', 'round the automatic search speed down to '
+                                       'a whole number of counts per sample of this encoder '
+                                       '(0: off)', 0, 10**9)
     pose_timeout: float = param(0.25, 's', 'a carried magnet: rpm/pose older than this stops the '
                                 'stage and ramps the spin to zero', 0.0, 60.0, lo_open=True)
 
@@ -137,7 +140,7 @@ class ControlStream:
         limit = float(getattr(getattr(self.ctl, 'cfg', None), 'omega_max', math.inf))
         speed = node_search_speed(belief, speed=c.search_speed, search_range=c.search_range,
                                   margin=c.search_margin, speed_max=c.search_speed_max,
-                                  omega_max=limit)
+                                  omega_max=limit, encoder_counts=c.search_encoder_counts)
         self.search = SearchMotion(1, speed=speed, period=c.search_period)
 
     @property

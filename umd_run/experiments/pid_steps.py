@@ -178,7 +178,8 @@ def _work(task: _Task, report: Callable[[float], None]) -> dict[str, Any]:
         task.controller, SafeConfig()).omega_max        # the controller's own clamp
     speed = [node_search_speed(c.belief, speed=live.search_speed, search_range=PRIOR_HALF,
                                margin=live.search_margin, speed_max=live.search_speed_max,
-                               omega_max=clamp) for c in task.cells]
+                               omega_max=clamp, encoder_counts=live.search_encoder_counts)
+             for c in task.cells]
     search = SearchMotion(n, speed=speed, period=live.search_period)
     run = common.run_cells(task.cells, duration=task.duration,
                            command=lambda t: np.full(n, np.nan), goal=lambda t: goals,
