@@ -228,7 +228,8 @@ def test_search_speed_rounds_down_to_whole_encoder_counts_per_sample() -> None:
     for gap in (0.16, 0.18, 0.20):
         prm = PhysicalParams(gap=gap)
         ctl = make_controller('safe', 1, params=[prm], slip_factor=prm.slip_factor)
-        free = ControlStream(ctl, StreamConfig(), sample_rate=500.0, now=0.0, belief=prm)
+        free = ControlStream(ctl, StreamConfig(search_encoder_counts=0), sample_rate=500.0,
+                             now=0.0, belief=prm)
         whole = ControlStream(ctl, StreamConfig(search_encoder_counts=2000), sample_rate=500.0,
                               now=0.0, belief=prm)
         w, w0 = whole.search.speed[0], free.search.speed[0]

@@ -364,7 +364,8 @@ def test_acquisition_speeds(tmp_path: Path) -> None:
     assert grid(ctx) == [(g, f) for g in GAPS for f in OMEGAS_HZ]
     assert grid(Context(tmp_path, extra={'speeds': '0.7,1.9'})) == [
         (g, f) for g in GAPS for f in (0.7, 1.9)]
-    cells = grid(Context(tmp_path, extra={'speeds': 'search', 'prior_half': 0.08}))
+    cells = grid(Context(tmp_path, extra={'speeds': 'search', 'prior_half': 0.08,
+                                          'search_encoder_counts': 0}))
     live = StreamConfig()
     assert [g for g, _ in cells] == list(GAPS)
     for g, f in cells:
@@ -381,6 +382,8 @@ def test_acquisition_speeds(tmp_path: Path) -> None:
     for (g, f), (_, f0) in zip(whole, cells):
         assert f0 - 0.25 < f <= f0 and (4 * f) == pytest.approx(round(4 * f), abs=1e-9), (g, f)
     assert any(f < f0 for (_, f), (_, f0) in zip(whole, cells))
+    # the node's default rounds so
+    assert grid(Context(tmp_path, extra={'speeds': 'search', 'prior_half': 0.08})) == whole
     for bad in ('fast', '1,-2', 'nan', ''):
         with pytest.raises(ParameterError, match='--speeds'):
             grid(Context(tmp_path, extra={'speeds': bad}))

@@ -59,9 +59,9 @@ class StreamConfig:
     search_speed_max: float = param(4.0 * math.pi, 'rad/s', 'the automatic search speed is at '
                                     "most this (2 Hz), and any search at most the controller's "
                                     'omega_max', 0.0, 1e4, lo_open=True)
-    search_encoder_counts: int = param(0, 'counts/rev', 'round the automatic search speed down to '
-                                       'a whole number of counts per sample of this encoder '
-                                       '(0: off)', 0, 10**9)
+    search_encoder_counts: int = param(2000, 'counts/rev', 'round the automatic search speed down '
+                                       'to a whole number of counts per sample of this encoder '
+                                       "(the drive's; 0: off)", 0, 10**9)
     pose_timeout: float = param(0.25, 's', 'a carried magnet: rpm/pose older than this stops the '
                                 'stage and ramps the spin to zero', 0.0, 60.0, lo_open=True)
 

@@ -74,16 +74,17 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "0.5,1,2,4), or 'search': at each gap the speed the controller node's "
                         "search chooses for the nominal belief and a search range of "
                         "--prior-half")
-    p.add_argument('--search-encoder-counts', type=int, default=0,
+    p.add_argument('--search-encoder-counts', type=int, default=None,
                    help="with --speeds search: round each speed down to a whole number of counts "
-                        "per sample of this encoder, as the node's search_encoder_counts does")
+                        "per sample of this encoder, as the node's search_encoder_counts does "
+                        "(default the node's default; 0: off)")
 
 
 def search_hz(params: PhysicalParams, gap: float, search_range: float,
-              encoder_counts: int = 0) -> float:
+              encoder_counts: int | None = None) -> float:
     """The controller node's search speed (Hz) at ``gap`` for the belief ``params``, with the
-    node's default search settings (``encoder_counts``: its ``search_encoder_counts``) and
-    ``safe``'s clamp (:func:`node_search_speed`)."""
+    node's default search settings (``encoder_counts``: its ``search_encoder_counts``, None its
+    default) and ``safe``'s clamp (:func:`node_search_speed`)."""
     from umd_controller.safe import SafeConfig
     from umd_controller.search import node_search_speed
     from umd_controller.stream import StreamConfig
@@ -91,7 +92,8 @@ def search_hz(params: PhysicalParams, gap: float, search_range: float,
     w = node_search_speed(params.replace(gap=gap), speed=live.search_speed,
                           search_range=search_range, margin=live.search_margin,
                           speed_max=live.search_speed_max, omega_max=SafeConfig().omega_max,
-                          encoder_counts=encoder_counts)
+                          encoder_counts=(live.search_encoder_counts if encoder_counts is None
+                                          else encoder_counts))
     return w / (2 * math.pi)
 
 
@@ -106,8 +108,8 @@ def grid(ctx: Context) -> list[tuple[float, float]]:
     spec = str(spec).strip()
     if spec == 'search':
         half = float(ctx.extra.get('prior_half', 0.08))
-        counts = int(ctx.extra.get('search_encoder_counts') or 0)
-        if counts < 0:
+        counts = ctx.extra.get('search_encoder_counts')
+        if counts is not None and counts < 0:
             msg = f'--search-encoder-counts {counts}: must be >= 0'
             raise ParameterError(msg)
         return [(g, search_hz(ctx.params, g, half, counts)) for g in GAPS]
