@@ -22,7 +22,7 @@ the output is bit for bit what it was without them.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -131,7 +131,23 @@ class DisturbanceObserver:
     def __init__(self, cfg: DobConfig, n: int = 1) -> None:
         self.cfg = cfg
         self.n = n
+        # J g and B: the config's scalars, or per-cell arrays (:meth:`per_cell`)
+        self._jg: float | Array = cfg.rotor_inertia * cfg.observer_cutoff
+        self._b: float | Array = cfg.viscous_friction
         self.reset()
+
+    @classmethod
+    def per_cell(cls, cfgs: list[DobConfig]) -> DisturbanceObserver | None:
+        """One observer for cells whose configurations differ at most in J and B (a batch of
+        runs on one drive, a belief drawn per run), with J and B per cell; each cell's output
+        is, bit for bit, that of its own observer. None when they differ in anything else."""
+        if len({replace(c, rotor_inertia=1.0, viscous_friction=0.0) for c in cfgs}) != 1:
+            return None
+        dob = cls(cfgs[0], len(cfgs))
+        if len(set(cfgs)) > 1:
+            dob._jg = np.array([c.rotor_inertia * c.observer_cutoff for c in cfgs])
+            dob._b = np.array([c.viscous_friction for c in cfgs])
+        return dob
 
     def reset(self) -> None:
         """Forget the filter state; the next sample re-initialises it."""
@@ -143,8 +159,8 @@ class DisturbanceObserver:
         c = self.cfg
         tau = np.asarray(effort, dtype=float)
         w = np.asarray(omega, dtype=float)
-        jg = c.rotor_inertia * c.observer_cutoff
-        u = tau - c.viscous_friction * w + jg * w
+        jg = self._jg
+        u = tau - self._b * w + jg * w
         if c.compensates:
             u = u - c.friction(w, theta)
         if not self._init:
@@ -160,8 +176,10 @@ class DisturbanceObserver:
         c = self.cfg
         tau = np.asarray(effort, dtype=float)
         w = np.asarray(omega, dtype=float)
-        jg = c.rotor_inertia * c.observer_cutoff
-        u = tau - c.viscous_friction * w + jg * w
+        jg, b = self._jg, self._b
+        if isinstance(jg, np.ndarray):                 # per cell: (n, k) sequences
+            jg, b = jg[:, None], np.asarray(b)[:, None]
+        u = tau - b * w + jg * w
         if c.compensates:
             u = u - c.friction(w, theta)
         return q_filter(u, g=c.observer_cutoff, h=1.0 / c.sample_rate) - jg * w
@@ -169,11 +187,17 @@ class DisturbanceObserver:
 
 class CellObservers:
     """One observer per cell, each with its own configuration (a batch of runs whose beliefs
-    differ): cells with equal configurations share one batched :class:`DisturbanceObserver`.
-    With one configuration for all it is that observer, bit for bit."""
+    differ). Configurations that differ at most in J and B run as one vectorised observer
+    (:meth:`DisturbanceObserver.per_cell`); otherwise cells with equal configurations share one
+    batched :class:`DisturbanceObserver`. Each cell's output is its own observer's, bit for
+    bit."""
 
     def __init__(self, cfgs: list[DobConfig]) -> None:
         self.n = len(cfgs)
+        one = DisturbanceObserver.per_cell(cfgs)
+        if one is not None:
+            self._groups = [(np.arange(self.n), one)]
+            return
         groups: dict[DobConfig, list[int]] = {}
         for i, c in enumerate(cfgs):
             groups.setdefault(c, []).append(i)

@@ -83,3 +83,35 @@ def test_config_validation() -> None:
     with pytest.raises(ParameterError, match='rotor_inertia'):
         DobConfig(torque_constant=0.03, rotor_inertia=-1.0, viscous_friction=0.0,
                   observer_cutoff=50.0, sample_rate=500.0)
+
+
+def test_cell_observers_are_each_cells_own_observer_bit_for_bit() -> None:
+    """A batch whose configurations differ in J and B runs as one vectorised observer, one that
+    differs in more (the friction) as groups; either way each cell's output, per sample and
+    offline, is that of the cell's own observer."""
+    from rpm_observer.dob import CellObservers
+    base = DobConfig(torque_constant=0.0302, rotor_inertia=3.35e-5, viscous_friction=2e-6,
+                     observer_cutoff=50.0, sample_rate=500.0, coulomb_friction=2e-3,
+                     coulomb_friction_asymmetry=2e-4)
+    rng = np.random.default_rng(0)
+    jb = [(3.35e-5 * (1 + 0.05 * rng.standard_normal()), 2e-6 * (1 + 0.05 * rng.standard_normal()))
+          for _ in range(5)]
+    same_drive = [DobConfig(**{**base.__dict__, 'rotor_inertia': j, 'viscous_friction': b})
+                  for j, b in jb]
+    mixed = same_drive[:3] + [DobConfig(**{**base.__dict__, 'coulomb_friction': 1e-3})] * 2
+    assert DisturbanceObserver.per_cell(same_drive) is not None
+    assert DisturbanceObserver.per_cell(mixed) is None
+    k = 300
+    tau, w = rng.normal(0.0, 1e-3, (5, k)), 10.0 + rng.normal(0.0, 1.0, (5, k))
+    for cfgs in (same_drive, mixed, [base] * 5):
+        batch = CellObservers(cfgs)
+        own = [DisturbanceObserver(c) for c in cfgs]
+        for s in range(k):
+            out = batch.update(tau[:, s], w[:, s])
+            for i in range(5):
+                assert out[i] == own[i].update(tau[i:i + 1, s], w[i:i + 1, s])[0]
+    one = DisturbanceObserver.per_cell(same_drive)
+    assert one is not None
+    offline = one.run(tau, w)
+    for i, c in enumerate(same_drive):
+        np.testing.assert_array_equal(offline[i], DisturbanceObserver(c).run(tau[i], w[i]))
