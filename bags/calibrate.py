@@ -186,12 +186,15 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     ap.add_argument('--record', default=None, help='keep the live/simulated run as this bag')
     ap.add_argument('--overwrite', action='store_true')
     ap.add_argument('--harmonics', type=int, default=12, help='cogging order K (%(default)s)')
+    ap.add_argument('--ripple-harmonics', type=int, default=4,
+                    help="order R of the torque constant's ripple; 0: none (%(default)s)")
     ap.add_argument('--min-speeds', type=int, default=3,
                     help='distinct steady speeds needed per direction (%(default)s)')
     ap.add_argument('--speeds', default='0.5,1,2,4,8', help='plateau speeds, Hz (%(default)s)')
     ap.add_argument('--hold', type=float, default=1.5, help='s per plateau (%(default)s)')
     ap.add_argument('--ramp', type=float, default=0.25, help='s per velocity step (%(default)s)')
-    ap.add_argument('--slow-turns', type=float, default=2.0, help='slow-turn revolutions')
+    ap.add_argument('--slow-turns', type=float, default=8.0,
+                    help='slow-turn revolutions (%(default)s; the ripple needs them)')
     ap.add_argument('--wait', type=float, default=10.0, help='live: s to wait for the driver')
     ap.add_argument('--simulate', action='store_true', help='calibrate the simulator')
     ap.add_argument('--sim-coulomb', type=float, default=2e-3, help='simulated T_c, N*m')
@@ -199,6 +202,8 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     ap.add_argument('--sim-stribeck', type=float, default=5e-4, help='simulated T_s, N*m')
     ap.add_argument('--sim-cogging', default='1e-4,-5e-5,3e-4,8e-4,0,0,0,0,0,0,6e-4,-2e-4',
                     help='simulated cogging [a1,b1,...], N*m')
+    ap.add_argument('--sim-ripple', default='0,0,0.005,0',
+                    help='simulated torque ripple [c1,d1,...], relative to K_t I')
     ap.add_argument('--sim-current', choices=('point', 'mean'), default='point',
                     help="the simulated driver's current reading")
     ap.add_argument('--seed', type=int, default=0)
@@ -213,7 +218,9 @@ def sim_options_from_args(a: argparse.Namespace) -> SimOptions:
     cog = tuple(float(v) for v in a.sim_cogging.split(',') if v.strip())
     return SimOptions(sim_coulomb_friction=a.sim_coulomb, sim_coulomb_asymmetry=a.sim_asymmetry,
                       stribeck_torque=a.sim_stribeck, stribeck_velocity=0.5,
-                      sim_cogging_harmonics=cog, current_sampling=a.sim_current, seed=a.seed)
+                      sim_cogging_harmonics=cog, current_sampling=a.sim_current, seed=a.seed,
+                      ripple_harmonics=tuple(float(v) for v in a.sim_ripple.split(',')
+                                             if v.strip()))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -229,7 +236,8 @@ def main(argv: list[str] | None = None) -> None:
             if args.params_file else PhysicalParams()
         motion = MotionConfig(speeds_hz=tuple(float(s) for s in args.speeds.split(',')),
                               hold=args.hold, ramp=args.ramp, slow_turns=args.slow_turns)
-        cfg = CalibConfig(harmonics=args.harmonics, min_speeds=args.min_speeds)
+        cfg = CalibConfig(harmonics=args.harmonics, ripple_harmonics=args.ripple_harmonics,
+                          min_speeds=args.min_speeds)
         rejected = 0
         if args.bag:
             run, rejected = read_run(args.bag)

@@ -233,6 +233,10 @@ class PhysicalParams:
         'cogging_harmonics', 'N*m', 'cogging and ripple torque against the encoder angle, '
         '[a1, b1, a2, b2, ...] of sum a_k cos(k theta) + b_k sin(k theta) (extension)', 1.0,
         2 * 64, 2)})
+    torque_ripple_harmonics: tuple[float, ...] = field(default=(), metadata={'array': ArraySpec(
+        'torque_ripple_harmonics', '-', 'relative torque ripple against the encoder angle: the '
+        'shaft torque is K_t I (1 + r(theta)), [c1, d1, c2, d2, ...] of r = sum c_k cos(k '
+        'theta) + d_k sin(k theta) (extension)', 0.5, 2 * 64, 2)})
     extra: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:

@@ -2,14 +2,21 @@
 
 The motor's own equation, with nothing coupled,
 
-    K_t I = J dOmega/dt + B Omega + T_c sign(Omega) + dT |sign(Omega)| + C(theta),
+    K_t I (1 + r(theta)) = J dOmega/dt + B Omega + T_c sign(Omega) + dT |sign(Omega)| + C(theta),
     C(theta) = sum_k a_k cos(k theta) + b_k sin(k theta),
+    r(theta) = sum_k c_k cos(k theta) + d_k sin(k theta)   (the torque constant's ripple),
 
-is linear in the unknowns (J, B, T_c, dT, a_1, b_1, ...). It is integrated over windows
-[t_a, t_b] so that no derivative of the coarse velocity is needed:
+is, moved to K_t I = ... - K_t I r(theta), linear in the unknowns (J, B, T_c, dT, a_1, b_1,
+..., c_1, d_1, ...). It is integrated over windows [t_a, t_b] so that no derivative of the
+coarse velocity is needed:
 
     int K_t I dt = J (Omega_b - Omega_a) + B (theta_b - theta_a) + T_c int sign(Omega) dt
                    + dT int |sign(Omega)| dt + sum_k a_k int cos(k theta) dt + b_k int sin...
+                   - sum_k c_k int K_t I cos(k theta) dt + d_k int K_t I sin(k theta) dt.
+
+Cogging and ripple are both fixed to the angle; the ripple's torque scales with the current,
+so it flips with the friction when the motor turns the other way, and the two directions of
+the motion tell them apart.
 
 ``K_t I`` is the JointState effort, the angle is the precise unwrapped encoder angle, and the
 velocities at the window boundaries come from a local quadratic (Savitzky-Golay) fit of the
@@ -23,8 +30,11 @@ What cannot be identified is refused with a reason (:class:`msg_defs.errors.Cali
 one direction only (T_c and dT are then one constant), too few distinct speeds (B against
 T_c), no velocity change (J), no slow turn covering the revolution (the cogging map), and a
 coupled roller: its torque at 2 theta changes from one speed or direction to the next (its
-lag does), while cogging against the encoder angle does not. K_t is not identifiable at all
-without a torque reference: every term above scales with it; the datasheet value stays.
+lag does), while cogging against the encoder angle does not; and a ripple larger than a
+motor's (``max_ripple``), which is what a roller's direction-dependent 2 theta torque would be
+read as if the roller check missed it. K_t is not identifiable at all without a torque
+reference: every term above scales with it; the datasheet value stays (the ripple is relative
+to it).
 
 Pure numpy/scipy, no ROS.
 """
@@ -57,6 +67,12 @@ class CalibConfig:
     ----------
     harmonics : int
         Highest cogging order K identified (2K coefficients).
+    ripple_harmonics : int
+        Highest order R of the torque constant's ripple identified (2R relative coefficients;
+        0: none). The orders up to 4 are those that fall on the roller's 2 theta carrier and
+        its harmonic.
+    max_ripple : float
+        An identified ripple amplitude above this (relative, at any order) is refused.
     window : int
         Samples between candidate window boundaries.
     fit_half : int
@@ -83,6 +99,8 @@ class CalibConfig:
     """
 
     harmonics: int = 12
+    ripple_harmonics: int = 4
+    max_ripple: float = 0.05
     window: int = 10
     fit_half: int = 8
     steady_half: int = 25
@@ -96,12 +114,13 @@ class CalibConfig:
     max_window_s: float = 2.0
 
     def __post_init__(self) -> None:
-        for name, lo in (('harmonics', 0), ('window', 1), ('fit_half', 2), ('steady_half', 2),
+        for name, lo in (('harmonics', 0), ('ripple_harmonics', 0), ('window', 1), ('fit_half', 2), ('steady_half', 2),
                          ('min_speeds', 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 msg = f'parameter {name} = {v!r} must be an integer >= {lo}'
                 raise ParameterError(msg)
+        check_range('max_ripple', self.max_ripple, 0.0, 0.5, lo_open=True)
         check_range('steady_accel', self.steady_accel, 0.0, 1e6, lo_open=True)
         check_range('min_speed', self.min_speed, 0.0, 1e4)
         check_range('speed_tolerance', self.speed_tolerance, 0.0, 10.0, lo_open=True)
@@ -122,9 +141,10 @@ class Windows:
     duration : ndarray, shape (m,), s
     y : ndarray, shape (m,), N*m*s
         Integral of the effort K_t I.
-    regressors : ndarray, shape (m, 4 + 2K)
+    regressors : ndarray, shape (m, 4 + 2K + 2R)
         Columns: Omega_b - Omega_a (rad/s), theta_b - theta_a (rad), int sign(Omega) dt (s),
-        int |sign(Omega)| dt (s), int cos(k theta) dt, int sin(k theta) dt (s).
+        int |sign(Omega)| dt (s), int cos(k theta) dt, int sin(k theta) dt (s), then
+        -int K_t I cos(k theta) dt, -int K_t I sin(k theta) dt (N*m*s) for the ripple.
     speed : ndarray, shape (m,), rad/s
         Mean speed (theta_b - theta_a) / duration.
     """
@@ -142,7 +162,8 @@ class Calibration:
     """Identified drive parameters with one-sigma uncertainties (SI).
 
     ``cogging_harmonics`` is flat ``[a1, b1, a2, b2, ...]`` in N*m against the encoder angle,
-    the convention of the shared parameter of the same name.
+    the convention of the shared parameter of the same name; ``torque_ripple_harmonics`` flat
+    ``[c1, d1, ...]``, relative to K_t I (the shared parameter of that name).
     """
 
     rotor_inertia: float
@@ -158,6 +179,7 @@ class Calibration:
     n_windows: int
     n_samples: int
     notes: tuple[str, ...] = (KT_NOTE,)
+    torque_ripple_harmonics: tuple[float, ...] = ()
     windows: Windows | None = field(default=None, compare=False, repr=False)
     residuals: Array | None = field(default=None, compare=False, repr=False)
 
@@ -179,7 +201,8 @@ class Calibration:
                 'coulomb_friction_asymmetry': float(np.clip(
                     self.coulomb_friction_asymmetry, -max(self.coulomb_friction, 0.0),
                     max(self.coulomb_friction, 0.0))),
-                'cogging_harmonics': list(self.cogging_harmonics)}
+                'cogging_harmonics': list(self.cogging_harmonics),
+                'torque_ripple_harmonics': list(self.torque_ripple_harmonics)}
 
     def apply(self, base: PhysicalParams) -> PhysicalParams:
         """``base`` with the identified values (K_t and everything else kept)."""
@@ -203,7 +226,7 @@ class MotionConfig:
     hold: float = 1.5
     ramp: float = 0.25
     slow_speed_hz: float = 0.5
-    slow_turns: float = 2.0
+    slow_turns: float = 8.0
     pause: float = 0.5
     directions: tuple[int, ...] = (1, -1)
 
@@ -290,7 +313,8 @@ def make_windows(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
     if not (np.isfinite(t).all() and np.isfinite(th).all() and np.isfinite(ef).all()):
         msg = 'calibration data contain NaN or inf'
         raise ParameterError(msg)
-    k_reg = 4 + 2 * c.harmonics
+    k_cog = 4 + 2 * c.harmonics
+    k_reg = k_cog + 2 * c.ripple_harmonics
     h_nom = float(np.median(np.diff(t))) if t.size > 1 else 1.0
     # above this speed the highest harmonic turns more than pi/2 within a window: whole
     # revolutions there (the cogging's speed ripple then cancels between the boundaries)
@@ -325,10 +349,12 @@ def make_windows(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
         sg = np.sign(w_s)
         per = [efs, sg, np.abs(sg)]
         basis = harmonic_basis(ths, c.harmonics) if c.harmonics else np.zeros((n, 0))
-        cols = np.column_stack([*per, basis])                       # (n, 3 + 2K)
+        rip = (-efs[:, None] * harmonic_basis(ths, c.ripple_harmonics) if c.ripple_harmonics
+               else np.zeros((n, 0)))
+        cols = np.column_stack([*per, basis, rip])                  # (n, 3 + 2K + 2R)
         mid = 0.5 * (cols[1:] + cols[:-1]) * dt[:, None]
         cum = np.vstack((np.zeros((1, cols.shape[1])), np.cumsum(mid, axis=0)))
-        ints = cum[b] - cum[a]                                       # (m, 3 + 2K)
+        ints = cum[b] - cum[a]                                       # (m, 3 + 2K + 2R)
         reg = np.empty((a.size, k_reg))
         reg[:, 0] = w_s[b] - w_s[a]
         reg[:, 1] = th_s[b] - th_s[a]
@@ -451,12 +477,13 @@ def identify(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
     if np.count_nonzero(dv >= c.min_velocity_change) < 2:
         reasons.append(f'no velocity steps (fewer than 2 windows change speed by >= '
                        f'{c.min_velocity_change:g} rad/s): the inertia J is not identifiable')
-    if c.harmonics:
+    order = max(c.harmonics, c.ripple_harmonics)
+    if order:
         # informative windows: the highest harmonic turns less than pi within the window
-        turn = np.abs(win.regressors[:, 1]) * c.harmonics
+        turn = np.abs(win.regressors[:, 1]) * order
         slow = turn < math.pi
         th = np.asarray(theta, dtype=float)
-        bins = 4 * c.harmonics
+        bins = 4 * order
         hit = np.zeros(bins, bool)
         for a, b in zip(win.a[slow].tolist(), win.b[slow].tolist()):
             lo = float(th[a]) % (2 * math.pi)
@@ -468,10 +495,12 @@ def identify(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
                 hit[[(j0 - i) % bins for i in range(nb)]] = True
         if not hit.all():
             reasons.append(f'no slow turn covering the revolution: windows slow enough for '
-                           f'cogging order {c.harmonics} cover {100 * hit.mean():.0f} % of the '
-                           'angle; add a slow full turn or lower --harmonics')
-    if not reasons and win.y.size < 2 * (4 + 2 * c.harmonics):
-        reasons.append(f'only {win.y.size} usable windows for {4 + 2 * c.harmonics} unknowns; '
+                           f'cogging and ripple order {order} cover {100 * hit.mean():.0f} % '
+                           'of the angle; add a slow full turn or lower --harmonics and '
+                           '--ripple-harmonics')
+    n_unknown = 4 + 2 * c.harmonics + 2 * c.ripple_harmonics
+    if not reasons and win.y.size < 2 * n_unknown:
+        reasons.append(f'only {win.y.size} usable windows for {n_unknown} unknowns; '
                        'hold the speeds longer')
     if reasons:
         msg = 'calibration refused: ' + '; '.join(reasons)
@@ -494,12 +523,22 @@ def identify(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
                'the rotation frequency changes with speed and direction beyond the noise '
                f'({desc}); remove the roller or move it far away')
         raise CalibrationRefused(msg)
+    k_cog = 4 + 2 * c.harmonics
+    rip = tuple(float(v) for v in x[k_cog:])
+    amps = [math.hypot(rip[2 * k], rip[2 * k + 1]) for k in range(len(rip) // 2)]
+    if amps and max(amps) > c.max_ripple:
+        k = int(np.argmax(amps))
+        msg = (f'calibration refused: the identified torque ripple at order {k + 1} is '
+               f'{100 * amps[k]:.1f} % of K_t I, more than a motor\'s ({100 * c.max_ripple:g} %, '
+               'max_ripple): a roller may be coupled, or the effort is not K_t I')
+        raise CalibrationRefused(msg)
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    cog = tuple(float(v) for v in x[4:])
+    cog = tuple(float(v) for v in x[4:k_cog])
     sig: dict[str, float | tuple[float, ...]] = {
         'rotor_inertia': float(sd[0]), 'viscous_friction': float(sd[1]),
         'coulomb_friction': float(sd[2]), 'coulomb_friction_asymmetry': float(sd[3]),
-        'cogging_harmonics': tuple(float(v) for v in sd[4:])}
+        'cogging_harmonics': tuple(float(v) for v in sd[4:k_cog]),
+        'torque_ripple_harmonics': tuple(float(v) for v in sd[k_cog:])}
     all_speeds = tuple(sorted([*pos, *neg]))
     notes = [KT_NOTE]
     if x[0] <= 0.0:
@@ -509,7 +548,8 @@ def identify(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
         coulomb_friction_asymmetry=float(x[3]), cogging_harmonics=cog, sigma=sig,
         residual_rms=float(np.sqrt(np.mean((r / win.duration) ** 2))), speeds=all_speeds,
         roller_deviation=dev, roller_deviation_sigma=dev_sig, n_windows=int(win.y.size),
-        n_samples=int(np.asarray(t).size), notes=tuple(notes), windows=win, residuals=r)
+        n_samples=int(np.asarray(t).size), notes=tuple(notes), torque_ripple_harmonics=rip,
+        windows=win, residuals=r)
 
 
 def _roller_check(win: Windows, r: Array, wt: Array, steady: list[NDArray[np.intp]],
@@ -587,6 +627,14 @@ def summary_lines(cal: Calibration, truth: dict[str, float] | None = None) -> li
         amp = math.hypot(ch[2 * k], ch[2 * k + 1])
         out.append(f'  cogging k={k + 1:<2d} a={1e3 * ch[2 * k]:+.4f} b={1e3 * ch[2 * k + 1]:+.4f}'
                    f' +- {1e3 * max(csd[2 * k], csd[2 * k + 1]):.4f} mN*m (|.| {1e3 * amp:.4f})')
+    rh = cal.torque_ripple_harmonics
+    rsd = sg.get('torque_ripple_harmonics', ())
+    assert isinstance(rsd, tuple)
+    for k in range(len(rh) // 2):
+        amp = math.hypot(rh[2 * k], rh[2 * k + 1])
+        out.append(f'  ripple  k={k + 1:<2d} c={100 * rh[2 * k]:+.4f} d={100 * rh[2 * k + 1]:+.4f}'
+                   f' +- {100 * max(rsd[2 * k], rsd[2 * k + 1]):.4f} % of K_t I '
+                   f'(|.| {100 * amp:.4f} %)')
     out.append(f'  residual rms {1e3 * cal.residual_rms:.4f} mN*m (window means); largest '
                f'per-speed 2-theta deviation {1e3 * cal.roller_deviation:.4f} mN*m '
                f'({cal.roller_deviation_sigma:.1f} sigma): no roller coupled')

@@ -21,7 +21,10 @@ __all__ = ['params_yaml', 'summary_dict', 'write_figure', 'yaml_float', 'IDENTIF
 
 #: The shared parameters a calibration sets; every other value is copied from the base.
 IDENTIFIED = ('rotor_inertia', 'viscous_friction', 'coulomb_friction',
-              'coulomb_friction_asymmetry', 'cogging_harmonics')
+              'coulomb_friction_asymmetry', 'cogging_harmonics', 'torque_ripple_harmonics')
+_ARRAYS = {'cogging_harmonics': '[a1, b1, a2, b2, ...] of sum a_k cos(k theta) + b_k sin(k theta)',
+           'torque_ripple_harmonics': '[c1, d1, c2, d2, ...] of the ripple r = sum c_k cos(k '
+                                      'theta) + d_k sin(k theta): K_t I (1 + r)'}
 
 
 def yaml_float(v: float) -> str:
@@ -36,8 +39,8 @@ def yaml_float(v: float) -> str:
 def params_yaml(cal: Calibration, base: PhysicalParams, *, source: str = '') -> str:
     """A ``/**: ros__parameters:`` file: ``base`` with the identified values, commented.
 
-    ``cogging_harmonics`` is left out when empty (a ROS parameter file cannot hold ``[]``;
-    absent means none).
+    ``cogging_harmonics`` and ``torque_ripple_harmonics`` are left out when empty (a ROS
+    parameter file cannot hold ``[]``; absent means none).
     """
     prm = cal.apply(base)
     units = {s.name: s.unit for s in PHYSICAL_SPECS}
@@ -53,14 +56,13 @@ def params_yaml(cal: Calibration, base: PhysicalParams, *, source: str = '') -> 
             continue
         v = getattr(prm, f.name)
         mark = ''
-        if f.name in IDENTIFIED and f.name != 'cogging_harmonics':
+        if f.name in IDENTIFIED and f.name not in _ARRAYS:
             mark = f', identified +- {float(cal.sigma[f.name]):.3g}'
-        if f.name == 'cogging_harmonics':
+        if f.name in _ARRAYS:
             if not v:
                 continue
             body = ', '.join(yaml_float(x) for x in v)
-            lines.append('    # [a1, b1, a2, b2, ...] of sum a_k cos(k theta) + b_k sin(k theta), '
-                         f'{units[f.name]}, theta the encoder angle')
+            lines.append(f'    # {_ARRAYS[f.name]}, {units[f.name]}, theta the encoder angle')
             lines.append(f'    {f.name}: [{body}]  # identified')
             continue
         lines.append(f'    {f.name}: {yaml_float(v)}  # [{units.get(f.name, "")}]{mark}')
@@ -96,7 +98,9 @@ def write_figure(cal: Calibration, theta: ArrayLike, path: str | Path, *,
         raise ValueError(msg)
     th = np.asarray(theta, dtype=float)
     x = np.array([cal.rotor_inertia, cal.viscous_friction, cal.coulomb_friction,
-                  cal.coulomb_friction_asymmetry, *cal.cogging_harmonics])
+                  cal.coulomb_friction_asymmetry, *cal.cogging_harmonics,
+                  *cal.torque_ripple_harmonics])
+    k_cog = 4 + len(cal.cogging_harmonics)
     reg, dur = win.regressors, win.duration
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
     # (1) friction: the window mean torque minus the J and cogging parts, against speed
@@ -124,7 +128,7 @@ def write_figure(cal: Calibration, theta: ArrayLike, path: str | Path, *,
     # (3) cogging: slow windows' torque minus friction, at the window's mean angle
     k_max = max(len(cal.cogging_harmonics) // 2, 1)
     slow = np.abs(reg[:, 1]) * k_max < 0.5 * math.pi
-    cog_data = (win.y - reg[:, :4] @ x[:4]) / dur
+    cog_data = (win.y - reg[:, :4] @ x[:4] - reg[:, k_cog:] @ x[k_cog:]) / dur
     mid = 0.5 * (th[win.a] + th[win.b]) % (2 * math.pi)
     ax[2].plot(mid[slow], 1e3 * cog_data[slow], '.', ms=2, alpha=0.4, label='slow windows')
     grid = np.linspace(0.0, 2 * math.pi, 720)

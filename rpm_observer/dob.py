@@ -17,8 +17,10 @@ Friction and cogging compensation: with the identified Coulomb friction and cogg
 (:mod:`umd_physics.friction`, shared parameters ``coulomb_friction``,
 ``coulomb_friction_asymmetry``, ``cogging_harmonics``) the observer input becomes
 K_t I - B Omega - T_f(Omega, theta) + J g Omega, so T_est estimates Q(s) of the load torque
-alone, the roller's coupling. With those parameters at zero / empty nothing is subtracted and
-the output is bit for bit what it was without them.
+alone, the roller's coupling. A motor whose torque constant ripples with the angle delivers
+K_t I (1 + r(theta)) (shared parameter ``torque_ripple_harmonics``, relative); the observer
+then takes that as the shaft torque. With those parameters at zero / empty nothing is
+subtracted or corrected and the output is bit for bit what it was without them.
 """
 from __future__ import annotations
 
@@ -29,10 +31,10 @@ from numpy.typing import ArrayLike, NDArray
 
 from msg_defs.errors import ParameterError
 from msg_defs.params import ARRAY_SPECS, PHYSICAL_SPECS
-from umd_physics.friction import friction_torque
+from umd_physics.friction import friction_torque, ripple_factor
 from umd_physics.qfilter import q_coefficient, q_filter
 
-__all__ = ['DobConfig', 'DisturbanceObserver', 'CellObservers', 'q_recursion']
+__all__ = ['DobConfig', 'DisturbanceObserver', 'CellObservers', 'q_recursion', 'observer_input']
 
 _SPECS = {s.name: s for s in (*PHYSICAL_SPECS, *ARRAY_SPECS)}
 
@@ -64,8 +66,9 @@ class DobConfig:
     """Observer parameters (shared names, SI).
 
     ``coulomb_friction`` (N*m), ``coulomb_friction_asymmetry`` (N*m) and ``cogging_harmonics``
-    (flat ``[a1, b1, ...]``, N*m) are the identified friction the observer subtracts; defaults:
-    none.
+    (flat ``[a1, b1, ...]``, N*m) are the identified friction the observer subtracts, and
+    ``torque_ripple_harmonics`` (flat ``[c1, d1, ...]``, relative) the identified ripple of the
+    torque constant it corrects the effort by; defaults: none.
     """
 
     torque_constant: float
@@ -76,6 +79,7 @@ class DobConfig:
     coulomb_friction: float = 0.0
     coulomb_friction_asymmetry: float = 0.0
     cogging_harmonics: tuple[float, ...] = ()
+    torque_ripple_harmonics: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         # the ranges are the shared parameters' own (declared once, in msg_defs.params)
@@ -90,7 +94,7 @@ class DobConfig:
     def compensates(self) -> bool:
         """True when the observer subtracts any friction or cogging."""
         return bool(self.coulomb_friction or self.coulomb_friction_asymmetry
-                    or self.cogging_harmonics)
+                    or self.cogging_harmonics or self.torque_ripple_harmonics)
 
     def friction(self, omega: ArrayLike, theta: ArrayLike | None) -> Array:
         """T_f(Omega, theta), N*m, the identified friction and cogging the observer subtracts.
@@ -105,6 +109,18 @@ class DobConfig:
                                asymmetry=self.coulomb_friction_asymmetry,
                                harmonics=self.cogging_harmonics)
 
+    def shaft_torque(self, effort: ArrayLike, theta: ArrayLike | None) -> Array:
+        """K_t I (1 + r(theta)), N*m: the effort corrected by the identified ripple (the
+        effort itself, the same array, without one)."""
+        tau = np.asarray(effort, dtype=float)
+        if not self.torque_ripple_harmonics:
+            return tau
+        if theta is None:
+            msg = ('the observer corrects torque ripple (torque_ripple_harmonics) but got no '
+                   'angle theta')
+            raise ParameterError(msg)
+        return tau * ripple_factor(theta, self.torque_ripple_harmonics)
+
     @classmethod
     def from_params(cls, prm: object) -> DobConfig:
         """Take the shared fields from any object that has them (e.g. PhysicalParams); the
@@ -115,7 +131,18 @@ class DobConfig:
         return cls(**kw, coulomb_friction=float(getattr(prm, 'coulomb_friction', 0.0)),
                    coulomb_friction_asymmetry=float(getattr(prm, 'coulomb_friction_asymmetry',
                                                             0.0)),
-                   cogging_harmonics=tuple(getattr(prm, 'cogging_harmonics', ())))
+                   cogging_harmonics=tuple(getattr(prm, 'cogging_harmonics', ())),
+                   torque_ripple_harmonics=tuple(getattr(prm, 'torque_ripple_harmonics', ())))
+
+
+def observer_input(cfg: DobConfig, effort: ArrayLike, omega: Array, theta: ArrayLike | None,
+                   jg: float | Array, b: float | Array) -> Array:
+    """The Q-filter's input K_t I (1 + r) - B Omega - T_f(Omega, theta) + J g Omega, N*m (the
+    one definition, for the recursive, the offline and the stream's vectorised observer)."""
+    u = cfg.shaft_torque(effort, theta) - b * omega + jg * omega
+    if cfg.compensates:
+        u = u - cfg.friction(omega, theta)
+    return u
 
 
 class DisturbanceObserver:
@@ -125,7 +152,7 @@ class DisturbanceObserver:
     velocity (rad/s), shapes (n,), and returns T_est (N*m), shape (n,). The sample period is
     fixed at 1/sample_rate; pass ``h`` to :meth:`update` to use a measured period instead.
     ``theta`` (rad, shape (n,), the JointState position) is needed when the configuration
-    compensates cogging.
+    compensates cogging or ripple.
     """
 
     def __init__(self, cfg: DobConfig, n: int = 1) -> None:
@@ -157,12 +184,9 @@ class DisturbanceObserver:
     def update(self, effort: ArrayLike, omega: ArrayLike, h: float | None = None,
                theta: ArrayLike | None = None) -> Array:
         c = self.cfg
-        tau = np.asarray(effort, dtype=float)
         w = np.asarray(omega, dtype=float)
         jg = self._jg
-        u = tau - self._b * w + jg * w
-        if c.compensates:
-            u = u - c.friction(w, theta)
+        u = observer_input(c, effort, w, theta, jg, self._b)
         if not self._init:
             self._y = np.broadcast_to(u, (self.n,)).astype(float)
             self._init = True
@@ -174,14 +198,11 @@ class DisturbanceObserver:
     def run(self, effort: ArrayLike, omega: ArrayLike, theta: ArrayLike | None = None) -> Array:
         """Offline: T_est for whole sequences, shape (..., k), at the nominal sample period."""
         c = self.cfg
-        tau = np.asarray(effort, dtype=float)
         w = np.asarray(omega, dtype=float)
         jg, b = self._jg, self._b
         if isinstance(jg, np.ndarray):                 # per cell: (n, k) sequences
             jg, b = jg[:, None], np.asarray(b)[:, None]
-        u = tau - b * w + jg * w
-        if c.compensates:
-            u = u - c.friction(w, theta)
+        u = observer_input(c, effort, w, theta, jg, b)
         return q_filter(u, g=c.observer_cutoff, h=1.0 / c.sample_rate) - jg * w
 
 

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 from msg_defs.topics import JOINT_NAME
 from msg_defs.validate import (MAX_ABS_EFFORT, MAX_ABS_VELOCITY, JointSample,
                                check_joint_state, missing_time, reason_key)
-from rpm_observer.dob import DisturbanceObserver, DobConfig, q_recursion
+from rpm_observer.dob import DisturbanceObserver, DobConfig, observer_input, q_recursion
 from umd_physics.qfilter import q_coefficient
 
 __all__ = ['TorqueSample', 'ObserverRun', 'ObserverStream']
@@ -175,9 +175,7 @@ class ObserverStream:
         :func:`rpm_observer.dob.q_recursion`)."""
         c = self.cfg
         jg = c.rotor_inertia * c.observer_cutoff
-        u = tau - c.viscous_friction * w + jg * w
-        if c.compensates:                   # the identified friction and cogging (DobConfig)
-            u = u - c.friction(w, theta)
+        u = observer_input(c, tau, w, theta, jg, c.viscous_friction)
         if u.size == 0:
             return u
         a = q_coefficient(c.observer_cutoff, 1.0 / c.sample_rate)

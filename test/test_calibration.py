@@ -23,6 +23,7 @@ from rpm_calib.core import (CalibConfig, MotionConfig, calibration_motion, ident
 from rpm_calib.report import params_yaml
 from rpm_observer.dob import DisturbanceObserver, DobConfig
 from rpm_sim.model import SimOptions
+from umd_physics.friction import ripple_factor
 
 from bags.calibrate import Run, calibrate, read_run, simulate_run, write_run
 
@@ -131,6 +132,73 @@ def test_compensated_observer_within_twice_its_noise_floor(point_run: Run, omega
         assert raw > 2.0 * floor, (raw, floor)       # the test can fail: without it, it does
 
 
+#: a torque constant that ripples at 2 theta by 0.5 %: its error torque K_t I r falls on the
+#: roller's 2 Omega carrier and flips with the friction when the motor reverses
+RIPPLE = (0.0, 0.0, 0.005, 0.0)
+
+
+@pytest.fixture(scope='module')
+def ripple_run() -> Run:
+    return simulate_run(BASE, replace(REAL, ripple_harmonics=RIPPLE, seed=12), motion=MOTION)
+
+
+def _two_theta(tq: np.ndarray, theta: np.ndarray) -> float:
+    """Amplitude (N*m) of the 2 theta component of ``tq`` by least squares."""
+    a = np.column_stack((np.ones_like(theta), np.cos(2 * theta), np.sin(2 * theta)))
+    x, *_ = np.linalg.lstsq(a, tq, rcond=None)
+    return float(np.hypot(x[1], x[2]))
+
+
+@pytest.mark.physics
+def test_identifies_the_torque_ripple_and_the_observer_removes_it(ripple_run: Run,
+                                                                   point_run: Run) -> None:
+    """The ripple is identified within 3 sigma (sigma under 0.25 % of K_t I), and none is
+    found on the drive without it. At a steady 1 Hz the uncompensated observer shows the
+    ripple's error torque, of its closed-form size K_t I r = r (T_c + dT + B Omega) turning
+    forward (within 30 %); with the identified ripple its 2 theta part is smaller, and within
+    what the identification's sigma leaves (3 sigma of K_t I r, plus twice the same 2 theta
+    part on the drive without ripple)."""
+    cal = calibrate(ripple_run)
+    rip, sd = cal.torque_ripple_harmonics, cal.sigma['torque_ripple_harmonics']
+    assert isinstance(sd, tuple)
+    print('\n'.join(summary_lines(cal)))
+    for i, want in enumerate(RIPPLE):
+        assert sd[i] < 2.5e-3, sd
+        assert abs(rip[i] - want) <= 3.0 * sd[i], (i, rip[i], sd[i])
+    clean = calibrate(point_run)
+    amp = np.hypot(clean.torque_ripple_harmonics[2], clean.torque_ripple_harmonics[3])
+    csd = clean.sigma['torque_ripple_harmonics']
+    assert isinstance(csd, tuple) and amp <= 3.0 * max(csd[2], csd[3]), amp
+    w = 2.0 * math.pi
+    r = simulate_run(BASE, replace(REAL, ripple_harmonics=RIPPLE, seed=13),
+                     command=lambda t: w, duration=6.0)
+    keep = slice(1000, None)                                    # after 2 s
+    r0 = simulate_run(BASE, replace(REAL, seed=13), command=lambda t: w, duration=6.0)
+    raw_cal = cal.apply(BASE).replace(torque_ripple_harmonics=())
+    out = {}
+    for name, prm, run in (('raw', raw_cal, r), ('comp', cal.apply(BASE), r),
+                           ('floor', clean.apply(BASE), r0)):
+        tq = DisturbanceObserver(DobConfig.from_params(prm)).run(run.effort, run.omega,
+                                                                 run.theta)
+        out[name] = _two_theta(tq[keep], run.theta[keep])
+    kti = TC + DTC + BASE.viscous_friction * w
+    closed = RIPPLE[2] * kti
+    left = 3.0 * math.hypot(sd[2], sd[3]) * kti + 2.0 * out['floor']
+    print(f'2 theta at 1 Hz: uncompensated {out["raw"] * 1e3:.4f} mN*m (closed form '
+          f'{closed * 1e3:.4f}), compensated {out["comp"] * 1e3:.4f} mN*m (bound '
+          f'{left * 1e3:.4f}; no ripple {out["floor"] * 1e3:.4f})')
+    assert abs(out['raw'] / closed - 1.0) < 0.3, out
+    assert out['comp'] < out['raw'] and out['comp'] <= left, out
+
+
+@pytest.mark.unit
+def test_a_ripple_larger_than_a_motors_is_refused(ripple_run: Run) -> None:
+    with pytest.raises(CalibrationRefused, match='torque ripple at order 2'):
+        calibrate(ripple_run, CalibConfig(max_ripple=0.002))
+    with pytest.raises(ParameterError, match='ripple_harmonics'):
+        CalibConfig(ripple_harmonics=-1)
+
+
 # ------------------------------------------------------------------------------- refusals
 @pytest.mark.physics
 def test_refuses_a_bag_with_one_direction_only(tmp_path: Path) -> None:
@@ -175,8 +243,11 @@ def test_refuses_too_few_speeds_and_no_slow_turn() -> None:
     text = str(exc.value)
     assert 'too few speeds forward' in text and 'too few speeds backward' in text
     assert 'no slow turn' in text
-    # with fewer demands (2 speeds, no cogging) the same data identify the friction
-    cal = calibrate(run, CalibConfig(harmonics=0, min_speeds=2))
+    # without the cogging in the model its 2x and 6x read as a ripple no motor has
+    with pytest.raises(CalibrationRefused, match='torque ripple at order'):
+        calibrate(run, CalibConfig(harmonics=0, min_speeds=2))
+    # with fewer demands (2 speeds, no cogging, no ripple) the same data identify the friction
+    cal = calibrate(run, CalibConfig(harmonics=0, ripple_harmonics=0, min_speeds=2))
     assert _within(cal.coulomb_friction, TC, 0.05, 5e-5)
 
 
@@ -227,9 +298,10 @@ def test_tool_writes_the_file_every_node_reads(point_run: Run, tmp_path: Path) -
 
 @pytest.mark.unit
 def test_params_yaml_round_trip_and_empty_cogging(tmp_path: Path, point_run: Run) -> None:
-    cal = calibrate(point_run, CalibConfig(harmonics=0))
+    cal = calibrate(point_run, CalibConfig(harmonics=0, ripple_harmonics=0))
     text = params_yaml(cal, BASE)
     assert 'cogging_harmonics:' not in text           # a ROS parameter file cannot hold []
+    assert 'torque_ripple_harmonics:' not in text
     path = tmp_path / 'p.yaml'
     path.write_text(text)
     prm = PhysicalParams.from_mapping(load_params_file(path))
@@ -274,6 +346,19 @@ def test_observer_defaults_are_bit_identical_and_compensation_subtracts() -> Non
     assert np.allclose(c, ref, rtol=0, atol=1e-15)
     with pytest.raises(ParameterError, match='no angle'):
         DisturbanceObserver(comp).update([0.0], [1.0])
+    # a rippling torque constant: the same as the plain observer fed K_t I (1 + r), bit for bit
+    rip = replace(comp, torque_ripple_harmonics=(0.0, 0.0, 0.01, -0.002))
+    shaft = effort * ripple_factor(theta, rip.torque_ripple_harmonics)
+    assert np.allclose(shaft, effort * (1.0 + 0.01 * np.cos(2 * theta)
+                                        - 0.002 * np.sin(2 * theta)), rtol=1e-15, atol=0.0)
+    assert np.array_equal(DisturbanceObserver(rip).run(effort, omega, theta),
+                          DisturbanceObserver(comp).run(shaft, omega, theta))
+    one = DisturbanceObserver(rip)
+    yr = np.array([one.update([effort[i]], [omega[i]], theta=[theta[i]])[0] for i in range(k)])
+    assert np.array_equal(yr, DisturbanceObserver(comp).run(shaft, omega, theta))
+    with pytest.raises(ParameterError, match='ripple'):
+        DisturbanceObserver(replace(old, torque_ripple_harmonics=(0.0, 0.01))).update([0.0],
+                                                                                       [1.0])
 
 
 @pytest.mark.unit

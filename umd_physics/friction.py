@@ -11,6 +11,12 @@ ripple map against the encoder angle, stored flat as ``[a1, b1, a2, b2, ...]`` (
 the shared parameters ``coulomb_friction``, ``coulomb_friction_asymmetry`` and
 ``cogging_harmonics``; the observer subtracts T_f, the calibration identifies it, the simulator
 has its own truth (which may add a Stribeck rise that neither of the others models).
+
+A torque constant that ripples with the angle is not a load but a gain: the shaft torque is
+K_t I (1 + r(theta)), r(theta) = sum_k c_k cos(k theta) + d_k sin(k theta), stored flat as
+``[c1, d1, c2, d2, ...]`` (relative, shared parameter ``torque_ripple_harmonics``). Its error
+torque, K_t I r(theta), scales with the current: it flips with the friction's sign when the
+motor reverses, so cogging (which does not) and ripple are told apart by turning both ways.
 """
 from __future__ import annotations
 
@@ -19,7 +25,8 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ['coulomb_torque', 'cogging_torque', 'harmonic_basis', 'friction_torque']
+__all__ = ['coulomb_torque', 'cogging_torque', 'harmonic_basis', 'friction_torque',
+           'ripple_factor']
 
 Array = NDArray[np.float64]
 
@@ -57,3 +64,11 @@ def friction_torque(omega: ArrayLike, theta: ArrayLike, *, coulomb: float,
                     asymmetry: float = 0.0, harmonics: Sequence[float] = ()) -> Array:
     """T_f(Omega, theta) of the module docstring, N*m, broadcast shape of omega and theta."""
     return coulomb_torque(omega, coulomb, asymmetry) + cogging_torque(theta, harmonics)
+
+
+def ripple_factor(theta: ArrayLike, harmonics: Sequence[float]) -> Array:
+    """1 + r(theta), the factor on K_t I of the module docstring, shape of ``theta``.
+
+    ``harmonics`` is flat ``[c1, d1, c2, d2, ...]``, relative (an even number of values).
+    """
+    return 1.0 + cogging_torque(theta, harmonics)

@@ -87,7 +87,7 @@ def calibrate_drive(truth: PhysicalParams, drive: SimOptions, *, seed: int = 101
 
 def _yaml(prm: PhysicalParams) -> str:
     vals = [f'    {k}: {yaml_float(getattr(prm, k))}\n' for k in prm.__dataclass_fields__
-            if k not in ('extra', 'cogging_harmonics')]
+            if k != 'extra' and not isinstance(getattr(prm, k), tuple)]
     return '/**:\n  ros__parameters:\n' + ''.join(vals)
 
 
@@ -158,7 +158,8 @@ def run(ctx: Context) -> dict[str, Any]:
                             'viscous_friction': cal.viscous_friction,
                             'coulomb_friction': cal.coulomb_friction,
                             'coulomb_friction_asymmetry': cal.coulomb_friction_asymmetry,
-                            'cogging_harmonics': list(cal.cogging_harmonics)},
+                            'cogging_harmonics': list(cal.cogging_harmonics),
+                            'torque_ripple_harmonics': list(cal.torque_ripple_harmonics)},
             'summary': {'max_ratio': max(ratios), 'mean_ratio': float(np.mean(ratios))},
             'sim_seconds': dur * len(cells) * 2}
 
