@@ -565,7 +565,9 @@ def _roller_check(win: Windows, r: Array, wt: Array, steady: list[NDArray[np.int
     fits = []
     for g in steady:
         g = g[np.abs(win.regressors[g, 1]) < 0.5 * math.pi]    # 2 theta turns < pi
-        if g.size < 6:
+        # and together a whole turn, or a constant and 2 theta are not told apart (a speed
+        # the motion only passes through for a moment fits any 2 theta amplitude)
+        if g.size < 6 or float(np.sum(np.abs(win.regressors[g, 1]))) < 2.0 * math.pi:
             continue
         a_mat = np.column_stack((win.duration[g], ints2[g]))
         xg, _, rg, _ = _wls(a_mat, r[g], wt[g])

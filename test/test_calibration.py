@@ -235,6 +235,16 @@ def test_a_far_roller_is_accepted(point_run: Run) -> None:
 
 
 @pytest.mark.physics
+def test_the_default_motion_is_far_from_a_roller_refusal() -> None:
+    """The tool's own motion (8 slow turns) on the mismatch drive, ripple included: the speed
+    the motion only passes through between the slow turn's ramp and its plateau (0.5 s at
+    3.3 rad/s) once fitted a 117 mN*m 2 theta 'deviation' at 5.8 sigma, a hair from refusal."""
+    run = simulate_run(BASE, replace(REAL, ripple_harmonics=RIPPLE, seed=101))
+    cal = calibrate(run)
+    assert cal.roller_deviation < 5e-5 and cal.roller_deviation_sigma < 4.0, cal.roller_deviation
+
+
+@pytest.mark.physics
 def test_refuses_too_few_speeds_and_no_slow_turn() -> None:
     run = simulate_run(BASE, REAL, motion=MotionConfig(speeds_hz=(4.0, 8.0), hold=1.0,
                                                        slow_turns=0.0))
