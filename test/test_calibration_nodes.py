@@ -22,7 +22,8 @@ def _calibration() -> Calibration:
                               'coulomb_friction': 1e-6, 'coulomb_friction_asymmetry': 1e-6,
                               'cogging_harmonics': (1e-6,) * 4},
                        residual_rms=5e-5, speeds=(-3.0, 3.0), roller_deviation=0.0,
-                       roller_deviation_sigma=0.0, n_windows=100, n_samples=1000)
+                       roller_deviation_sigma=0.0, n_windows=100, n_samples=1000,
+                       torque_ripple_harmonics=(0.0, 0.0, 5e-3, -1e-3))
 
 
 @pytest.mark.graph
@@ -45,6 +46,10 @@ def test_observer_and_simulator_read_the_calibration_file(tmp_path: Path) -> Non
         assert obs.stream.cfg.coulomb_friction == 2.0e-3
         assert obs.stream.cfg.coulomb_friction_asymmetry == 2.0e-4
         assert obs.stream.cfg.rotor_inertia == 2.6e-5
+        assert obs.stream.cfg.torque_ripple_harmonics == (0.0, 0.0, 5e-3, -1e-3)
+        res = obs.set_parameters([Parameter('torque_ripple_harmonics', value=[0.0, 0.9])])
+        assert not res[0].successful and 'torque_ripple_harmonics' in res[0].reason
+        assert obs.stream.cfg.torque_ripple_harmonics == (0.0, 0.0, 5e-3, -1e-3)
         # an odd-length array is refused with a reason, the old value stays
         res = obs.set_parameters([Parameter('cogging_harmonics', value=[1e-4, 2e-4, 3e-4])])
         assert not res[0].successful and 'multiple of 2' in res[0].reason
