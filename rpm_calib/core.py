@@ -114,8 +114,8 @@ class CalibConfig:
     max_window_s: float = 2.0
 
     def __post_init__(self) -> None:
-        for name, lo in (('harmonics', 0), ('ripple_harmonics', 0), ('window', 1), ('fit_half', 2), ('steady_half', 2),
-                         ('min_speeds', 1)):
+        for name, lo in (('harmonics', 0), ('ripple_harmonics', 0), ('window', 1),
+                         ('fit_half', 2), ('steady_half', 2), ('min_speeds', 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < lo:
                 msg = f'parameter {name} = {v!r} must be an integer >= {lo}'
@@ -318,7 +318,8 @@ def make_windows(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
     h_nom = float(np.median(np.diff(t))) if t.size > 1 else 1.0
     # above this speed the highest harmonic turns more than pi/2 within a window: whole
     # revolutions there (the cogging's speed ripple then cancels between the boundaries)
-    fast = math.inf if c.harmonics == 0 else math.pi / (2 * c.harmonics * c.window * h_nom)
+    top = max(c.harmonics, c.ripple_harmonics)
+    fast = math.inf if top == 0 else math.pi / (2 * top * c.window * h_nom)
     rows_a: list[Array] = []
     rows_b: list[Array] = []
     for s0, s1 in _segments(t):

@@ -150,8 +150,8 @@ def _two_theta(tq: np.ndarray, theta: np.ndarray) -> float:
 
 
 @pytest.mark.physics
-def test_identifies_the_torque_ripple_and_the_observer_removes_it(ripple_run: Run,
-                                                                   point_run: Run) -> None:
+def test_identifies_the_torque_ripple_and_the_observer_removes_it(
+        ripple_run: Run, point_run: Run) -> None:
     """The ripple is identified within 3 sigma (sigma under 0.25 % of K_t I), and none is
     found on the drive without it. At a steady 1 Hz the uncompensated observer shows the
     ripple's error torque, of its closed-form size K_t I r = r (T_c + dT + B Omega) turning
@@ -253,8 +253,8 @@ def test_refuses_too_few_speeds_and_no_slow_turn() -> None:
     text = str(exc.value)
     assert 'too few speeds forward' in text and 'too few speeds backward' in text
     assert 'no slow turn' in text
-    # without the cogging in the model its 2x and 6x read as a ripple no motor has
-    with pytest.raises(CalibrationRefused, match='torque ripple at order'):
+    # the ripple needs the slow turn as much as the cogging does
+    with pytest.raises(CalibrationRefused, match='no slow turn'):
         calibrate(run, CalibConfig(harmonics=0, min_speeds=2))
     # with fewer demands (2 speeds, no cogging, no ripple) the same data identify the friction
     cal = calibrate(run, CalibConfig(harmonics=0, ripple_harmonics=0, min_speeds=2))
@@ -367,8 +367,8 @@ def test_observer_defaults_are_bit_identical_and_compensation_subtracts() -> Non
     yr = np.array([one.update([effort[i]], [omega[i]], theta=[theta[i]])[0] for i in range(k)])
     assert np.array_equal(yr, DisturbanceObserver(comp).run(shaft, omega, theta))
     with pytest.raises(ParameterError, match='ripple'):
-        DisturbanceObserver(replace(old, torque_ripple_harmonics=(0.0, 0.01))).update([0.0],
-                                                                                       [1.0])
+        no_angle = DisturbanceObserver(replace(old, torque_ripple_harmonics=(0.0, 0.01)))
+        no_angle.update([0.0], [1.0])
 
 
 @pytest.mark.unit
