@@ -73,6 +73,9 @@ class CalibConfig:
         its harmonic.
     max_ripple : float
         An identified ripple amplitude above this (relative, at any order) is refused.
+    ripple_sigma_max : float
+        The ripple is left out (with a note) when its one-sigma would exceed this (relative):
+        on a drive with little friction the current is too small to show it.
     window : int
         Samples between candidate window boundaries.
     fit_half : int
@@ -101,6 +104,7 @@ class CalibConfig:
     harmonics: int = 12
     ripple_harmonics: int = 4
     max_ripple: float = 0.05
+    ripple_sigma_max: float = 0.01
     window: int = 10
     fit_half: int = 8
     steady_half: int = 25
@@ -121,6 +125,7 @@ class CalibConfig:
                 msg = f'parameter {name} = {v!r} must be an integer >= {lo}'
                 raise ParameterError(msg)
         check_range('max_ripple', self.max_ripple, 0.0, 0.5, lo_open=True)
+        check_range('ripple_sigma_max', self.ripple_sigma_max, 0.0, 1.0, lo_open=True)
         check_range('steady_accel', self.steady_accel, 0.0, 1e6, lo_open=True)
         check_range('min_speed', self.min_speed, 0.0, 1e4)
         check_range('speed_tolerance', self.speed_tolerance, 0.0, 10.0, lo_open=True)
@@ -508,6 +513,17 @@ def identify(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
         raise CalibrationRefused(msg)
     wt = 1.0 / win.duration
     x, cov, r, s2 = _wls(win.regressors, win.y, wt)
+    k_cog = 4 + 2 * c.harmonics
+    notes = [KT_NOTE]
+    if c.ripple_harmonics:
+        # the ripple shows only through the current: on a drive with little friction the
+        # data cannot resolve a motor's ripple, and it is left out (not refused)
+        rsd = np.sqrt(np.maximum(np.diag(cov), 0.0))[k_cog:]
+        worst = float(np.max(rsd))
+        if worst > c.ripple_sigma_max:
+            x, cov, r, s2 = _wls(win.regressors[:, :k_cog], win.y, wt)
+            notes.append(f'torque ripple not identified: its sigma would be {100 * worst:.2g} % '
+                         'of K_t I, the current is too small to show it; none written')
     # -- roller check: per steady speed, the 2 theta part of the residual, against a pooled
     # noise level from local fits (constant + 2 theta per speed), which a roller cannot inflate
     dev, dev_sig, bad = 0.0, 0.0, []
@@ -524,7 +540,6 @@ def identify(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
                'the rotation frequency changes with speed and direction beyond the noise '
                f'({desc}); remove the roller or move it far away')
         raise CalibrationRefused(msg)
-    k_cog = 4 + 2 * c.harmonics
     rip = tuple(float(v) for v in x[k_cog:])
     amps = [math.hypot(rip[2 * k], rip[2 * k + 1]) for k in range(len(rip) // 2)]
     if amps and max(amps) > c.max_ripple:
@@ -541,7 +556,6 @@ def identify(t: ArrayLike, theta: ArrayLike, effort: ArrayLike,
         'cogging_harmonics': tuple(float(v) for v in sd[4:k_cog]),
         'torque_ripple_harmonics': tuple(float(v) for v in sd[k_cog:])}
     all_speeds = tuple(sorted([*pos, *neg]))
-    notes = [KT_NOTE]
     if x[0] <= 0.0:
         notes.append('identified J <= 0: the velocity steps are not resolved; check the data')
     return Calibration(

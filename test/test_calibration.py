@@ -191,6 +191,17 @@ def test_identifies_the_torque_ripple_and_the_observer_removes_it(
     assert out['comp'] < out['raw'] and out['comp'] <= left, out
 
 
+@pytest.mark.physics
+def test_a_drive_without_friction_leaves_the_ripple_out() -> None:
+    """With no friction the current is too small to show a ripple: it is left out with a
+    note, not refused (a 5.5 % 'ripple' at order 4 was refused before)."""
+    cal = calibrate(simulate_run(BASE, SimOptions(seed=101)))
+    assert cal.torque_ripple_harmonics == ()
+    assert any('torque ripple not identified' in n for n in cal.notes), cal.notes
+    assert cal.sigma['torque_ripple_harmonics'] == ()
+    assert abs(cal.coulomb_friction) < 2e-5
+
+
 @pytest.mark.unit
 def test_a_ripple_larger_than_a_motors_is_refused(ripple_run: Run) -> None:
     with pytest.raises(CalibrationRefused, match='torque ripple at order 2'):
