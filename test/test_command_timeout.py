@@ -121,8 +121,10 @@ def test_sim_and_adapter_stop_when_commands_stop(procs: Any, rclpy_node: Any) ->
     while time.monotonic() < end:               # 20 Hz, well inside the timeout
         for p in pubs:
             p.publish(velocity_command_msg(20.0))
+        # the timeout runs from the last command, not from after the spin that follows it
+        # (that spin took 0.05 s and more under load, which left the bound below no margin)
+        t_last = time.monotonic()
         spin_for(node, 0.05)
-    t_last = time.monotonic()
     assert max(w for _, w in omega[''][-50:]) > 15.0, 'the magnet did not spin up'
     spin_for(node, 2.0)
     # simulator: the event report of the stop ramp's end carries omega_des = 0

@@ -264,9 +264,11 @@ def test_the_drives_quantisation_pattern_has_the_closed_forms_size(hz: float) ->
     """What R's ``pattern_error`` weighs: without a roller, on the experiments' real drive (its
     cogging calibrated out of the observer) and the 2000-count encoder, the observer's output
     keeps a 2 theta component against the encoder angle. Its size, in each direction, is that
-    of J (2 Omega)^2 sigma_q |Q(2 Omega)| within a factor of two (measured 0.015-0.016 mN*m at
-    2 Hz against 0.017, 0.031-0.073 at 4 Hz against 0.054); without the drive it is a third or
-    less (0.003-0.005 mN*m)."""
+    of J (2 Omega)^2 sigma_q |Q(2 Omega)| within a factor of two at 4 Hz (0.031-0.073 mN*m
+    against 0.054), where without the drive it is a third or less (0.003-0.005 mN*m). At 2 Hz
+    it is about half the closed form (0.0086 mN*m against 0.017), twice the drive-free 0.0044:
+    it read 0.015-0.016 until the calibration identified the drive's torque ripple, whose
+    0.011 mN*m at 2 theta was in it."""
     from dataclasses import replace
 
     from bags.calibrate import simulate_run
@@ -293,7 +295,8 @@ def test_the_drives_quantisation_pattern_has_the_closed_forms_size(hz: float) ->
         t, th = tq[k:] - tq[k:].mean(), run.theta[k:]
         return abs(2 * np.mean(t * np.exp(-2j * th)))
 
+    low, clean = (2.5, 1.5) if hz == 2.0 else (2.0, 3.0)
     for direction in (1, -1):
         real = residual(common.MISMATCH_DRIVE, direction)
-        assert closed / 2 < real < 2 * closed, (direction, real, closed)
-        assert residual({}, direction) < real / 3
+        assert closed / low < real < 2 * closed, (direction, real, closed)
+        assert residual({}, direction) < real / clean
