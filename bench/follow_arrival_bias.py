@@ -14,56 +14,33 @@ belief before the calibration modelled it) or ``exact`` (the truth's).
 ``--truth-off``: truth effects turned off, any of ``ripple`` (the drive's 0.5 % ripple),
 ``cogging`` (the drive's cogging and the per-run unmodelled cogging), ``slip_speed``,
 ``slip_variation``, ``tube_tilt``, ``magnet_shape`` (a dipole magnet instead of the finite
-cylinder). A printout, not a test; about 80 s for 24 draws on two cores.
+cylinder). ``--belief-right gap,physics``: the belief's gap, or its physics, set to the
+truth's (``bench/arrival_knobs.py``). A printout, not a test; about 80 s for 24 draws on two
+cores.
 """
 from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import replace
 from pathlib import Path
 import tempfile
 
 import numpy as np
 
-TUBE = ('slip_speed', 'slip_variation', 'tube_tilt', 'magnet_shape')
+import arrival_knobs
 
 
 def main() -> None:
-    from umd_run.experiments import acquisition, common, long_move
+    from umd_run.experiments import common, long_move
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--n', type=int, default=24)
     ap.add_argument('--move', type=float, default=0.1, help='m (%(default)s)')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--jobs', type=int, default=2)
-    ap.add_argument('--belief-ripple', choices=('calibrated', 'none', 'exact'),
-                    default='calibrated')
-    ap.add_argument('--truth-off', default='', help='comma-separated effects')
+    arrival_knobs.add_arguments(ap)
     a = ap.parse_args()
-    off = {o for o in a.truth_off.split(',') if o}
-    unknown = off - {'ripple', 'cogging', *TUBE}
-    if unknown:
-        ap.error(f'unknown effects {sorted(unknown)}')
-    # the truth: patched where the experiment reads it (the drive's dict, the tube's effects)
-    for o in off & set(TUBE):
-        acquisition.TRUTH_EFFECTS[o] = 'dipole' if o == 'magnet_shape' else 0.0
-    truth_ripple = tuple(common.MISMATCH_DRIVE['ripple_harmonics'])
-    if 'ripple' in off:
-        common.MISMATCH_DRIVE['ripple_harmonics'] = (0.0,) * len(truth_ripple)
-    if 'cogging' in off:
-        common.MISMATCH_DRIVE['sim_cogging_harmonics'] = ()
-    draw_cells = long_move._cells
-
-    def cells(*args: object, **kw: object) -> list[common.CellSpec]:
-        out = draw_cells(*args, **kw)  # type: ignore[arg-type]
-        if a.belief_ripple != 'calibrated':
-            r = () if a.belief_ripple == 'none' else truth_ripple
-            out = [replace(c, belief=c.belief.replace(torque_ripple_harmonics=r)) for c in out]
-        if 'cogging' in off:
-            out = [replace(c, cogging=0.0) for c in out]
-        return out
-
+    cells, what = arrival_knobs.apply(ap, a, long_move._cells)
     long_move._cells = cells  # type: ignore[assignment]
     ctx = common.Context(out=Path(tempfile.mkdtemp()), jobs=a.jobs, seed=a.seed, progress=False,
                          estimators=common.parse_estimators(long_move.DEFAULT_ESTIMATOR),
@@ -72,8 +49,7 @@ def main() -> None:
     t0 = time.monotonic()
     res = long_move.run(ctx)
     fe = 1e3 * np.array([r['final_error'] for r in res['rows']])
-    print(f'belief ripple {a.belief_ripple}; truth off: {",".join(sorted(off)) or "nothing"}; '
-          f'{a.n} moves of {a.move} m, seed {a.seed} ({time.monotonic() - t0:.0f} s)')
+    print(f'{what}; {a.n} moves of {a.move} m, seed {a.seed} ({time.monotonic() - t0:.0f} s)')
     print('final errors mm: ' + ' '.join(f'{v:+.2f}' for v in fe))
     print(f'mean {fe.mean():+.2f} mm, sd {fe.std():.2f} mm, within +-1 mm: '
           f'{int(np.sum(np.abs(fe) <= 1.0))} of {fe.size}')
