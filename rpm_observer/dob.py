@@ -91,10 +91,15 @@ class DobConfig:
             raise ParameterError(msg)
 
     @property
-    def compensates(self) -> bool:
+    def subtracts_friction(self) -> bool:
         """True when the observer subtracts any friction or cogging."""
         return bool(self.coulomb_friction or self.coulomb_friction_asymmetry
-                    or self.cogging_harmonics or self.torque_ripple_harmonics)
+                    or self.cogging_harmonics)
+
+    @property
+    def compensates(self) -> bool:
+        """True when the observer corrects the drive at all: friction, cogging or ripple."""
+        return self.subtracts_friction or bool(self.torque_ripple_harmonics)
 
     def friction(self, omega: ArrayLike, theta: ArrayLike | None) -> Array:
         """T_f(Omega, theta), N*m, the identified friction and cogging the observer subtracts.
@@ -140,7 +145,7 @@ def observer_input(cfg: DobConfig, effort: ArrayLike, omega: Array, theta: Array
     """The Q-filter's input K_t I (1 + r) - B Omega - T_f(Omega, theta) + J g Omega, N*m (the
     one definition, for the recursive, the offline and the stream's vectorised observer)."""
     u = cfg.shaft_torque(effort, theta) - b * omega + jg * omega
-    if cfg.compensates:
+    if cfg.subtracts_friction:
         u = u - cfg.friction(omega, theta)
     return u
 

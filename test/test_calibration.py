@@ -380,6 +380,12 @@ def test_observer_defaults_are_bit_identical_and_compensation_subtracts() -> Non
     with pytest.raises(ParameterError, match='ripple'):
         no_angle = DisturbanceObserver(replace(old, torque_ripple_harmonics=(0.0, 0.01)))
         no_angle.update([0.0], [1.0])
+    # the ripple alone: the observer corrects the drive but subtracts no friction term
+    only = replace(old, torque_ripple_harmonics=(0.0, 0.0, 0.01, 0.0))
+    assert only.compensates and not only.subtracts_friction and comp.subtracts_friction
+    assert np.array_equal(DisturbanceObserver(only).run(effort, omega, theta),
+                          DisturbanceObserver(old).run(
+                              effort * ripple_factor(theta, only.torque_ripple_harmonics), omega))
 
 
 @pytest.mark.unit
