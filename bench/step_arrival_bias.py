@@ -4,6 +4,7 @@
                                       [--estimator SPEC] [--belief-ripple MODE]
                                       [--truth-off EFFECT,...] [--belief-right gap,physics]
                                       [--seed 0] [--jobs 1] [--crlb] [--trace I]
+                                      [--search-ramp A]
 
 The ``pid-steps --mismatch --controller safe`` set-up (the mismatch truth, the belief drawn per
 run, the start unknown within +-20 mm, the search first), with N steps of ``--step`` m in one
@@ -13,7 +14,9 @@ reckoning's end error beside them. ``--crlb`` adds, per draw, the causal Cramer-
 p_y at the end (``umd_run.crlb.ekf_crlb_series`` on the truth, driven open loop by the run's own
 command, from the start's prior and the filter's default nuisance priors; about 10 s a draw) and
 the filter's own sigma there; ``--trace I`` prints draw I's command, true p_y, estimate error
-and sigma every 0.5 s. The knobs are those of ``bench/follow_arrival_bias.py``
+and sigma every 0.5 s. ``--search-ramp A`` ramps the search's reversals at A rad/s^2 instead of
+stepping them (a diagnosis: the EKF holds stepped reversals off as transients, so its DOB
+residual j is not learnt in the search). The knobs are those of ``bench/follow_arrival_bias.py``
 (``bench/arrival_knobs.py``). A printout, not a test; about 80 s for 24 draws of a 5 cm step
 at 180 mm.
 """
@@ -47,10 +50,15 @@ def main() -> None:
                     'last bits, and so the draws; docs/control.md)')
     ap.add_argument('--crlb', action='store_true', help='the causal CRLB at the end, per draw')
     ap.add_argument('--trace', type=int, default=None, help="print draw I's error over time")
+    ap.add_argument('--search-ramp', type=float, default=0.0,
+                    help="ramp the search's reversals at this rad/s^2 (0: steps, the node's)")
     arrival_knobs.add_arguments(ap)
     a = ap.parse_args()
     cells, what = arrival_knobs.apply(ap, a, pid_steps.draw_cells)
     pid_steps.draw_cells = cells  # type: ignore[assignment]
+    if a.search_ramp > 0.0:
+        ramp_search(a.search_ramp)
+        what += f'; search reversals ramped at {a.search_ramp:g} rad/s^2'
     dur = a.duration or pid_steps.SEARCH_TIME + 10.0 + 450.0 * abs(a.step) * (a.gap / 0.18) ** 3
     ctx = common.Context(out=Path(tempfile.mkdtemp()), jobs=a.jobs, seed=a.seed, progress=False,
                          estimators=common.parse_estimators(a.estimator), mismatch=True,
@@ -83,6 +91,23 @@ def main() -> None:
         trace(runs, ctx.estimators[0].label, a.trace)
     if a.crlb:
         crlb(runs, ctx.estimators[0].label)
+
+
+def ramp_search(accel: float) -> None:
+    """Patch :class:`umd_controller.search.SearchMotion` so that each reversal ramps at
+    ``accel`` rad/s^2 (the first leg from rest) instead of stepping; the legs' timing is kept."""
+    from umd_controller import search
+
+    def update(self: Any, searching: Any, dt: float) -> Any:
+        m = np.broadcast_to(np.asarray(searching, dtype=bool), (self.n,))
+        self.elapsed = np.where(m & self.active, self.elapsed + dt, 0.0)
+        self.active = m.copy()
+        leg = np.floor(self.elapsed / self.period + 0.5)
+        since = self.elapsed - np.where(leg == 0, 0.0, (leg - 0.5) * self.period)
+        start = np.where(leg == 0, 0.0, self.speed)           # from rest, or from -speed
+        w = np.where(leg % 2 == 0, 1.0, -1.0) * np.minimum(self.speed, accel * since - start)
+        return np.where(m, w, np.nan)
+    search.SearchMotion.update = update  # type: ignore[method-assign]
 
 
 def trace(runs: list[tuple[list[Any], Any]], label: str, index: int) -> None:
