@@ -13,10 +13,11 @@ error at the end, and their mean, standard deviation and count within +-1 mm, wi
 reckoning's end error beside them. ``--crlb`` adds, per draw, the causal Cramer-Rao bound on
 p_y at the end (``umd_run.crlb.ekf_crlb_series`` on the truth, driven open loop by the run's own
 command, from the start's prior and the filter's default nuisance priors; about 10 s a draw) and
-the filter's own sigma there; ``--trace I`` prints draw I's command, true p_y, estimate error
-and sigma every 0.5 s. ``--search-ramp A`` ramps the search's reversals at A rad/s^2 instead of
-stepping them (a diagnosis: the EKF holds stepped reversals off as transients, so its DOB
-residual j is not learnt in the search). The knobs are those of ``bench/follow_arrival_bias.py``
+the filter's own sigma there; ``--trace I`` prints draw I's command, true p_y, estimate error,
+sigma and the observer's residual against the Q-filtered true load every 0.5 s.
+``--search-ramp A`` ramps the search's reversals at A rad/s^2 instead of stepping them (a
+diagnosis: the EKF holds stepped reversals off as transients, so its DOB residual j is not
+learnt in the search). The knobs are those of ``bench/follow_arrival_bias.py``
 (``bench/arrival_knobs.py``). A printout, not a test; about 80 s for 24 draws of a 5 cm step
 at 180 mm.
 """
@@ -111,18 +112,26 @@ def ramp_search(accel: float) -> None:
 
 
 def trace(runs: list[tuple[list[Any], Any]], label: str, index: int) -> None:
-    """Draw ``index``'s command, true p_y, estimate error and sigma every 0.5 s."""
+    """Draw ``index``'s command, true p_y, estimate error and sigma every 0.5 s, and the
+    observer's residual: the mean over the 0.5 s before of its output minus the true load
+    torque through the same Q-filter (the belief's cut-off), which the model would predict."""
+    from umd_physics.qfilter import q_filter
     k = 0
     for cells, run in runs:
         if index < k + len(cells):
             i = index - k
-            every = max(1, int(round(0.5 / float(run.t[1] - run.t[0]))))
-            print(f'draw {index}: t s, command rad/s, true p_y mm, estimate error mm, sigma mm')
+            h = float(run.t[1] - run.t[0])
+            every = max(1, int(round(0.5 / h)))
+            resid = run.torque_est[i] - q_filter(run.torque_true[i],
+                                                 g=cells[i].belief.observer_cutoff, h=h)
+            print(f'draw {index}: t s, command rad/s, true p_y mm, estimate error mm, sigma mm, '
+                  'observer residual uN*m')
             for j in range(0, run.t.size, every):
                 py = run.p_true[i, j, 1]
+                r = float(np.mean(resid[max(0, j - every):j + 1]))
                 print(f'{run.t[j]:6.1f} {run.command[i, j]:+7.2f} {1e3 * py:7.2f} '
                       f'{1e3 * (run.p_est[label][i, j, 1] - py):+6.2f} '
-                      f'{1e3 * math.sqrt(run.var[label][i, j, 1]):5.2f}')
+                      f'{1e3 * math.sqrt(run.var[label][i, j, 1]):5.2f} {1e6 * r:+8.1f}')
             return
         k += len(cells)
 
