@@ -48,22 +48,22 @@ def apply(ap: argparse.ArgumentParser, a: argparse.Namespace,
     if 'cogging' in off:
         common.MISMATCH_DRIVE['sim_cogging_harmonics'] = ()
 
-    def cells(*args: Any, **kw: Any) -> list[Any]:
-        out = draw(*args, **kw)
+    def belief(c: Any) -> Any:
+        """The cell's belief with the requested errors removed (later keys win)."""
+        kw: dict[str, Any] = {}
         if a.belief_ripple != 'calibrated':
-            r = () if a.belief_ripple == 'none' else truth_ripple
-            out = [replace(c, belief=c.belief.replace(torque_ripple_harmonics=r)) for c in out]
-        if 'cogging' in off:
-            out = [replace(c, cogging=0.0) for c in out]
+            kw['torque_ripple_harmonics'] = () if a.belief_ripple == 'none' else truth_ripple
         if 'physics' in right:
-            out = [replace(c, belief=c.belief.replace(
-                **{k: getattr(c.truth, k) for k in acquisition.BELIEF_FIELDS})) for c in out]
+            kw.update({k: getattr(c.truth, k) for k in acquisition.BELIEF_FIELDS})
         if a.belief_inertia == 'calibrated':
-            out = [replace(c, belief=c.belief.replace(rotor_inertia=common.drive_calibration(
-                c.truth)['rotor_inertia'])) for c in out]
+            kw['rotor_inertia'] = common.drive_calibration(c.truth)['rotor_inertia']
         if 'gap' in right:
-            out = [replace(c, belief=c.belief.replace(gap=c.truth.gap)) for c in out]
-        return out
+            kw['gap'] = c.truth.gap
+        return c.belief.replace(**kw) if kw else c.belief
+
+    def cells(*args: Any, **kw: Any) -> list[Any]:
+        return [replace(c, belief=belief(c), cogging=0.0 if 'cogging' in off else c.cogging)
+                for c in draw(*args, **kw)]
 
     what = (f'belief ripple {a.belief_ripple}; truth off: {",".join(sorted(off)) or "nothing"}; '
             f'belief right: {",".join(sorted(right)) or "nothing"}; belief J {a.belief_inertia}')

@@ -96,18 +96,17 @@ def main() -> None:
 
 def ramp_search(accel: float) -> None:
     """Patch :class:`umd_controller.search.SearchMotion` so that each reversal ramps at
-    ``accel`` rad/s^2 (the first leg from rest) instead of stepping; the legs' timing is kept."""
+    ``accel`` rad/s^2 (the first leg from rest) instead of stepping; the legs' timing and the
+    motion's own bookkeeping are kept (its ``update`` runs first)."""
     from umd_controller import search
+    step = search.SearchMotion.update
 
     def update(self: Any, searching: Any, dt: float) -> Any:
-        m = np.broadcast_to(np.asarray(searching, dtype=bool), (self.n,))
-        self.elapsed = np.where(m & self.active, self.elapsed + dt, 0.0)
-        self.active = m.copy()
+        w = step(self, searching, dt)                  # +-speed, or NaN when not searching
         leg = np.floor(self.elapsed / self.period + 0.5)
         since = self.elapsed - np.where(leg == 0, 0.0, (leg - 0.5) * self.period)
-        start = np.where(leg == 0, 0.0, self.speed)           # from rest, or from -speed
-        w = np.where(leg % 2 == 0, 1.0, -1.0) * np.minimum(self.speed, accel * since - start)
-        return np.where(m, w, np.nan)
+        start = np.where(leg == 0, 0.0, self.speed)    # from rest, or from -speed
+        return np.sign(w) * np.minimum(self.speed, accel * since - start)
     search.SearchMotion.update = update  # type: ignore[method-assign]
 
 
