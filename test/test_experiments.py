@@ -384,9 +384,17 @@ def test_acquisition_speeds(tmp_path: Path) -> None:
     assert any(f < f0 for (_, f), (_, f0) in zip(whole, cells))
     # the node's default rounds so
     assert grid(Context(tmp_path, extra={'speeds': 'search', 'prior_half': 0.08})) == whole
+    # --search-margin: a lower margin never searches faster, and slows the far gaps
+    slow = grid(Context(tmp_path, extra={'speeds': 'search', 'prior_half': 0.08,
+                                         'search_margin': live.search_margin / 2}))
+    assert all(f <= f0 for (_, f), (_, f0) in zip(slow, whole))
+    assert slow[-1][1] < whole[-1][1]
     for bad in ('fast', '1,-2', 'nan', ''):
         with pytest.raises(ParameterError, match='--speeds'):
             grid(Context(tmp_path, extra={'speeds': bad}))
+    for bad_margin in (0.0, -0.1, 1.5):
+        with pytest.raises(ParameterError, match='--search-margin'):
+            grid(Context(tmp_path, extra={'speeds': 'search', 'search_margin': bad_margin}))
 
 
 def test_acquisition_quick(tmp_path: Path) -> None:

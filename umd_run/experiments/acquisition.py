@@ -78,19 +78,24 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="with --speeds search: round each speed down to a whole number of counts "
                         "per sample of this encoder, as the node's search_encoder_counts does "
                         "(default the node's default; 0: off)")
+    p.add_argument('--search-margin', type=float, default=None,
+                   help="with --speeds search: the node's search_margin (default its default), "
+                        'the fraction of the step-out frequency at the far edge of the prior')
 
 
 def search_hz(params: PhysicalParams, gap: float, search_range: float,
-              encoder_counts: int | None = None) -> float:
+              encoder_counts: int | None = None, margin: float | None = None) -> float:
     """The controller node's search speed (Hz) at ``gap`` for the belief ``params``, with the
-    node's default search settings (``encoder_counts``: its ``search_encoder_counts``, None its
-    default) and ``safe``'s clamp (:func:`node_search_speed`)."""
+    node's default search settings (``encoder_counts``: its ``search_encoder_counts``,
+    ``margin`` its ``search_margin``; None: its default) and ``safe``'s clamp
+    (:func:`node_search_speed`)."""
     from umd_controller.safe import SafeConfig
     from umd_controller.search import node_search_speed
     from umd_controller.stream import StreamConfig
     live = StreamConfig()
     w = node_search_speed(params.replace(gap=gap), speed=live.search_speed,
-                          search_range=search_range, margin=live.search_margin,
+                          search_range=search_range,
+                          margin=live.search_margin if margin is None else margin,
                           speed_max=live.search_speed_max, omega_max=SafeConfig().omega_max,
                           encoder_counts=(live.search_encoder_counts if encoder_counts is None
                                           else encoder_counts))
@@ -112,7 +117,11 @@ def grid(ctx: Context) -> list[tuple[float, float]]:
         if counts is not None and counts < 0:
             msg = f'--search-encoder-counts {counts}: must be >= 0'
             raise ParameterError(msg)
-        return [(g, search_hz(ctx.params, g, half, counts)) for g in GAPS]
+        margin = ctx.extra.get('search_margin')
+        if margin is not None and not 0.0 < margin <= 1.0:
+            msg = f'--search-margin {margin}: must be in (0, 1]'
+            raise ParameterError(msg)
+        return [(g, search_hz(ctx.params, g, half, counts, margin)) for g in GAPS]
     try:
         hz = [float(x) for x in spec.split(',')]
     except ValueError:
