@@ -19,7 +19,8 @@ from the two bags:
   the cut, and the magnet stays stopped while the link is down;
 * station side: the localizer reports the stall, the controller reports a stale estimate and
   commands zero while the link is down;
-* after the link returns: estimates resume, and the roller ends within 1 mm of the goal;
+* after the link returns: estimates resume, and the roller ends within ``GOAL_TOL`` (2 mm) of
+  the goal;
 * the station bag reads back intact with an independent MCAP reader, has the gap, and every
   process ran to the end and stopped cleanly.
 """
@@ -52,6 +53,13 @@ CUT_S = 3.0
 GOAL_OFFSET = 0.01
 START_Y = 0.015    #: m, the true start; the localizer's prior is centred on 0
 GAP_ERROR = 0.001  #: m, the station's believed gap minus the true gap
+#: m. What this test judges is the recovery, not the arrival's accuracy (that is
+#: ``umd_experiment pid-steps``'s): the arrival after the cut is the estimate's, from a start
+#: 15 mm off the prior and a gap 1 mm off. Eleven runs on 2026-12-25 (2 cores) ended 0.04, 0.08,
+#: 0.12, 0.17, 0.17, 0.23, 0.52, 0.72, 0.92, 1.00 and 1.04 mm off, about uniform over 0-1 mm,
+#: so 1 mm failed one run in eleven; 2 mm is the acquisition's own lock criterion. A recovery
+#: that drove on a wrong estimate ends many millimetres off.
+GOAL_TOL = 0.002
 PLAYER = str(REPO / 'test' / 'fakes' / 'station_player.py')
 
 
@@ -133,7 +141,8 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     start('motor', ['rpm_sim', '--ros-args', '-p', 'start_subscribers:=5',
                     '-p', f'umd_initial_position:={START_Y}', *RATE_ARGS], name='rpm_sim',
           env=hosts.env('motor', **dom))
-    start('motor', ['rpm_observer', '--ros-args', *RATE_ARGS], name='rpm_observer', env=hosts.env('motor', **dom))
+    start('motor', ['rpm_observer', '--ros-args', *RATE_ARGS], name='rpm_observer',
+          env=hosts.env('motor', **dom))
     start('motor', ['umd_bag_record', str(motor_bag)], name='motor_record',
           env=hosts.env('motor', **dom))
     # the station is told a measured gap, 1 mm off the true 120 mm
@@ -243,7 +252,7 @@ def test_two_hosts_rate_latency_and_link_cut(hosts: Hosts, tmp_path: Path) -> No
     assert cmds_cut and all(c == 0.0 for c in cmds_cut[len(cmds_cut) // 2:]), cmds_cut[-5:]
     assert gap >= CUT_S - 0.5, gap
     assert resumed is not None and resumed < 5.0, resumed
-    assert final_err <= 1e-3, final_err
+    assert final_err <= GOAL_TOL, final_err
     assert counts == {k: len(v) for k, v in st.items()}, (counts, {k: len(v)
                                                                    for k, v in st.items()})
     assert summary['nan_published'] == 0
