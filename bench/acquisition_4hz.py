@@ -1,6 +1,7 @@
 """What makes the acquisition bank lock falsely at 4 Hz (issue 14): the truth's effects one by one.
 
     python bench/acquisition_4hz.py [--gap G] [--hz F] [--runs N] [--jobs N] [--variants A,B]
+                                    [--starts LO,HI]
     python bench/acquisition_4hz.py --residual [--variants A,B] [--residual-hz 2,4,8,16]
 
 The acquisition experiment's runs (``umd_experiment acquisition``: a start drawn over +-80 mm, a
@@ -11,7 +12,9 @@ off or the encoder made finer, one variant at a time. Every variant runs the sam
 5 mm), the runs locked within 5 s, the mean |error| over the whole run and the 2-sigma coverage,
 beside dead reckoning from the same prior on the same data;
 runs whose roller stepped out in the truth are left out, as in the experiment. A diagnosis, not
-a test: docs/acquisition.md quotes its output.
+a test: docs/acquisition.md quotes its output. ``--starts LO,HI`` (m) keeps only the draws whose
+start lies in that window (the first N of them, in draw order), to look at one part of the
+prior.
 
 ``--residual`` prints what each variant leaves in the observer's torque without the roller: the
 magnet spun at 2 and 4 Hz in each direction for 6 s on that variant's drive and encoder, the
@@ -46,6 +49,9 @@ VARIANTS: dict[str, tuple[str, int, tuple[str, ...], tuple[str, ...], bool]] = {
     'baseline': ('as in the experiment', 2000, (), (), True),
     'fine': (f'encoder {FINE} counts/rev', FINE, (), (), True),
     'effects-off': ('tube and magnet effects off', 2000, (), tuple(acq.TRUTH_EFFECTS), True),
+    'tilt-off': ('tube level', 2000, (), ('tube_tilt',), True),
+    'slip-off': ('slip constant', 2000, (), ('slip_variation', 'slip_speed'), True),
+    'magnet-off': ('dipole magnet', 2000, (), ('magnet_shape',), True),
     'belief-exact': ('no belief errors', 2000, (), (), False),
     'drive-off': ('the real drive off', 2000, tuple(DRIVE_PARTS), (), True),
     'fine-drive-off': (f'the real drive off, encoder {FINE}', FINE, tuple(DRIVE_PARTS), (),
@@ -55,14 +61,26 @@ VARIANTS: dict[str, tuple[str, int, tuple[str, ...], tuple[str, ...], bool]] = {
     'cogging-off': ('cogging off', 2000, ('cogging',), (), True),
     'ripple-off': ('torque ripple off', 2000, ('ripple',), (), True),
     'cogging-ripple-off': ('cogging and ripple off', 2000, ('cogging', 'ripple'), (), True),
+    'cogging-1x-off': ('cogging at 1x off', 2000, ('cogging@1',), (), True),
+    'cogging-2x-off': ('cogging at 2x off', 2000, ('cogging@2',), (), True),
+    'cogging-6x-off': ('cogging at 6x off', 2000, ('cogging@6',), (), True),
+    'fine-cogging-off': (f'cogging off, encoder {FINE}', FINE, ('cogging',), (), True),
     'coulomb-only': ('Coulomb friction only', 2000, ('stribeck', 'cogging', 'ripple'), (), True),
 }
 
 
 def _drive(drive_off: tuple[str, ...]) -> dict[str, Any]:
-    """The experiment's real drive without the parts in ``drive_off``."""
-    off = {f for part in drive_off for f in DRIVE_PARTS[part]}
-    return {k: v for k, v in common.MISMATCH_DRIVE.items() if k not in off}
+    """The experiment's real drive without the parts in ``drive_off`` (``cogging@K``: the
+    cogging's K-th harmonic only)."""
+    off = {f for part in drive_off if '@' not in part for f in DRIVE_PARTS[part]}
+    drive = {k: v for k, v in common.MISMATCH_DRIVE.items() if k not in off}
+    for part in drive_off:
+        if part.startswith('cogging@'):
+            k = int(part.split('@')[1])
+            h = list(drive['sim_cogging_harmonics'])
+            h[2 * k - 2:2 * k] = [0.0, 0.0]
+            drive['sim_cogging_harmonics'] = tuple(h)
+    return drive
 
 
 def _options(counts: int, drive: dict[str, Any], effects_off: tuple[str, ...]) -> SimOptions:
@@ -71,15 +89,31 @@ def _options(counts: int, drive: dict[str, Any], effects_off: tuple[str, ...]) -
     return replace(SimOptions(encoder_counts=counts), **drive, **effects)
 
 
+def _draws(base: PhysicalParams, gap: float, runs: int, seed: int, sigma: float,
+           gap_err: float, drive: dict[str, Any],
+           starts: tuple[float, float] | None) -> list[Any]:
+    """The first ``runs`` draws of the experiment (whose start lies in ``starts``, if given)."""
+    cells, i = [], 0
+    while len(cells) < runs:
+        c = acq.draw_run(base, gap, i, seed, prior_half=0.08, gap_error=gap_err,
+                         belief_sigma=sigma, drive=drive)
+        i += 1
+        if starts is None or starts[0] <= c.truth.umd_initial_position <= starts[1]:
+            cells.append(c)
+        if i > 1000 * runs:
+            raise SystemExit(f'no {runs} draws with a start in {starts}')
+    return cells
+
+
 def run_variant(name: str, *, gap: float, hz: float, runs: int, jobs: int,
-                seed: int = 0, options: str = '') -> dict[str, Any]:
+                seed: int = 0, options: str = '',
+                starts: tuple[float, float] | None = None) -> dict[str, Any]:
     _, counts, drive_off, effects_off, beliefs = VARIANTS[name]
     base = PhysicalParams()
     sigma, gap_err = (0.05, 0.002) if beliefs else (0.0, 0.0)
     drive = _drive(drive_off)
     # the belief's drive is what a calibration of this drive identifies (at the default sensors)
-    cells = [acq.draw_run(base, gap, i, seed, prior_half=0.08, gap_error=gap_err,
-                          belief_sigma=sigma, drive=drive) for i in range(runs)]
+    cells = _draws(base, gap, runs, seed, sigma, gap_err, drive, starts)
     # dead reckoning from the same prior on the same data stands beside the bank
     extra = f',{options}' if options else ''
     est = (f'acquire:mode=2d,gap_sigma=0.002,encoder_counts={counts}{extra}'
@@ -94,7 +128,10 @@ def run_variant(name: str, *, gap: float, hz: float, runs: int, jobs: int,
     rows = [r for r in coupled if r['estimator'] == specs[0].label]
     dead = [r['mae'] for r in coupled if r['estimator'] == specs[1].label]
     lock = [r['lock_time'] for r in rows]
+    locked2 = [math.isfinite(t) and t <= (5.0 if gap <= 0.16 + 1e-9 else 10.0) for t in lock]
+    err = [r['late_mae'] for r in rows]
     return {'variant': VARIANTS[name][0], 'runs': len(rows),
+            'locked_limit': float(np.mean(locked2)), 'late_mae': float(np.mean(err)),
             'false_locks': sum(bool(r['false_lock']) for r in rows),
             'locked_5s': float(np.mean([math.isfinite(t) and t <= 5.0 for t in lock])),
             'locked': float(np.mean([math.isfinite(t) for t in lock])),
@@ -132,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--jobs', type=int, default=2)
     ap.add_argument('--variants', default='',
                     help='comma-separated keys (default: all): ' + ', '.join(VARIANTS))
+    ap.add_argument('--starts', default='',
+                    help='LO,HI: only the draws whose start (m) lies in this window')
     ap.add_argument('--options', default='',
                     help="extra options of the bank, 'key=value,key=value' (default: none)")
     ap.add_argument('--residual', action='store_true',
@@ -160,14 +199,23 @@ def main(argv: list[str] | None = None) -> int:
         print('| closed form J (2 Omega)^2 sigma_q abs(Q(2 Omega)), 2000 counts | '
               + ' | '.join(f'{v * 1e3:.3f}' for v in form) + ' |')
         return 0
-    print(f'gap {a.gap * 1e3:.0f} mm, {a.hz:g} Hz, {a.runs} draws')
-    print('| variant | runs | false locks | locked within 5 s | locked in 25 s | MAE mm | in 2σ '
+    starts = None
+    if a.starts:
+        lo, hi = (float(v) for v in a.starts.split(','))
+        starts = (lo, hi)
+    limit = 5 if a.gap <= 0.16 + 1e-9 else 10
+    print(f'gap {a.gap * 1e3:.0f} mm, {a.hz:g} Hz, {a.runs} draws'
+          + (f', starts in [{starts[0] * 1e3:g}, {starts[1] * 1e3:g}] mm' if starts else ''))
+    print('| variant | runs | false locks | locked within 5 s | locked within the limit '
+          f'({limit} s) | locked in 25 s | MAE mm | MAE last 10 s mm | in 2σ '
           '| dead reckoning MAE mm |')
-    print('|---|---|---|---|---|---|---|---|')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     for n in names:
-        r = run_variant(n, gap=a.gap, hz=a.hz, runs=a.runs, jobs=a.jobs, options=a.options)
+        r = run_variant(n, gap=a.gap, hz=a.hz, runs=a.runs, jobs=a.jobs, options=a.options,
+                        starts=starts)
         print(f"| {r['variant']} | {r['runs']} | {r['false_locks']} | {r['locked_5s']:.0%} | "
-              f"{r['locked']:.0%} | {r['mae'] * 1e3:.2f} | {r['coverage']:.0%} | "
+              f"{r['locked_limit']:.0%} | {r['locked']:.0%} | {r['mae'] * 1e3:.2f} | "
+              f"{r['late_mae'] * 1e3:.2f} | {r['coverage']:.0%} | "
               f"{r['deadreckoning_mae'] * 1e3:.1f} |", flush=True)
     return 0
 
