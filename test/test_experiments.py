@@ -392,6 +392,11 @@ def test_acquisition_speeds(tmp_path: Path) -> None:
     for bad in ('fast', '1,-2', 'nan', ''):
         with pytest.raises(ParameterError, match='--speeds'):
             grid(Context(tmp_path, extra={'speeds': bad}))
+    # one speed per gap, in the grid's gap order whatever the order given
+    assert grid(Context(tmp_path, extra={'speeds': '0.16:1,0.1:2'})) == [(0.1, 2.0), (0.16, 1.0)]
+    for bad in ('0.11:2', '0.1:0', '0.1:2,0.1:1', '0.1:x', '0.1:2:3'):
+        with pytest.raises(ParameterError, match='GAP:HZ'):
+            grid(Context(tmp_path, extra={'speeds': bad}))
     for bad_margin in (0.0, -0.1, 1.5):
         with pytest.raises(ParameterError, match='--search-margin'):
             grid(Context(tmp_path, extra={'speeds': 'search', 'search_margin': bad_margin}))

@@ -71,9 +71,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument('--no-crlb', action='store_true', help='skip the Cramer-Rao bounds')
     p.add_argument('--speeds', default=None,
                    help="search speeds in Hz, comma-separated (default the thesis grid's "
-                        "0.5,1,2,4), or 'search': at each gap the speed the controller node's "
-                        "search chooses for the nominal belief and a search range of "
-                        "--prior-half")
+                        "0.5,1,2,4), GAP:HZ pairs (one speed per gap, e.g. 0.1:2,0.16:1), or "
+                        "'search': at each gap the speed the controller node's search chooses "
+                        "for the nominal belief and a search range of --prior-half")
     p.add_argument('--search-encoder-counts', type=int, default=None,
                    help="with --speeds search: round each speed down to a whole number of counts "
                         "per sample of this encoder, as the node's search_encoder_counts does "
@@ -122,14 +122,36 @@ def grid(ctx: Context) -> list[tuple[float, float]]:
             msg = f'--search-margin {margin}: must be in (0, 1]'
             raise ParameterError(msg)
         return [(g, search_hz(ctx.params, g, half, counts, margin)) for g in GAPS]
+    if ':' in spec:
+        return _per_gap(spec)
     try:
         hz = [float(x) for x in spec.split(',')]
     except ValueError:
         hz = []
     if not hz or not all(math.isfinite(f) and f > 0 for f in hz):
-        msg = f"--speeds {spec!r}: give positive speeds in Hz, comma-separated, or 'search'"
+        msg = (f"--speeds {spec!r}: give positive speeds in Hz, comma-separated, GAP:HZ pairs "
+               "(GAP in m, one of the grid's), or 'search'")
         raise ParameterError(msg)
     return [(g, f) for g in GAPS for f in hz]
+
+
+def _per_gap(spec: str) -> list[tuple[float, float]]:
+    """``--speeds 0.1:2,0.12:1.5,...``: one speed per grid gap, in the grid's gap order (so a
+    full list draws the same runs per gap as ``--speeds search``)."""
+    cells: dict[float, float] = {}
+    for item in spec.split(','):
+        try:
+            g_s, f_s = item.split(':')
+            g, f = float(g_s), float(f_s)
+        except ValueError:
+            g = f = math.nan
+        gap = next((x for x in GAPS if abs(x - g) < 1e-9), None)
+        if gap is None or not (math.isfinite(f) and f > 0) or gap in cells:
+            msg = (f"--speeds {spec!r}: {item!r} is not GAP:HZ with GAP one of the grid's "
+                   f"{', '.join(f'{x:g}' for x in GAPS)} m (each once) and HZ > 0")
+            raise ParameterError(msg)
+        cells[gap] = f
+    return [(g, cells[g]) for g in GAPS if g in cells]
 
 
 def draw_run(base: PhysicalParams, gap: float, index: int, seed: int, *, prior_half: float,
