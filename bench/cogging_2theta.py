@@ -8,8 +8,9 @@ friction, cogging and ripple; the datasheet J and B):
 
 * ``observer``: with no roller, the magnet spun at each speed in each direction for 6 s, the
   2-theta Fourier component of the observer's output over the last 4 s (against the encoder
-  angle), on ``--seeds`` noise seeds: what the calibrated cogging leaves at the coupling's own
-  frequency, and whether it is the same from run to run;
+  angle), on ``--seeds`` noise seeds, with their mean and the rms scatter about it: what the
+  calibrated cogging leaves at the coupling's own frequency, and how much of it is the same
+  from run to run;
 * ``roller``: with the roller at ``--start`` and ``--gap``, 8 s at each speed, the 2-theta
   components (against the true angle, over the last 5 s) of the true speed and of the true
   magnetic load torque, with the drive's cogging and without it.
@@ -81,9 +82,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f'observer, no roller: 2-theta output, uN*m @ rad, seeds 1..{a.seeds}')
     for hz in speeds:
         for d in (1, -1):
-            cs = [observer_residual(d * hz, seed) for seed in range(1, a.seeds + 1)]
+            cs = np.array([observer_residual(d * hz, seed) for seed in range(1, a.seeds + 1)])
+            mean = complex(cs.mean())
+            scatter = float(np.sqrt(np.mean(np.abs(cs - mean) ** 2)))
             print(f'  {d * hz:+g} Hz: ' + '  '.join(f'{abs(c) * 1e6:5.1f} @ {np.angle(c):+.2f}'
-                                                    for c in cs), flush=True)
+                                                    for c in cs)
+                  + f'  | mean {abs(mean) * 1e6:.1f} @ {np.angle(mean):+.2f}, scatter about it '
+                  f'{scatter * 1e6:.1f} rms', flush=True)
     print(f'roller at {a.start * 1e3:+.0f} mm, gap {a.gap * 1e3:.0f} mm: 2-theta components')
     for hz in speeds:
         for cog in (True, False):
