@@ -1,7 +1,7 @@
 """What makes the acquisition bank lock falsely at 4 Hz (issue 14): the truth's effects one by one.
 
     python bench/acquisition_4hz.py [--gap G] [--hz F] [--runs N] [--jobs N] [--variants A,B]
-                                    [--starts LO,HI]
+                                    [--starts LO,HI] [--subtract-residual]
     python bench/acquisition_4hz.py --residual [--variants A,B] [--residual-hz 2,4,8,16]
 
 The acquisition experiment's runs (``umd_experiment acquisition``: a start drawn over +-80 mm, a
@@ -14,7 +14,11 @@ beside dead reckoning from the same prior on the same data;
 runs whose roller stepped out in the truth are left out, as in the experiment. A diagnosis, not
 a test: docs/acquisition.md quotes its output. ``--starts LO,HI`` (m) keeps only the draws whose
 start lies in that window (the first N of them, in draw order), to look at one part of the
-prior.
+prior. ``--subtract-residual`` is a prototype of a search-speed calibration, in this bench only:
+before the runs, the observer's 2-theta output with no roller is measured at +-F Hz on the
+row's drive (the mean over four noise seeds that no run uses, the observer at the belief
+centre, as ``--residual`` does), and in the runs each observer output at more than half the
+search speed has that component, for its direction, subtracted.
 
 ``--residual`` prints what each variant leaves in the observer's torque without the roller: the
 magnet spun at 2 and 4 Hz in each direction for 6 s on that variant's drive and encoder, the
@@ -140,7 +144,31 @@ def run_variant(name: str, *, gap: float, hz: float, runs: int, jobs: int,
             'deadreckoning_mae': float(np.mean(dead))}
 
 
-def residual_2theta(name: str, hz: float, direction: int) -> complex:
+def subtract_residual(name: str, hz: float, seeds: tuple[int, ...] = (11, 12, 13, 14)) -> None:
+    """Patch the experiments' observers (this process and the forked workers) to subtract the
+    no-roller 2-theta residual measured at +-``hz`` on variant ``name``'s drive."""
+    c = {d: complex(np.mean([residual_2theta(name, hz, d, seed=s) for s in seeds]))
+         for d in (1, -1)}
+    w0 = 2 * math.pi * hz
+    orig = common.CellObservers.update
+
+    def update(self: Any, effort: Any, omega: Any, h: float | None = None,
+               theta: Any = None) -> np.ndarray:
+        out = orig(self, effort, omega, h=h, theta=theta)
+        if theta is None:
+            return out
+        w = np.broadcast_to(np.asarray(omega, dtype=float), out.shape)
+        th = np.broadcast_to(np.asarray(theta, dtype=float), out.shape)
+        corr = np.where(w > 0, c[1], c[-1]) * np.exp(2j * th)
+        return out - np.where(np.abs(w) > 0.5 * w0, corr.real, 0.0)
+
+    common.CellObservers.update = update
+    print(f'subtracting the 2-theta residual: {abs(c[1]) * 1e6:.1f} uN*m @ '
+          f'{np.angle(c[1]):+.2f} at +{hz:g} Hz, {abs(c[-1]) * 1e6:.1f} @ '
+          f'{np.angle(c[-1]):+.2f} at -{hz:g} Hz')
+
+
+def residual_2theta(name: str, hz: float, direction: int, seed: int = 3) -> complex:
     """The observer's 2-theta residual (N*m, complex, against the encoder angle) without the
     roller at a constant ``direction * hz``, on variant ``name``'s drive and encoder."""
     from bags.calibrate import simulate_run
@@ -152,7 +180,7 @@ def residual_2theta(name: str, hz: float, direction: int) -> complex:
     belief = base.replace(**{k: v for k, v in cal.items()
                              if k not in acq.BELIEF_FIELDS})
     w = direction * 2 * math.pi * hz
-    run = simulate_run(base, replace(SimOptions(seed=3, encoder_counts=counts), **drive),
+    run = simulate_run(base, replace(SimOptions(seed=seed, encoder_counts=counts), **drive),
                        command=lambda t: w, duration=6.0)
     torque = DisturbanceObserver(DobConfig.from_params(belief)).run(
         run.effort, run.omega, run.theta)
@@ -171,6 +199,9 @@ def main(argv: list[str] | None = None) -> int:
                     help='comma-separated keys (default: all): ' + ', '.join(VARIANTS))
     ap.add_argument('--starts', default='',
                     help='LO,HI: only the draws whose start (m) lies in this window')
+    ap.add_argument('--subtract-residual', action='store_true',
+                    help="prototype: subtract the observer's no-roller 2-theta residual at the "
+                         'search speed (one variant only)')
     ap.add_argument('--options', default='',
                     help="extra options of the bank, 'key=value,key=value' (default: none)")
     ap.add_argument('--residual', action='store_true',
@@ -203,6 +234,10 @@ def main(argv: list[str] | None = None) -> int:
     if a.starts:
         lo, hi = (float(v) for v in a.starts.split(','))
         starts = (lo, hi)
+    if a.subtract_residual:
+        if len(names) != 1:
+            ap.error('--subtract-residual takes one variant')
+        subtract_residual(names[0], a.hz)
     limit = 5 if a.gap <= 0.16 + 1e-9 else 10
     print(f'gap {a.gap * 1e3:.0f} mm, {a.hz:g} Hz, {a.runs} draws'
           + (f', starts in [{starts[0] * 1e3:g}, {starts[1] * 1e3:g}] mm' if starts else ''))
