@@ -61,8 +61,8 @@ class Matcher:
     """Pairs stamps seen on two topics, in either arrival order, within a window."""
 
     def __init__(self) -> None:
-        self.pending: tuple[OrderedDict[int, None], OrderedDict[int, None]] = (OrderedDict(),
-                                                                             OrderedDict())
+        self.pending: tuple[OrderedDict[int, None], OrderedDict[int, None]] = (
+            OrderedDict(), OrderedDict())
         self.only = [0, 0]        # stamps seen on one side only (evicted unmatched)
         self.matched = 0
 
