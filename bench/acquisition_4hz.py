@@ -132,7 +132,7 @@ def run_variant(name: str, *, gap: float, hz: float, runs: int, jobs: int,
     rows = [r for r in coupled if r['estimator'] == specs[0].label]
     dead = [r['mae'] for r in coupled if r['estimator'] == specs[1].label]
     lock = [r['lock_time'] for r in rows]
-    locked2 = [math.isfinite(t) and t <= (5.0 if gap <= 0.16 + 1e-9 else 10.0) for t in lock]
+    locked2 = [math.isfinite(t) and t <= acq.lock_limit(gap) for t in lock]
     err = [r['late_mae'] for r in rows]
     return {'variant': VARIANTS[name][0], 'runs': len(rows),
             'locked_limit': float(np.mean(locked2)), 'late_mae': float(np.mean(err)),
@@ -238,11 +238,11 @@ def main(argv: list[str] | None = None) -> int:
         if len(names) != 1:
             ap.error('--subtract-residual takes one variant')
         subtract_residual(names[0], a.hz)
-    limit = 5 if a.gap <= 0.16 + 1e-9 else 10
+    limit = acq.lock_limit(a.gap)
     print(f'gap {a.gap * 1e3:.0f} mm, {a.hz:g} Hz, {a.runs} draws'
           + (f', starts in [{starts[0] * 1e3:g}, {starts[1] * 1e3:g}] mm' if starts else ''))
     print('| variant | runs | false locks | locked within 5 s | locked within the limit '
-          f'({limit} s) | locked in 25 s | MAE mm | MAE last 10 s mm | in 2σ '
+          f'({limit:g} s) | locked in 25 s | MAE mm | MAE last 10 s mm | in 2σ '
           '| dead reckoning MAE mm |')
     print('|---|---|---|---|---|---|---|---|---|---|')
     for n in names:

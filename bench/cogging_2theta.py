@@ -8,9 +8,9 @@ friction, cogging and ripple; the datasheet J and B):
 
 * ``observer``: with no roller, the magnet spun at each speed in each direction for 6 s, the
   2-theta Fourier component of the observer's output over the last 4 s (against the encoder
-  angle), on ``--seeds`` noise seeds, with their mean and the rms scatter about it: what the
-  calibrated cogging leaves at the coupling's own frequency, and how much of it is the same
-  from run to run;
+  angle; ``acquisition_4hz.residual_2theta`` on its ``baseline`` drive), on ``--seeds`` noise
+  seeds, with their mean and the rms scatter about it: what the calibrated cogging leaves at
+  the coupling's own frequency, and how much of it is the same from run to run;
 * ``roller``: with the roller at ``--start`` and ``--gap``, 8 s at each speed, the 2-theta
   components (against the true angle, over the last 5 s) of the true speed and of the true
   magnetic load torque, with the drive's cogging and without it.
@@ -30,25 +30,11 @@ from rpm_sim.model import SimOptions, Simulator
 from umd_run.experiments import acquisition as acq
 from umd_run.experiments import common
 
+from acquisition_4hz import residual_2theta
+
 
 def _c2(x: np.ndarray, theta: np.ndarray) -> complex:
     return complex(2 * np.mean((x - x.mean()) * np.exp(-2j * theta)))
-
-
-def observer_residual(hz: float, seed: int) -> complex:
-    """The observer's 2-theta output (N*m) with no roller at a constant ``hz`` (signed)."""
-    from bags.calibrate import simulate_run
-    from rpm_observer.dob import DisturbanceObserver, DobConfig
-    base = PhysicalParams()
-    cal = common.drive_calibration(base)
-    belief = base.replace(**{k: v for k, v in cal.items() if k not in acq.BELIEF_FIELDS})
-    w = 2 * math.pi * hz
-    run = simulate_run(base, replace(SimOptions(seed=seed), **common.MISMATCH_DRIVE),
-                       command=lambda t: w, duration=6.0)
-    dob = DisturbanceObserver(DobConfig.from_params(belief))
-    tq = dob.run(run.effort, run.omega, run.theta)
-    k = int(2 * base.sample_rate)
-    return _c2(tq[k:], run.theta[k:])
 
 
 def roller_components(hz: float, gap: float, start: float, cogging: bool
@@ -82,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f'observer, no roller: 2-theta output, uN*m @ rad, seeds 1..{a.seeds}')
     for hz in speeds:
         for d in (1, -1):
-            cs = np.array([observer_residual(d * hz, seed) for seed in range(1, a.seeds + 1)])
+            cs = np.array([residual_2theta('baseline', hz, d, seed=seed)
+                           for seed in range(1, a.seeds + 1)])
             mean = complex(cs.mean())
             scatter = float(np.sqrt(np.mean(np.abs(cs - mean) ** 2)))
             print(f'  {d * hz:+g} Hz: ' + '  '.join(f'{abs(c) * 1e6:5.1f} @ {np.angle(c):+.2f}'
