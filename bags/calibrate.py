@@ -22,7 +22,7 @@ import argparse
 import json
 import struct
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -32,17 +32,18 @@ from numpy.typing import NDArray
 from msg_defs.errors import CalibrationRefused, UmdError
 from msg_defs.params import PhysicalParams, load_params_file
 from msg_defs.topics import JOINT_NAME, JOINT_STATES, POSE_TRUE
-from rpm_observer.dob import DobConfig
+from rpm_observer.dob import RESIDUAL_TOLERANCE, DisturbanceObserver, DobConfig, smoothed_speed
 from rpm_observer.stream import ObserverStream
-from rpm_calib.core import CalibConfig, Calibration, MotionConfig, calibration_motion, identify, \
-    summary_lines
+from rpm_calib.core import CalibConfig, Calibration, MotionConfig, base_motion_end, \
+    calibration_motion, fit_2theta, identify, summary_lines
 from rpm_calib.report import params_yaml, summary_dict, write_figure
 from rpm_sim.model import SimOptions, Simulator
 
 from bags.reader import open_bag, require_topic
 from bags.writer import BagWriter, make_qos
 
-__all__ = ['Run', 'simulate_run', 'read_run', 'write_run', 'calibrate', 'main', 'REMOVED_MOMENT']
+__all__ = ['Run', 'simulate_run', 'read_run', 'write_run', 'calibrate', 'main', 'REMOVED_MOMENT',
+           'speed_residuals', 'RESIDUAL_SETTLE']
 
 Array = NDArray[np.float64]
 T0_NS = 1_700_000_000_000_000_000
@@ -168,9 +169,64 @@ def write_run(path: str | Path, run: Run, *, overwrite: bool = False) -> Path:
     return Path(path)
 
 
-def calibrate(run: Run, cfg: CalibConfig | None = None) -> Calibration:
-    """:func:`rpm_calib.core.identify` on a run (stamps -> seconds)."""
-    return identify(run.t, run.theta, run.effort, cfg)
+def calibrate(run: Run, cfg: CalibConfig | None = None, *, motion: MotionConfig | None = None,
+              base: PhysicalParams | None = None, keep: Sequence[str] = ()) -> Calibration:
+    """:func:`rpm_calib.core.identify` on a run (stamps -> seconds).
+
+    With ``motion.residual_speeds_hz`` set, the identification uses the run before the motion's
+    speed-residual part (:func:`rpm_calib.core.base_motion_end`, from the first sample), and
+    :func:`speed_residuals` then measures the residual table on the whole run with the
+    observer configured as ``base`` with the identified values, except the parameters named in
+    ``keep``, which keep ``base``'s values: the observer must be the one that will run (a user
+    who keeps the datasheet's J and B measures the residual with them; it depends on J).
+    """
+    if motion is None or not motion.residual_speeds_hz:
+        return identify(run.t, run.theta, run.effort, cfg)
+    t = run.t - run.t[0]
+    k = int(np.searchsorted(t, base_motion_end(motion)))
+    cal = identify(run.t[:k], run.theta[:k], run.effort[:k], cfg)
+    speeds = [d * 2.0 * np.pi * f for d in motion.directions for f in motion.residual_speeds_hz]
+    base = base or PhysicalParams()
+    prm = cal.apply(base).replace(**{k: getattr(base, k) for k in keep})
+    table, sig = speed_residuals(run, prm, speeds)
+    return replace(cal, speed_residual_table=table,
+                   sigma={**cal.sigma, 'speed_residual_table': sig})
+
+
+#: s of each constant-speed stretch left out of the speed-residual fit (the observer's and the
+#: velocity loop's transients after a ramp)
+RESIDUAL_SETTLE = 1.0
+
+
+def speed_residuals(run: Run, prm: PhysicalParams, speeds: Sequence[float]
+                    ) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The observer's 2 theta residual at each speed (rad/s, signed) on a run without the
+    roller: the observer configured from ``prm`` (its own table left out), its output where its
+    smoothed speed selects that speed (:func:`rpm_observer.dob.speed_residual`'s rule), from
+    :data:`RESIDUAL_SETTLE` s after it was last more than 50 % away, fitted by :func:`rpm_calib.core.fit_2theta`.
+    Returns the flat table [W1, a1, b1, ...] and the one-sigma per entry; refuses a speed the
+    run does not hold for at least 2 s after the settling."""
+    cfg = replace(DobConfig.from_params(prm), speed_residual_table=())
+    h = 1.0 / prm.sample_rate
+    torque = DisturbanceObserver(cfg).run(run.effort, run.omega, run.theta)
+    wbar = smoothed_speed(run.omega, h)
+    settle = int(round(RESIDUAL_SETTLE / h))
+    table: list[float] = []
+    sig: list[float] = []
+    for w in speeds:
+        on = np.abs(wbar - w) <= RESIDUAL_TOLERANCE * abs(w)
+        # settled: RESIDUAL_SETTLE s since the speed was last far (> 50 %) from w
+        idx = np.arange(on.size)
+        last_far = np.maximum.accumulate(np.where(np.abs(wbar - w) > 0.5 * abs(w), idx, -settle))
+        keep = on & (idx - last_far >= settle)
+        if keep.sum() * h < 2.0:
+            msg = (f'the run holds {w / (2 * np.pi):+g} Hz for {keep.sum() * h:.2f} s after '
+                   f'{RESIDUAL_SETTLE:g} s of settling; the speed residual needs >= 2 s')
+            raise CalibrationRefused(msg)
+        a_, b_, s_ = fit_2theta(torque[keep], run.theta[keep])
+        table += [float(w), a_, b_]
+        sig.append(s_)
+    return tuple(table), tuple(sig)
 
 
 # ------------------------------------------------------------------------------------- the CLI
@@ -195,6 +251,12 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     ap.add_argument('--ramp', type=float, default=0.25, help='s per velocity step (%(default)s)')
     ap.add_argument('--slow-turns', type=float, default=8.0,
                     help='slow-turn revolutions (%(default)s; the ripple needs them)')
+    ap.add_argument('--residual-speeds', default='',
+                    help="speeds, Hz, at which to measure the observer's 2 theta residual "
+                         '(speed_residual_table), each way, after the identification; e.g. '
+                         "the search speeds '0.5,0.75,1,1.25,1.5,1.75,2' (default: none)")
+    ap.add_argument('--residual-hold', type=float, default=6.0,
+                    help='s per speed-residual plateau (%(default)s)')
     ap.add_argument('--wait', type=float, default=10.0, help='live: s to wait for the driver')
     ap.add_argument('--simulate', action='store_true', help='calibrate the simulator')
     ap.add_argument('--sim-coulomb', type=float, default=2e-3, help='simulated T_c, N*m')
@@ -235,7 +297,10 @@ def main(argv: list[str] | None = None) -> None:
         base = PhysicalParams.from_mapping(load_params_file(args.params_file)) \
             if args.params_file else PhysicalParams()
         motion = MotionConfig(speeds_hz=tuple(float(s) for s in args.speeds.split(',')),
-                              hold=args.hold, ramp=args.ramp, slow_turns=args.slow_turns)
+                              hold=args.hold, ramp=args.ramp, slow_turns=args.slow_turns,
+                              residual_speeds_hz=tuple(float(s) for s in
+                                                       args.residual_speeds.split(',') if s.strip()),
+                              residual_hold=args.residual_hold)
         cfg = CalibConfig(harmonics=args.harmonics, ripple_harmonics=args.ripple_harmonics,
                           min_speeds=args.min_speeds)
         rejected = 0
@@ -255,7 +320,7 @@ def main(argv: list[str] | None = None) -> None:
             write_run(args.record, run, overwrite=args.overwrite)
         if rejected:
             print(f'{rejected} joint state(s) rejected (invalid or not newer)', file=sys.stderr)
-        cal = calibrate(run, cfg)
+        cal = calibrate(run, cfg, motion=motion, base=base)
     except CalibrationRefused as exc:
         print(f'error: {exc}', file=sys.stderr)
         sys.exit(3)

@@ -95,12 +95,13 @@ def _options(counts: int, drive: dict[str, Any], effects_off: tuple[str, ...]) -
 
 def _draws(base: PhysicalParams, gap: float, runs: int, seed: int, sigma: float,
            gap_err: float, drive: dict[str, Any],
-           starts: tuple[float, float] | None) -> list[Any]:
+           starts: tuple[float, float] | None, search: bool = False) -> list[Any]:
     """The first ``runs`` draws of the experiment (whose start lies in ``starts``, if given)."""
     cells, i = [], 0
     while len(cells) < runs:
         c = acq.draw_run(base, gap, i, seed, prior_half=0.08, gap_error=gap_err,
-                         belief_sigma=sigma, drive=drive)
+                         belief_sigma=sigma, drive=drive,
+                         residual_speeds=common.SEARCH_RESIDUAL_SPEEDS_HZ if search else ())
         i += 1
         if starts is None or starts[0] <= c.truth.umd_initial_position <= starts[1]:
             cells.append(c)
@@ -111,13 +112,14 @@ def _draws(base: PhysicalParams, gap: float, runs: int, seed: int, sigma: float,
 
 def run_variant(name: str, *, gap: float, hz: float, runs: int, jobs: int,
                 seed: int = 0, options: str = '',
-                starts: tuple[float, float] | None = None) -> dict[str, Any]:
+                starts: tuple[float, float] | None = None, search: bool = False
+                ) -> dict[str, Any]:
     _, counts, drive_off, effects_off, beliefs = VARIANTS[name]
     base = PhysicalParams()
     sigma, gap_err = (0.05, 0.002) if beliefs else (0.0, 0.0)
     drive = _drive(drive_off)
     # the belief's drive is what a calibration of this drive identifies (at the default sensors)
-    cells = _draws(base, gap, runs, seed, sigma, gap_err, drive, starts)
+    cells = _draws(base, gap, runs, seed, sigma, gap_err, drive, starts, search)
     # dead reckoning from the same prior on the same data stands beside the bank
     extra = f',{options}' if options else ''
     est = (f'acquire:mode=2d,gap_sigma=0.002,encoder_counts={counts}{extra}'
@@ -202,6 +204,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--subtract-residual', action='store_true',
                     help="prototype: subtract the observer's no-roller 2-theta residual at the "
                          'search speed (one variant only)')
+    ap.add_argument('--search-calibration', action='store_true',
+                    help="the beliefs' calibration measures the observer's speed residual at the "
+                         'search speeds (umd_calibrate --residual-speeds), as '
+                         "umd_experiment acquisition --search-calibration")
     ap.add_argument('--options', default='',
                     help="extra options of the bank, 'key=value,key=value' (default: none)")
     ap.add_argument('--residual', action='store_true',
@@ -247,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     print('|---|---|---|---|---|---|---|---|---|---|')
     for n in names:
         r = run_variant(n, gap=a.gap, hz=a.hz, runs=a.runs, jobs=a.jobs, options=a.options,
-                        starts=starts)
+                        starts=starts, search=a.search_calibration)
         print(f"| {r['variant']} | {r['runs']} | {r['false_locks']} | {r['locked_5s']:.0%} | "
               f"{r['locked_limit']:.0%} | {r['locked']:.0%} | {r['mae'] * 1e3:.2f} | "
               f"{r['late_mae'] * 1e3:.2f} | {r['coverage']:.0%} | "

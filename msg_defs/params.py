@@ -237,6 +237,12 @@ class PhysicalParams:
         'torque_ripple_harmonics', '-', 'relative torque ripple against the encoder angle: the '
         'shaft torque is K_t I (1 + r(theta)), [c1, d1, c2, d2, ...] of r = sum c_k cos(k '
         'theta) + d_k sin(k theta) (extension)', 0.5, 2 * 64, 2)})
+    speed_residual_table: tuple[float, ...] = field(default=(), metadata={'array': ArraySpec(
+        'speed_residual_table', 'rad/s, N*m', "the observer's 2 theta residual at constant "
+        'speeds, measured without the roller: [W1, a1, b1, W2, a2, b2, ...]; while the '
+        "observer's smoothed speed is within 5 % of W_i it subtracts a_i cos(2 theta) + b_i "
+        'sin(2 theta) from its output (extension; umd_calibrate --residual-speeds)', 1e3,
+        3 * 64, 3)})
     extra: Mapping[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:

@@ -51,7 +51,8 @@ from umd_physics.friction import harmonic_basis
 
 __all__ = ['CalibConfig', 'Calibration', 'Windows', 'identify', 'make_windows', 'Recording',
            'motion_setpoint',
-           'calibration_motion', 'MotionConfig', 'KT_NOTE', 'summary_lines']
+           'calibration_motion', 'MotionConfig', 'KT_NOTE', 'summary_lines', 'base_motion_end',
+           'fit_2theta']
 
 Array = NDArray[np.float64]
 
@@ -185,6 +186,8 @@ class Calibration:
     n_samples: int
     notes: tuple[str, ...] = (KT_NOTE,)
     torque_ripple_harmonics: tuple[float, ...] = ()
+    #: flat [W1, a1, b1, ...] (rad/s, N*m): the observer's 2 theta residual per speed
+    speed_residual_table: tuple[float, ...] = ()
     windows: Windows | None = field(default=None, compare=False, repr=False)
     residuals: Array | None = field(default=None, compare=False, repr=False)
 
@@ -207,7 +210,9 @@ class Calibration:
                     self.coulomb_friction_asymmetry, -max(self.coulomb_friction, 0.0),
                     max(self.coulomb_friction, 0.0))),
                 'cogging_harmonics': list(self.cogging_harmonics),
-                'torque_ripple_harmonics': list(self.torque_ripple_harmonics)}
+                'torque_ripple_harmonics': list(self.torque_ripple_harmonics),
+                **({'speed_residual_table': list(self.speed_residual_table)}
+                   if self.speed_residual_table else {})}
 
     def apply(self, base: PhysicalParams) -> PhysicalParams:
         """``base`` with the identified values (K_t and everything else kept)."""
@@ -225,6 +230,9 @@ class MotionConfig:
     ``ramp`` s from the previous one (the ramps are the velocity steps for J: a step sharper
     than a few sample periods would hide the current's transient between samples), then a
     slow turn of ``slow_turns`` revolutions at ``slow_speed``, then a ramp to rest and a pause.
+    Then, when ``residual_speeds_hz`` is set, the speed-residual part: per direction, each of
+    those speeds held ``residual_hold`` s, then rest and a pause (:func:`base_motion_end` is
+    where it begins; the identification of :func:`identify` uses the part before it).
     """
 
     speeds_hz: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0, 8.0)
@@ -234,6 +242,8 @@ class MotionConfig:
     slow_turns: float = 8.0
     pause: float = 0.5
     directions: tuple[int, ...] = (1, -1)
+    residual_speeds_hz: tuple[float, ...] = ()
+    residual_hold: float = 6.0
 
     def __post_init__(self) -> None:
         if not self.speeds_hz or any(not (0.0 < s <= 100.0) for s in self.speeds_hz):
@@ -247,6 +257,11 @@ class MotionConfig:
         check_range('slow_speed_hz', self.slow_speed_hz, 0.0, 100.0, lo_open=True)
         check_range('slow_turns', self.slow_turns, 0.0, 1000.0)
         check_range('pause', self.pause, 0.0, 600.0)
+        if any(not (0.0 < s <= 100.0) for s in self.residual_speeds_hz):
+            msg = (f'parameter residual_speeds_hz = {self.residual_speeds_hz!r} needs speeds in '
+                   '(0, 100] Hz')
+            raise ParameterError(msg)
+        check_range('residual_hold', self.residual_hold, 0.0, 600.0, lo_open=True)
 
 
 def calibration_motion(cfg: MotionConfig | None = None) -> tuple[Array, Array]:
@@ -268,7 +283,35 @@ def calibration_motion(cfg: MotionConfig | None = None) -> tuple[Array, Array]:
             go(d * 2.0 * math.pi * s, c.hold)
         go(d * 2.0 * math.pi * c.slow_speed_hz, c.slow_turns / c.slow_speed_hz)
         go(0.0, c.pause)
+    if c.residual_speeds_hz:
+        for d in c.directions:
+            for s in c.residual_speeds_hz:
+                go(d * 2.0 * math.pi * s, c.residual_hold)
+            go(0.0, c.pause)
     return np.array(t), np.array(w)
+
+
+def base_motion_end(cfg: MotionConfig | None = None) -> float:
+    """s from the motion's start where its speed-residual part begins (its end if none)."""
+    from dataclasses import replace
+
+    return float(calibration_motion(replace(cfg or MotionConfig(), residual_speeds_hz=()))[0][-1])
+
+
+def fit_2theta(torque: ArrayLike, theta: ArrayLike) -> tuple[float, float, float]:
+    """Least squares of ``torque`` (N*m) on c + a cos 2 theta + b sin 2 theta: (a, b, sigma),
+    sigma the one-sigma of a and b (residual-scaled; the samples are correlated, so it is a
+    lower bound)."""
+    y = np.asarray(torque, dtype=float)
+    th2 = 2.0 * np.asarray(theta, dtype=float)
+    if y.size < 10:
+        msg = f'too few samples ({y.size}) to fit a 2 theta component'
+        raise CalibrationRefused(msg)
+    x = np.column_stack((np.ones_like(y), np.cos(th2), np.sin(th2)))
+    coef, *_ = np.linalg.lstsq(x, y, rcond=None)
+    res = y - x @ coef
+    cov = np.linalg.inv(x.T @ x) * float(res @ res) / max(y.size - 3, 1)
+    return float(coef[1]), float(coef[2]), float(math.sqrt(0.5 * (cov[1, 1] + cov[2, 2])))
 
 
 # ------------------------------------------------------------------------------ the regression
@@ -652,6 +695,14 @@ def summary_lines(cal: Calibration, truth: dict[str, float] | None = None) -> li
         out.append(f'  ripple  k={k + 1:<2d} c={100 * rh[2 * k]:+.4f} d={100 * rh[2 * k + 1]:+.4f}'
                    f' +- {100 * max(rsd[2 * k], rsd[2 * k + 1]):.4f} % of K_t I '
                    f'(|.| {100 * amp:.4f} %)')
+    tab = cal.speed_residual_table
+    tsd = sg.get('speed_residual_table', ())
+    assert isinstance(tsd, tuple)
+    for k in range(len(tab) // 3):
+        w, a, b = tab[3 * k:3 * k + 3]
+        sd = f' +- {1e6 * tsd[k]:.1f}' if k < len(tsd) else ''
+        out.append(f'  speed residual at {w / (2 * math.pi):+.3f} Hz: 2 theta {1e6 * math.hypot(a, b):.1f}'
+                   f'{sd} uN*m @ {math.atan2(b, a):+.2f} rad')
     out.append(f'  residual rms {1e3 * cal.residual_rms:.4f} mN*m (window means); largest '
                f'per-speed 2-theta deviation {1e3 * cal.roller_deviation:.4f} mN*m '
                f'({cal.roller_deviation_sigma:.1f} sigma): no roller coupled')

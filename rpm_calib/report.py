@@ -21,8 +21,11 @@ __all__ = ['params_yaml', 'summary_dict', 'write_figure', 'yaml_float', 'IDENTIF
 
 #: The shared parameters a calibration sets; every other value is copied from the base.
 IDENTIFIED = ('rotor_inertia', 'viscous_friction', 'coulomb_friction',
-              'coulomb_friction_asymmetry', 'cogging_harmonics', 'torque_ripple_harmonics')
-_ARRAYS = {'cogging_harmonics': '[a1, b1, a2, b2, ...] of sum a_k cos(k theta) + b_k sin(k theta)',
+              'coulomb_friction_asymmetry', 'cogging_harmonics', 'torque_ripple_harmonics',
+              'speed_residual_table')
+_ARRAYS = {'speed_residual_table': "[W1, a1, b1, ...]: the observer's 2 theta residual a cos 2 "
+                                   'theta + b sin 2 theta at the speed W (rad/s)',
+           'cogging_harmonics': '[a1, b1, a2, b2, ...] of sum a_k cos(k theta) + b_k sin(k theta)',
            'torque_ripple_harmonics': '[c1, d1, c2, d2, ...] of the ripple r = sum c_k cos(k '
                                       'theta) + d_k sin(k theta): K_t I (1 + r)'}
 

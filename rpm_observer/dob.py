@@ -21,6 +21,16 @@ alone, the roller's coupling. A motor whose torque constant ripples with the ang
 K_t I (1 + r(theta)) (shared parameter ``torque_ripple_harmonics``, relative); the observer
 then takes that as the shaft torque. With those parameters at zero / empty nothing is
 subtracted or corrected and the output is bit for bit what it was without them.
+
+The speed residual (shared parameter ``speed_residual_table``, measured by ``umd_calibrate
+--residual-speeds``): what the compensated observer still outputs at 2 theta without the roller,
+at a constant speed W and direction. One cogging map fitted over all speeds leaves a part that
+depends on the speed and its sign (the identified map's own error, and the encoder's
+quantisation, which at a whole number of counts per sample is a fixed pattern against the
+angle); at 2 theta it falls on the roller's carrier. While the observer's speed, smoothed with
+:data:`RESIDUAL_SMOOTHING`, is within :data:`RESIDUAL_TOLERANCE` of a table speed, the
+observer subtracts that entry's a cos 2 theta + b sin 2 theta from its output; elsewhere
+nothing (the residual is only known where it was measured).
 """
 from __future__ import annotations
 
@@ -34,11 +44,17 @@ from msg_defs.params import ARRAY_SPECS, PHYSICAL_SPECS
 from umd_physics.friction import friction_torque, ripple_factor
 from umd_physics.qfilter import q_coefficient, q_filter
 
-__all__ = ['DobConfig', 'DisturbanceObserver', 'CellObservers', 'q_recursion', 'observer_input']
+__all__ = ['DobConfig', 'DisturbanceObserver', 'CellObservers', 'q_recursion', 'observer_input',
+           'speed_residual', 'smoothed_speed', 'RESIDUAL_SMOOTHING', 'RESIDUAL_TOLERANCE']
 
 _SPECS = {s.name: s for s in (*PHYSICAL_SPECS, *ARRAY_SPECS)}
 
 Array = NDArray[np.float64]
+
+#: s, the time constant of the smoothed |speed| that selects a speed-residual entry
+RESIDUAL_SMOOTHING = 0.1
+#: an entry applies while the smoothed speed is within this fraction of its speed
+RESIDUAL_TOLERANCE = 0.05
 
 
 def q_recursion(u: ArrayLike, a: float) -> Array:
@@ -80,11 +96,30 @@ class DobConfig:
     coulomb_friction_asymmetry: float = 0.0
     cogging_harmonics: tuple[float, ...] = ()
     torque_ripple_harmonics: tuple[float, ...] = ()
+    speed_residual_table: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         # the ranges are the shared parameters' own (declared once, in msg_defs.params)
         for f in fields(self):
             object.__setattr__(self, f.name, _SPECS[f.name].check(getattr(self, f.name)))
+        w, ab = self.residual_speeds, np.asarray(self.speed_residual_table[1::3]
+                                                  + self.speed_residual_table[2::3])
+        if np.any(w == 0.0) or len(set(w.tolist())) != w.size or np.any(np.abs(ab) > 1.0):
+            msg = (f'parameter speed_residual_table = {list(self.speed_residual_table)} needs '
+                   'distinct non-zero speeds W_i (rad/s) and |a_i|, |b_i| <= 1 N*m')
+            raise ParameterError(msg)
+        tol = RESIDUAL_TOLERANCE
+        for i, wi in enumerate(w):
+            for wj in w[i + 1:]:
+                if abs(wi - wj) <= tol * (abs(wi) + abs(wj)):
+                    msg = (f'parameter speed_residual_table: speeds {wi:g} and {wj:g} rad/s '
+                           f'overlap (each entry applies within {tol:.0%} of its speed)')
+                    raise ParameterError(msg)
+
+    @property
+    def residual_speeds(self) -> Array:
+        """The speed-residual table's speeds W_i, rad/s (signed)."""
+        return np.asarray(self.speed_residual_table[0::3], dtype=float)
         if abs(self.coulomb_friction_asymmetry) > self.coulomb_friction:
             msg = (f'parameter coulomb_friction_asymmetry = {self.coulomb_friction_asymmetry} '
                    f'must not exceed coulomb_friction = {self.coulomb_friction} in magnitude')
@@ -137,7 +172,8 @@ class DobConfig:
                    coulomb_friction_asymmetry=float(getattr(prm, 'coulomb_friction_asymmetry',
                                                             0.0)),
                    cogging_harmonics=tuple(getattr(prm, 'cogging_harmonics', ())),
-                   torque_ripple_harmonics=tuple(getattr(prm, 'torque_ripple_harmonics', ())))
+                   torque_ripple_harmonics=tuple(getattr(prm, 'torque_ripple_harmonics', ())),
+                   speed_residual_table=tuple(getattr(prm, 'speed_residual_table', ())))
 
 
 def observer_input(cfg: DobConfig, effort: ArrayLike, omega: Array, theta: ArrayLike | None,
@@ -148,6 +184,43 @@ def observer_input(cfg: DobConfig, effort: ArrayLike, omega: Array, theta: Array
     if cfg.subtracts_friction:
         u = u - cfg.friction(omega, theta)
     return u
+
+
+def smoothed_speed(omega: ArrayLike, h: float) -> Array:
+    """The speed that selects a speed-residual entry (rad/s, shape (..., k)): |``omega``|
+    through the first-order low-pass of time constant :data:`RESIDUAL_SMOOTHING`, started at
+    its first sample (:func:`q_recursion` per sequence), at the sample period ``h`` s, with
+    the sign of ``omega`` itself. Smoothing the magnitude, not the velocity, lets it return
+    within the tolerance soon after a reversal, and the long time constant keeps the
+    quantised velocity's pattern (which is fixed against the angle) out of the selection."""
+    w = np.asarray(omega, dtype=float)
+    a = float(np.exp(-h / RESIDUAL_SMOOTHING))
+    mag = np.abs(w)
+    if w.ndim == 1:
+        m = q_recursion(mag, a)
+    else:
+        m = np.stack([q_recursion(row, a) for row in mag.reshape(-1, w.shape[-1])]
+                     ).reshape(w.shape)
+    return np.copysign(m, w)
+
+
+def speed_residual(cfg: DobConfig, wbar: ArrayLike, theta: ArrayLike | None) -> Array:
+    """a_i cos 2 theta + b_i sin 2 theta of the entry whose speed W_i is within
+    :data:`RESIDUAL_TOLERANCE` of the smoothed speed ``wbar`` (rad/s), else 0; N*m, the shape of
+    ``wbar`` (the one definition, for the recursive, offline and stream observers)."""
+    wb = np.asarray(wbar, dtype=float)
+    if not cfg.speed_residual_table:
+        return np.zeros(wb.shape)
+    if theta is None:
+        msg = ('the observer subtracts a speed residual (speed_residual_table) but got no '
+               'angle theta')
+        raise ParameterError(msg)
+    tab = np.asarray(cfg.speed_residual_table, dtype=float).reshape(-1, 3)
+    i = np.argmin(np.abs(wb[..., None] - tab[:, 0]), axis=-1)
+    w_i = tab[i, 0]
+    th2 = 2.0 * np.asarray(theta, dtype=float)
+    r = tab[i, 1] * np.cos(th2) + tab[i, 2] * np.sin(th2)
+    return np.where(np.abs(wb - w_i) <= RESIDUAL_TOLERANCE * np.abs(w_i), r, 0.0)
 
 
 class DisturbanceObserver:
@@ -184,6 +257,7 @@ class DisturbanceObserver:
     def reset(self) -> None:
         """Forget the filter state; the next sample re-initialises it."""
         self._y = np.zeros(self.n)
+        self._wbar = np.zeros(self.n)
         self._init = False
 
     def update(self, effort: ArrayLike, omega: ArrayLike, h: float | None = None,
@@ -192,12 +266,19 @@ class DisturbanceObserver:
         w = np.asarray(omega, dtype=float)
         jg = self._jg
         u = observer_input(c, effort, w, theta, jg, self._b)
+        hh = h if h is not None else 1.0 / c.sample_rate
         if not self._init:
             self._y = np.broadcast_to(u, (self.n,)).astype(float)
+            self._wbar = np.abs(np.broadcast_to(w, (self.n,))).astype(float)
             self._init = True
         else:
-            a = q_coefficient(c.observer_cutoff, h if h is not None else 1.0 / c.sample_rate)
+            a = q_coefficient(c.observer_cutoff, hh)
             self._y = a * self._y + (1.0 - a) * u
+            if c.speed_residual_table:
+                s = float(np.exp(-hh / RESIDUAL_SMOOTHING))
+                self._wbar = s * self._wbar + (1.0 - s) * np.abs(w)
+        if c.speed_residual_table:
+            return self._y - jg * w - speed_residual(c, np.copysign(self._wbar, w), theta)
         return self._y - jg * w
 
     def run(self, effort: ArrayLike, omega: ArrayLike, theta: ArrayLike | None = None) -> Array:
@@ -208,7 +289,12 @@ class DisturbanceObserver:
         if isinstance(jg, np.ndarray):                 # per cell: (n, k) sequences
             jg, b = jg[:, None], np.asarray(b)[:, None]
         u = observer_input(c, effort, w, theta, jg, b)
-        return q_filter(u, g=c.observer_cutoff, h=1.0 / c.sample_rate) - jg * w
+        out = q_filter(u, g=c.observer_cutoff, h=1.0 / c.sample_rate) - jg * w
+        if c.speed_residual_table:
+            wb = smoothed_speed(np.broadcast_to(w, out.shape), 1.0 / c.sample_rate)
+            th = None if theta is None else np.broadcast_to(np.asarray(theta), out.shape)
+            out = out - speed_residual(c, wb, th)
+        return out
 
 
 class CellObservers:

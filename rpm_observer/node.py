@@ -28,9 +28,11 @@ __all__ = ['ObserverNode', 'main', 'OBSERVER_SPECS']
 WATCHDOG_PERIOD = 0.02
 _SHARED = ('torque_constant', 'rotor_inertia', 'viscous_friction', 'observer_cutoff',
            'sample_rate', 'coulomb_friction', 'coulomb_friction_asymmetry')
-#: the identified cogging map the observer subtracts and torque ripple it corrects (arrays)
+#: the identified cogging map the observer subtracts, the torque ripple it corrects and the
+#: speed residual it subtracts (arrays)
 _COGGING = tuple(s for s in ARRAY_SPECS
-                 if s.name in ('cogging_harmonics', 'torque_ripple_harmonics'))
+                 if s.name in ('cogging_harmonics', 'torque_ripple_harmonics',
+                               'speed_residual_table'))
 OBSERVER_SPECS: tuple[ParamSpec, ...] = (
     *(s for s in PHYSICAL_SPECS if s.name in _SHARED),
     ParamSpec('stall_timeout', 0.15, 's', 'no valid sample for this long is a stall', 0.0, 60.0,

@@ -21,7 +21,8 @@ from numpy.typing import NDArray
 from msg_defs.topics import JOINT_NAME
 from msg_defs.validate import (MAX_ABS_EFFORT, MAX_ABS_VELOCITY, JointSample,
                                check_joint_state, missing_time, reason_key)
-from rpm_observer.dob import DisturbanceObserver, DobConfig, observer_input, q_recursion
+from rpm_observer.dob import DisturbanceObserver, DobConfig, observer_input, q_recursion, \
+    smoothed_speed, speed_residual
 from umd_physics.qfilter import q_coefficient
 
 __all__ = ['TorqueSample', 'ObserverRun', 'ObserverStream']
@@ -179,4 +180,7 @@ class ObserverStream:
         if u.size == 0:
             return u
         a = q_coefficient(c.observer_cutoff, 1.0 / c.sample_rate)
-        return q_recursion(u, a) - jg * w
+        out = q_recursion(u, a) - jg * w
+        if c.speed_residual_table:
+            out = out - speed_residual(c, smoothed_speed(w, 1.0 / c.sample_rate), theta)
+        return out

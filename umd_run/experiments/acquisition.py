@@ -78,6 +78,10 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="with --speeds search: round each speed down to a whole number of counts "
                         "per sample of this encoder, as the node's search_encoder_counts does "
                         "(default the node's default; 0: off)")
+    p.add_argument('--search-calibration', action='store_true',
+                   help="the drive's calibration also measures the observer's 2 theta residual "
+                        'at the search speeds (umd_calibrate --residual-speeds '
+                        '0.5,0.75,...,2), which the beliefs then carry')
     p.add_argument('--search-margin', type=float, default=None,
                    help="with --speeds search: the node's search_margin (default its default), "
                         'the fraction of the step-out frequency at the far edge of the prior')
@@ -156,15 +160,21 @@ def _per_gap(spec: str) -> list[tuple[float, float]]:
 
 def draw_run(base: PhysicalParams, gap: float, index: int, seed: int, *, prior_half: float,
              gap_error: float, belief_sigma: float,
-             drive: dict[str, Any] | None = None) -> CellSpec:
+             drive: dict[str, Any] | None = None,
+             residual_speeds: tuple[float, ...] = ()) -> CellSpec:
     """One run's truth and belief, from its own seed (independent of chunking). ``drive``:
-    the truth's drive when it is not :data:`common.MISMATCH_DRIVE` (diagnoses only)."""
+    the truth's drive when it is not :data:`common.MISMATCH_DRIVE` (diagnoses only);
+    ``residual_speeds`` (Hz): the calibration also measures the observer's speed residual at
+    those speeds (:func:`common.drive_calibration`)."""
     rng = common.cell_rng(seed, index, common.STREAM_DRAW)
     start = float(rng.uniform(-prior_half, prior_half))
     truth = base.replace(gap=gap, umd_initial_position=start)
     errs = {k: getattr(truth, k) * (1.0 + belief_sigma * float(rng.standard_normal()))
             for k in BELIEF_FIELDS}
-    identified = {k: v for k, v in common.drive_calibration(truth, drive).items()
+    identified = {k: v for k, v in common.drive_calibration(
+        truth, drive, residual_speeds=residual_speeds,
+        residual_keep=tuple(k for k in BELIEF_FIELDS if k in ('rotor_inertia',
+                                                              'viscous_friction'))).items()
                   if k not in errs}
     belief = truth.replace(**errs, **identified, umd_initial_position=base.umd_initial_position,
                            gap=gap + float(rng.uniform(-gap_error, gap_error)))
@@ -272,7 +282,9 @@ def cells_for(ctx: Context) -> tuple[list[CellSpec], list[float]]:
             cells.append(draw_run(ctx.params, g, idx, ctx.seed,
                                   prior_half=float(ex.get('prior_half', 0.08)),
                                   gap_error=float(ex.get('gap_error', 0.002)),
-                                  belief_sigma=float(ex.get('belief_sigma', 0.05))))
+                                  belief_sigma=float(ex.get('belief_sigma', 0.05)),
+                                  residual_speeds=(common.SEARCH_RESIDUAL_SPEEDS_HZ
+                                                   if ex.get('search_calibration') else ())))
             omegas.append(2 * math.pi * f)
     return cells, omegas
 

@@ -66,6 +66,7 @@ __all__ = [
     'Context', 'EstimatorSpec', 'CellSpec', 'CellRun', 'Progress', 'run_cells', 'run_chunks',
     'split', 'mismatch_belief', 'coupling_amplitude', 'stepout_limit', 'crlb_hook',
     'write_results', 'format_table', 'parse_estimators', 'plt', 'MISMATCH', 'MISMATCH_DRIVE',
+    'SEARCH_RESIDUAL_SPEEDS_HZ', 'SEARCH_RESIDUAL_HOLD',
     'mismatch_drive', 'drive_calibration', 'RunOptions', 'run_options', 'ChunkStore',
     'unknown_start', 'first_acquired',
 ]
@@ -194,20 +195,38 @@ def mismatch_drive(opts: SimOptions) -> SimOptions:
     return replace(opts, **MISMATCH_DRIVE)
 
 
-def drive_calibration(truth: PhysicalParams, drive: dict[str, Any] | None = None
-                      ) -> dict[str, Any]:
+#: Hz, the speeds of ``umd_calibrate --residual-speeds`` in the experiments' search calibration:
+#: the controller node's search speeds (whole counts per sample of the 2000-count encoder at
+#: 500 Hz, multiples of 0.25 Hz, up to its 2 Hz cap)
+SEARCH_RESIDUAL_SPEEDS_HZ = (0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
+#: s per speed-residual plateau in that calibration
+SEARCH_RESIDUAL_HOLD = 16.0
+
+
+def drive_calibration(truth: PhysicalParams, drive: dict[str, Any] | None = None, *,
+                      residual_speeds: tuple[float, ...] = (),
+                      residual_keep: tuple[str, ...] = ()) -> dict[str, Any]:
     """What ``umd_calibrate`` identifies on the mismatch drive with ``truth``'s motor, from a
     no-roller run of the calibration motion at the default sensors (its own noise seed);
     cached per motor. ``drive`` (SimOptions fields) replaces :data:`MISMATCH_DRIVE`, for
-    diagnoses that take parts of the drive away. Shared parameter names -> values."""
+    diagnoses that take parts of the drive away. ``residual_speeds`` (Hz) adds the
+    speed-residual part (``umd_calibrate --residual-speeds``, :data:`SEARCH_RESIDUAL_HOLD` s
+    per plateau) and its table, measured with the observer that has ``truth``'s values of
+    ``residual_keep`` (the beliefs' datasheet J and B); the rest is the same run, so the same
+    values. Shared parameter names -> values."""
     drive = MISMATCH_DRIVE if drive is None else drive
     key = tuple(float(getattr(truth, k)) for k in (
         'sample_rate', 'torque_constant', 'rotor_inertia', 'viscous_friction',
-        'winding_resistance', 'winding_inductance')) + (repr(sorted(drive.items())),)
+        'winding_resistance', 'winding_inductance')) + (repr(sorted(drive.items())),
+                                                       tuple(residual_speeds),
+                                                       tuple(residual_keep))
     if key not in _DRIVE_CALIBRATIONS:
         from bags.calibrate import calibrate, simulate_run
-        run = simulate_run(truth, replace(SimOptions(seed=101), **drive))
-        vals = calibrate(run).shared_values()
+        from rpm_calib.core import MotionConfig
+        motion = MotionConfig(residual_speeds_hz=tuple(residual_speeds),
+                              residual_hold=SEARCH_RESIDUAL_HOLD)
+        run = simulate_run(truth, replace(SimOptions(seed=101), **drive), motion=motion)
+        vals = calibrate(run, motion=motion, base=truth, keep=residual_keep).shared_values()
         _DRIVE_CALIBRATIONS[key] = {k: (tuple(v) if isinstance(v, list) else v)
                                     for k, v in vals.items()}
     return _DRIVE_CALIBRATIONS[key]
