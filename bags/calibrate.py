@@ -35,7 +35,7 @@ from msg_defs.topics import JOINT_NAME, JOINT_STATES, POSE_TRUE
 from rpm_observer.dob import RESIDUAL_TOLERANCE, DisturbanceObserver, DobConfig, smoothed_speed
 from rpm_observer.stream import ObserverStream
 from rpm_calib.core import CalibConfig, Calibration, MotionConfig, base_motion_end, \
-    calibration_motion, fit_2theta, identify, summary_lines
+    calibration_motion, fit_2theta, identify, shrink_2theta, summary_lines
 from rpm_calib.report import params_yaml, summary_dict, write_figure
 from rpm_sim.model import SimOptions, Simulator
 
@@ -175,7 +175,8 @@ def calibrate(run: Run, cfg: CalibConfig | None = None, *, motion: MotionConfig 
 
     With ``motion.residual_speeds_hz`` set, the identification uses the run before the motion's
     speed-residual part (:func:`rpm_calib.core.base_motion_end`, from the first sample), and
-    :func:`speed_residuals` then measures the residual table on the whole run with the
+    :func:`speed_residuals` then measures the residual table on the whole run (each entry
+    shrunk by its own noise, :func:`rpm_calib.core.shrink_2theta`) with the
     observer configured as ``base`` with the identified values, except the parameters named in
     ``keep``, which keep ``base``'s values: the observer must be the one that will run (a user
     who keeps the datasheet's J and B measures the residual with them; it depends on J).
@@ -188,8 +189,13 @@ def calibrate(run: Run, cfg: CalibConfig | None = None, *, motion: MotionConfig 
     speeds = [d * 2.0 * np.pi * f for d in motion.directions for f in motion.residual_speeds_hz]
     base = base or PhysicalParams()
     prm = cal.apply(base).replace(**{k: getattr(base, k) for k in keep})
-    table, sig = speed_residuals(run, prm, speeds)
-    return replace(cal, speed_residual_table=table,
+    raw, sig = speed_residuals(run, prm, speeds)
+    table: list[float] = []
+    for i in range(len(sig)):
+        w, a, b = raw[3 * i:3 * i + 3]
+        c = shrink_2theta(a, b, sig[i])
+        table += [w, c * a, c * b]
+    return replace(cal, speed_residual_table=tuple(table), speed_residual_raw=raw,
                    sigma={**cal.sigma, 'speed_residual_table': sig})
 
 
@@ -204,7 +210,8 @@ def speed_residuals(run: Run, prm: PhysicalParams, speeds: Sequence[float]
     roller: the observer configured from ``prm`` (its own table left out), its output where its
     smoothed speed selects that speed (:func:`rpm_observer.dob.speed_residual`'s rule), from
     :data:`RESIDUAL_SETTLE` s after it was last more than 50 % away, fitted by :func:`rpm_calib.core.fit_2theta`.
-    Returns the flat table [W1, a1, b1, ...] and the one-sigma per entry; refuses a speed the
+    Returns the flat table [W1, a1, b1, ...] as measured and the one-sigma per entry (from the
+    scatter over the plateau's parts, :func:`rpm_calib.core.fit_2theta`); refuses a speed the
     run does not hold for at least 2 s after the settling."""
     cfg = replace(DobConfig.from_params(prm), speed_residual_table=())
     h = 1.0 / prm.sample_rate

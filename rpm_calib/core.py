@@ -52,7 +52,7 @@ from umd_physics.friction import harmonic_basis
 __all__ = ['CalibConfig', 'Calibration', 'Windows', 'identify', 'make_windows', 'Recording',
            'motion_setpoint',
            'calibration_motion', 'MotionConfig', 'KT_NOTE', 'summary_lines', 'base_motion_end',
-           'fit_2theta']
+           'fit_2theta', 'shrink_2theta']
 
 Array = NDArray[np.float64]
 
@@ -188,6 +188,8 @@ class Calibration:
     torque_ripple_harmonics: tuple[float, ...] = ()
     #: flat [W1, a1, b1, ...] (rad/s, N*m): the observer's 2 theta residual per speed
     speed_residual_table: tuple[float, ...] = ()
+    #: the same as measured, before :func:`shrink_2theta`
+    speed_residual_raw: tuple[float, ...] = ()
     windows: Windows | None = field(default=None, compare=False, repr=False)
     residuals: Array | None = field(default=None, compare=False, repr=False)
 
@@ -298,20 +300,41 @@ def base_motion_end(cfg: MotionConfig | None = None) -> float:
     return float(calibration_motion(replace(cfg or MotionConfig(), residual_speeds_hz=()))[0][-1])
 
 
-def fit_2theta(torque: ArrayLike, theta: ArrayLike) -> tuple[float, float, float]:
-    """Least squares of ``torque`` (N*m) on c + a cos 2 theta + b sin 2 theta: (a, b, sigma),
-    sigma the one-sigma of a and b (residual-scaled; the samples are correlated, so it is a
-    lower bound)."""
+def fit_2theta(torque: ArrayLike, theta: ArrayLike, segments: int = 8
+               ) -> tuple[float, float, float]:
+    """Least squares of ``torque`` (N*m) on c + a cos 2 theta + b sin 2 theta: (a, b, sigma).
+
+    sigma is the one-sigma of a and of b from the scatter of the same fit over ``segments``
+    consecutive parts of the samples (the observer's noise is neither white nor, at a whole
+    number of counts per sample, independent of the angle, so a residual-scaled covariance
+    would not say how well (a, b) is known).
+    """
     y = np.asarray(torque, dtype=float)
     th2 = 2.0 * np.asarray(theta, dtype=float)
-    if y.size < 10:
+    if y.size < 10 * segments:
         msg = f'too few samples ({y.size}) to fit a 2 theta component'
         raise CalibrationRefused(msg)
-    x = np.column_stack((np.ones_like(y), np.cos(th2), np.sin(th2)))
-    coef, *_ = np.linalg.lstsq(x, y, rcond=None)
-    res = y - x @ coef
-    cov = np.linalg.inv(x.T @ x) * float(res @ res) / max(y.size - 3, 1)
-    return float(coef[1]), float(coef[2]), float(math.sqrt(0.5 * (cov[1, 1] + cov[2, 2])))
+
+    def fit(i: slice) -> complex:
+        x = np.column_stack((np.ones(y[i].size), np.cos(th2[i]), np.sin(th2[i])))
+        coef = np.linalg.lstsq(x, y[i], rcond=None)[0]
+        return complex(coef[1], coef[2])
+
+    whole = fit(slice(None))
+    edges = np.linspace(0, y.size, segments + 1).astype(int)
+    parts = np.array([fit(slice(a, b)) for a, b in zip(edges[:-1], edges[1:])])
+    var = float(np.sum(np.abs(parts - parts.mean()) ** 2)) / (2.0 * (segments - 1) * segments)
+    return whole.real, whole.imag, math.sqrt(var)
+
+
+def shrink_2theta(a: float, b: float, sigma: float) -> float:
+    """The factor max(0, 1 - 2 sigma^2 / (a^2 + b^2)) that makes c (a, b) the least-squares
+    choice of what to subtract when (a, b) is the true residual plus noise of ``sigma`` per
+    component: subtracting c r_hat leaves |r|^2 (1 - c)^2 + 2 c^2 sigma^2 on average, least at
+    c = |r|^2 / (|r|^2 + 2 sigma^2), with |r|^2 estimated by |r_hat|^2 - 2 sigma^2. An entry
+    no larger than its noise is not subtracted at all (0)."""
+    r2 = a * a + b * b
+    return 0.0 if r2 <= 0.0 else max(0.0, 1.0 - 2.0 * sigma * sigma / r2)
 
 
 # ------------------------------------------------------------------------------ the regression
@@ -698,11 +721,14 @@ def summary_lines(cal: Calibration, truth: dict[str, float] | None = None) -> li
     tab = cal.speed_residual_table
     tsd = sg.get('speed_residual_table', ())
     assert isinstance(tsd, tuple)
+    raw = cal.speed_residual_raw
     for k in range(len(tab) // 3):
         w, a, b = tab[3 * k:3 * k + 3]
         sd = f' +- {1e6 * tsd[k]:.1f}' if k < len(tsd) else ''
-        out.append(f'  speed residual at {w / (2 * math.pi):+.3f} Hz: 2 theta {1e6 * math.hypot(a, b):.1f}'
-                   f'{sd} uN*m @ {math.atan2(b, a):+.2f} rad')
+        meas = (f' (measured {1e6 * math.hypot(raw[3 * k + 1], raw[3 * k + 2]):.1f}{sd} uN*m, '
+                'shrunk by its noise)' if len(raw) == len(tab) else '')
+        out.append(f'  speed residual at {w / (2 * math.pi):+.3f} Hz: 2 theta '
+                   f'{1e6 * math.hypot(a, b):.1f} uN*m @ {math.atan2(b, a):+.2f} rad{meas}')
     out.append(f'  residual rms {1e3 * cal.residual_rms:.4f} mN*m (window means); largest '
                f'per-speed 2-theta deviation {1e3 * cal.roller_deviation:.4f} mN*m '
                f'({cal.roller_deviation_sigma:.1f} sigma): no roller coupled')

@@ -133,8 +133,10 @@ class DobConfig:
 
     @property
     def compensates(self) -> bool:
-        """True when the observer corrects the drive at all: friction, cogging or ripple."""
-        return self.subtracts_friction or bool(self.torque_ripple_harmonics)
+        """True when the observer corrects the drive at all: friction, cogging, ripple or the
+        speed residual."""
+        return (self.subtracts_friction or bool(self.torque_ripple_harmonics)
+                or bool(self.speed_residual_table))
 
     def friction(self, omega: ArrayLike, theta: ArrayLike | None) -> Array:
         """T_f(Omega, theta), N*m, the identified friction and cogging the observer subtracts.

@@ -393,3 +393,91 @@ def test_motion_turns_both_ways_and_ends_at_rest() -> None:
     t, w = calibration_motion(MOTION)
     assert w[0] == 0.0 and w[-1] == 0.0 and np.all(np.diff(t) > 0)
     assert w.max() == pytest.approx(W_MAX) and w.min() == pytest.approx(-W_MAX)
+
+
+# ------------------------------------------------------------------------ the speed residual
+def _q_response(prm: PhysicalParams, nu: float) -> complex:
+    """The discrete Q-filter's response at the angular frequency ``nu`` (rad/s, signed)."""
+    a = math.exp(-prm.observer_cutoff / prm.sample_rate)
+    return (1.0 - a) / (1.0 - a * complex(math.cos(nu / prm.sample_rate),
+                                          -math.sin(nu / prm.sample_rate)))
+
+
+@pytest.mark.physics
+def test_speed_residual_is_the_q_filtered_unmodelled_2theta_torque() -> None:
+    """An unmodelled 2θ cogging C = a cos 2θ + b sin 2θ reaches the observer's output as
+    Q(j 2W) C at a constant speed W (the closed form of the discrete Q-filter, each direction):
+    :func:`speed_residuals` measures that within 5 % of its amplitude (measured: 0.9-1.1 % at
+    1 Hz, 3.2-3.4 % at 2 Hz; the closed form leaves out the count-difference velocity's
+    half-sample delay, W h = 2.5 % at 2 Hz, and the encoder's quantisation)."""
+    from bags.calibrate import speed_residuals
+    a2, b2 = 3e-4, -2e-4
+    opts = SimOptions(sim_cogging_harmonics=(0.0, 0.0, a2, b2), seed=5)
+    motion = MotionConfig(speeds_hz=(1.0,), hold=1.0, slow_turns=0.0,
+                          residual_speeds_hz=(1.0, 2.0), residual_hold=6.0)
+    run = simulate_run(BASE, opts, motion=motion)
+    speeds = [d * 2 * math.pi * f for d in (1, -1) for f in (1.0, 2.0)]
+    table, sig = speed_residuals(run, BASE, speeds)
+    for i, w in enumerate(speeds):
+        got = complex(table[3 * i + 1], -table[3 * i + 2])
+        want = _q_response(BASE, 2 * w) * complex(a2, -b2)
+        assert table[3 * i] == w
+        assert abs(got - want) <= 0.05 * abs(want), (w, got, want)
+        assert 0 < sig[i] < 0.04 * abs(want)
+    with pytest.raises(CalibrationRefused, match='holds'):
+        speed_residuals(run, BASE, [2 * math.pi * 3.0])       # a speed the run never held
+
+
+@pytest.mark.physics
+def test_speed_residual_calibration_lowers_the_observers_2theta_on_a_new_run() -> None:
+    """The real drive (Coulomb, Stribeck, cogging, ripple): the table measured on one run takes
+    most of the observer's 2θ output at the search speed out of another run's (its own noise
+    seed), each way (measured: 9.3 -> 1.2 uN*m at +1.25 Hz, 5.7 -> 1.8 at -1.25 Hz); the
+    identification before the residual part is the plain calibration's."""
+    real = replace(REAL, ripple_harmonics=(0.0, 0.0, 0.005, 0.0))
+    motion = replace(MOTION, residual_speeds_hz=(1.25,), residual_hold=16.0)
+    cal = calibrate(simulate_run(BASE, real, motion=motion), motion=motion, base=BASE)
+    plain = calibrate(simulate_run(BASE, real, motion=MOTION))
+    assert cal.rotor_inertia == plain.rotor_inertia
+    assert cal.cogging_harmonics == plain.cogging_harmonics
+    assert len(cal.speed_residual_table) == 6
+    with_table = cal.apply(BASE)
+    without = with_table.replace(speed_residual_table=())
+    for d in (1, -1):
+        w = d * 2 * math.pi * 1.25
+        new = simulate_run(BASE, replace(real, seed=77), command=lambda t: w, duration=18.0)
+        k = 2 * int(BASE.sample_rate)
+        comp = []
+        for prm in (without, with_table):
+            tq = DisturbanceObserver(DobConfig.from_params(prm)).run(new.effort, new.omega,
+                                                                     new.theta)[k:]
+            th = new.theta[k:]
+            comp.append(abs(2 * np.mean((tq - tq.mean()) * np.exp(-2j * th))))
+        assert comp[1] < 0.5 * comp[0], (d, comp)
+
+
+@pytest.mark.physics
+def test_tool_writes_the_speed_residual_table(point_run: Run, tmp_path: Path) -> None:
+    """``umd_calibrate --residual-speeds``: the table (each speed both ways) in the file every
+    node reads; a bag of the plain motion has no such plateaus and is refused with the reason
+    (exit 3), before anything is written."""
+    out = tmp_path / 'rig.yaml'
+    args = ['--simulate', '--hold', '1', '--slow-turns', '1.5', '--residual-speeds', '1,2',
+            '--residual-hold', '4', '--seed', '3']
+    p = subprocess.run([str(BIN / 'umd_calibrate'), *args, '--out', str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.count('speed residual at') == 4
+    prm = PhysicalParams.from_mapping(load_params_file(out))
+    tab = np.asarray(prm.speed_residual_table).reshape(-1, 3)
+    assert tab[:, 0].tolist() == pytest.approx([2 * math.pi, 4 * math.pi, -2 * math.pi,
+                                                -4 * math.pi])
+    assert np.all(np.abs(tab[:, 1:]) < 1e-4) and np.any(tab[:, 1:] != 0.0)
+    assert DobConfig.from_params(prm).speed_residual_table == prm.speed_residual_table
+    bag, out2 = tmp_path / 'cal', tmp_path / 'rig2.yaml'
+    write_run(bag, point_run)
+    p = subprocess.run([str(BIN / 'umd_calibrate'), str(bag), '--hold', '1', '--slow-turns',
+                        '1.5', '--residual-speeds', '1.25', '--out', str(out2)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 3 and 'speed residual needs' in p.stderr, p.stderr
+    assert not out2.exists()

@@ -23,7 +23,8 @@ def _calibration() -> Calibration:
                               'cogging_harmonics': (1e-6,) * 4},
                        residual_rms=5e-5, speeds=(-3.0, 3.0), roller_deviation=0.0,
                        roller_deviation_sigma=0.0, n_windows=100, n_samples=1000,
-                       torque_ripple_harmonics=(0.0, 0.0, 5e-3, -1e-3))
+                       torque_ripple_harmonics=(0.0, 0.0, 5e-3, -1e-3),
+                       speed_residual_table=(6.25, 1e-6, -2e-6, -6.25, 0.0, 3e-6))
 
 
 @pytest.mark.graph
@@ -47,6 +48,12 @@ def test_observer_and_simulator_read_the_calibration_file(tmp_path: Path) -> Non
         assert obs.stream.cfg.coulomb_friction_asymmetry == 2.0e-4
         assert obs.stream.cfg.rotor_inertia == 2.6e-5
         assert obs.stream.cfg.torque_ripple_harmonics == (0.0, 0.0, 5e-3, -1e-3)
+        assert obs.stream.cfg.speed_residual_table == (6.25, 1e-6, -2e-6, -6.25, 0.0, 3e-6)
+        # overlapping speeds are refused with the reason, the table stays
+        res = obs.set_parameters([Parameter('speed_residual_table',
+                                            value=[6.25, 0.0, 0.0, 6.3, 0.0, 0.0])])
+        assert not res[0].successful and 'overlap' in res[0].reason
+        assert obs.stream.cfg.speed_residual_table == (6.25, 1e-6, -2e-6, -6.25, 0.0, 3e-6)
         res = obs.set_parameters([Parameter('torque_ripple_harmonics', value=[0.0, 0.9])])
         assert not res[0].successful and 'torque_ripple_harmonics' in res[0].reason
         assert obs.stream.cfg.torque_ripple_harmonics == (0.0, 0.0, 5e-3, -1e-3)

@@ -115,3 +115,61 @@ def test_cell_observers_are_each_cells_own_observer_bit_for_bit() -> None:
     offline = one.run(tau, w)
     for i, c in enumerate(same_drive):
         np.testing.assert_array_equal(offline[i], DisturbanceObserver(c).run(tau[i], w[i]))
+
+
+# ------------------------------------------------------------------------- the speed residual
+def _table_cfg(table: tuple[float, ...]) -> DobConfig:
+    return DobConfig(torque_constant=0.0302, rotor_inertia=3.35e-5, viscous_friction=2e-6,
+                     observer_cutoff=50.0, sample_rate=500.0, speed_residual_table=table)
+
+
+def test_speed_residual_table_validation() -> None:
+    w = 2 * math.pi
+    assert _table_cfg((w, 1e-5, -2e-5, -w, 0.0, 3e-6)).residual_speeds.tolist() == [w, -w]
+    with pytest.raises(ParameterError, match='multiple of 3'):
+        _table_cfg((w, 1e-5))
+    with pytest.raises(ParameterError, match='distinct non-zero'):
+        _table_cfg((0.0, 1e-5, 0.0))
+    with pytest.raises(ParameterError, match='distinct non-zero'):
+        _table_cfg((w, 1e-5, 0.0, w, 0.0, 0.0))
+    with pytest.raises(ParameterError, match='distinct non-zero'):
+        _table_cfg((w, 2.0, 0.0))                     # 2 N*m is no residual
+    with pytest.raises(ParameterError, match='overlap'):
+        _table_cfg((w, 1e-5, 0.0, 1.05 * w, 0.0, 0.0))
+    with pytest.raises(ParameterError, match='must be finite'):
+        _table_cfg((w, math.nan, 0.0))
+    with pytest.raises(ParameterError, match='no angle'):
+        DisturbanceObserver(_table_cfg((w, 1e-5, 0.0))).update([0.0], [w])
+
+
+def test_speed_residual_is_subtracted_at_its_speed_and_direction_only() -> None:
+    """At a constant speed the output drops by exactly the entry's a cos 2θ + b sin 2θ once the
+    smoothed speed has settled, not at the other direction's speed nor between entries; the
+    recursive, offline and stream observers agree; an empty table changes nothing."""
+    from rpm_observer.dob import RESIDUAL_SMOOTHING, RESIDUAL_TOLERANCE
+    from rpm_observer.stream import ObserverStream
+    w0, a, b = 2 * math.pi * 1.25, 6e-6, -4e-6
+    plain = _table_cfg(())
+    cfg = _table_cfg((w0, a, b, -w0, -3e-6, 1e-6))
+    rng = np.random.default_rng(3)
+    k = 1000
+    for speed, want in ((w0, (a, b)), (-w0, (-3e-6, 1e-6)), (1.2 * w0, None),
+                        (-(1 - 2 * RESIDUAL_TOLERANCE) * w0, None), (w0 * 2.0, None)):
+        omega = speed + 0.05 * rng.standard_normal(k)          # a noisy measured speed
+        theta = np.cumsum(omega) / 500.0
+        effort = 2e-3 * np.sign(speed) + 1e-4 * rng.standard_normal(k)
+        ref = DisturbanceObserver(plain).run(effort, omega, theta)
+        off = DisturbanceObserver(cfg).run(effort, omega, theta)
+        settled = slice(int(10 * RESIDUAL_SMOOTHING * 500), None)
+        if want is None:
+            np.testing.assert_array_equal(off, ref)
+        else:
+            corr = want[0] * np.cos(2 * theta) + want[1] * np.sin(2 * theta)
+            assert_allclose((ref - off)[settled], corr[settled], rtol=0, atol=1e-15)
+        dob = DisturbanceObserver(cfg)
+        rec = np.array([dob.update([effort[i]], [omega[i]], theta=[theta[i]])[0]
+                        for i in range(k)])
+        assert_allclose(rec, off, rtol=0, atol=1e-15)
+        stream = ObserverStream(cfg)
+        got = stream.run((np.arange(k) + 1) * 2_000_000, theta, omega, effort)
+        assert_allclose(got.torque, off, rtol=0, atol=1e-15)

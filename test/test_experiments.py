@@ -402,6 +402,28 @@ def test_acquisition_speeds(tmp_path: Path) -> None:
             grid(Context(tmp_path, extra={'speeds': 'search', 'search_margin': bad_margin}))
 
 
+def test_acquisition_search_calibration(tmp_path: Path) -> None:
+    """``--search-calibration``: every run's belief carries the speed-residual table measured
+    at the node's search speeds, each way, with the observer the beliefs run (the datasheet J
+    and B); everything else in the belief is the plain draw's."""
+    from umd_run.experiments import common
+    from umd_run.experiments.acquisition import cells_for
+    extra = {'speeds': 'search', 'runs': 6}
+    plain, w0 = cells_for(Context(tmp_path, extra=extra))
+    cal, w1 = cells_for(Context(tmp_path, extra=extra | {'search_calibration': True}))
+    assert w0 == w1
+    n = len(common.SEARCH_RESIDUAL_SPEEDS_HZ)
+    for p, c in zip(plain, cal):
+        assert p.truth == c.truth and p.belief.speed_residual_table == ()
+        tab = np.asarray(c.belief.speed_residual_table).reshape(-1, 3)
+        assert tab.shape == (2 * n, 3)
+        assert sorted(tab[:, 0] / (2 * math.pi)) == pytest.approx(
+            sorted([d * f for d in (1, -1) for f in common.SEARCH_RESIDUAL_SPEEDS_HZ]))
+        assert p.belief.replace(speed_residual_table=c.belief.speed_residual_table) == c.belief
+    # the search speeds are in the table: the observer subtracts at each run's speed
+    assert {round(w / (2 * math.pi), 6) for w in w1} <= set(common.SEARCH_RESIDUAL_SPEEDS_HZ)
+
+
 def test_acquisition_quick(tmp_path: Path) -> None:
     """The Monte-Carlo from an unknown start: one row per run and estimator with the lock
     figures, the CRLB beside, dead reckoning from the same prior on the same data."""
