@@ -209,7 +209,8 @@ def speed_residuals(run: Run, prm: PhysicalParams, speeds: Sequence[float]
     """The observer's 2 theta residual at each speed (rad/s, signed) on a run without the
     roller: the observer configured from ``prm`` (its own table left out), its output where its
     smoothed speed selects that speed (:func:`rpm_observer.dob.speed_residual`'s rule), from
-    :data:`RESIDUAL_SETTLE` s after it was last more than 50 % away, fitted by :func:`rpm_calib.core.fit_2theta`.
+    :data:`RESIDUAL_SETTLE` s after it was last more than 50 % away, fitted by
+    :func:`rpm_calib.core.fit_2theta`.
     Returns the flat table [W1, a1, b1, ...] as measured and the one-sigma per entry (from the
     scatter over the plateau's parts, :func:`rpm_calib.core.fit_2theta`); refuses a speed the
     run does not hold for at least 2 s after the settling."""
@@ -305,8 +306,8 @@ def main(argv: list[str] | None = None) -> None:
             if args.params_file else PhysicalParams()
         motion = MotionConfig(speeds_hz=tuple(float(s) for s in args.speeds.split(',')),
                               hold=args.hold, ramp=args.ramp, slow_turns=args.slow_turns,
-                              residual_speeds_hz=tuple(float(s) for s in
-                                                       args.residual_speeds.split(',') if s.strip()),
+                              residual_speeds_hz=tuple(
+                                  float(s) for s in args.residual_speeds.split(',') if s.strip()),
                               residual_hold=args.residual_hold)
         cfg = CalibConfig(harmonics=args.harmonics, ripple_harmonics=args.ripple_harmonics,
                           min_speeds=args.min_speeds)

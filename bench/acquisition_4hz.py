@@ -2,6 +2,7 @@
 
     python bench/acquisition_4hz.py [--gap G] [--hz F] [--runs N] [--jobs N] [--variants A,B]
                                     [--starts LO,HI] [--subtract-residual]
+                                    [--search-calibration]
     python bench/acquisition_4hz.py --residual [--variants A,B] [--residual-hz 2,4,8,16]
 
 The acquisition experiment's runs (``umd_experiment acquisition``: a start drawn over +-80 mm, a
@@ -19,6 +20,10 @@ before the runs, the observer's 2-theta output with no roller is measured at +-F
 row's drive (the mean over four noise seeds that no run uses, the observer at the belief
 centre, as ``--residual`` does), and in the runs each observer output at more than half the
 search speed has that component, for its direction, subtracted.
+
+``--search-calibration`` is the real thing that replaced it: every run's belief carries the
+speed-residual table that ``umd_calibrate --residual-speeds`` measures at the node's search
+speeds (``umd_experiment acquisition --search-calibration``), and the observer subtracts it.
 
 ``--residual`` prints what each variant leaves in the observer's torque without the roller: the
 magnet spun at 2 and 4 Hz in each direction for 6 s on that variant's drive and encoder, the

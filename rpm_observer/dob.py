@@ -102,8 +102,8 @@ class DobConfig:
         # the ranges are the shared parameters' own (declared once, in msg_defs.params)
         for f in fields(self):
             object.__setattr__(self, f.name, _SPECS[f.name].check(getattr(self, f.name)))
-        w, ab = self.residual_speeds, np.asarray(self.speed_residual_table[1::3]
-                                                  + self.speed_residual_table[2::3])
+        tab = self.speed_residual_table
+        w, ab = self.residual_speeds, np.asarray(tab[1::3] + tab[2::3])
         if np.any(w == 0.0) or len(set(w.tolist())) != w.size or np.any(np.abs(ab) > 1.0):
             msg = (f'parameter speed_residual_table = {list(self.speed_residual_table)} needs '
                    'distinct non-zero speeds W_i (rad/s) and |a_i|, |b_i| <= 1 N*m')

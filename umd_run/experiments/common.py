@@ -217,9 +217,8 @@ def drive_calibration(truth: PhysicalParams, drive: dict[str, Any] | None = None
     drive = MISMATCH_DRIVE if drive is None else drive
     key = tuple(float(getattr(truth, k)) for k in (
         'sample_rate', 'torque_constant', 'rotor_inertia', 'viscous_friction',
-        'winding_resistance', 'winding_inductance')) + (repr(sorted(drive.items())),
-                                                       tuple(residual_speeds),
-                                                       tuple(residual_keep))
+        'winding_resistance', 'winding_inductance')) + (
+            repr(sorted(drive.items())), tuple(residual_speeds), tuple(residual_keep))
     if key not in _DRIVE_CALIBRATIONS:
         from bags.calibrate import calibrate, simulate_run
         from rpm_calib.core import MotionConfig
@@ -261,7 +260,8 @@ def cell_rng(seed: int, index: int, purpose: int | None = None) -> np.random.Gen
     ``[seed, 14]``, and such a list would correlate run 0's draws with cell 14's noise."""
     if purpose is None:
         return np.random.default_rng([seed, int(index)])
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(purpose), int(index))))
+    return np.random.default_rng(np.random.SeedSequence(seed,
+                                                        spawn_key=(int(purpose), int(index))))
 
 
 def unknown_start(cell: CellSpec, seed: int, *, prior_half: float, gap_error: float

@@ -41,6 +41,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument('--start', type=float, default=-0.06, help='true start p_y, m')
     p.add_argument('--search', type=float, default=10.0, help='search motion first, s')
     p.add_argument('--stepouts', default='200,400', help='forced step-out times, s')
+    p.add_argument('--search-calibration', action='store_true',
+                   help="the drive's calibration also measures the observer's speed residual at "
+                        'the search speeds, as acquisition --search-calibration')
 
 
 def schedule(t: float, *, w: float, leg: float, search: float, stepouts: list[float],
@@ -68,7 +71,9 @@ def run(ctx: Context) -> dict[str, Any]:
     if ctx.quick:
         stepouts = [30.0]
     cell = draw_run(ctx.params, gap, 0, ctx.seed, prior_half=0.08, gap_error=0.002,
-                    belief_sigma=0.05)
+                    belief_sigma=0.05,
+                    residual_speeds=(common.SEARCH_RESIDUAL_SPEEDS_HZ
+                                     if ex.get('search_calibration') else ()))
     cell = replace(cell, truth=cell.truth.replace(umd_initial_position=float(
         ex.get('start') if ex.get('start') is not None else -0.06)))
     a = cell.belief.slip_factor
