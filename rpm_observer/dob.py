@@ -115,15 +115,15 @@ class DobConfig:
                     msg = (f'parameter speed_residual_table: speeds {wi:g} and {wj:g} rad/s '
                            f'overlap (each entry applies within {tol:.0%} of its speed)')
                     raise ParameterError(msg)
+        if abs(self.coulomb_friction_asymmetry) > self.coulomb_friction:
+            msg = (f'parameter coulomb_friction_asymmetry = {self.coulomb_friction_asymmetry} '
+                   f'must not exceed coulomb_friction = {self.coulomb_friction} in magnitude')
+            raise ParameterError(msg)
 
     @property
     def residual_speeds(self) -> Array:
         """The speed-residual table's speeds W_i, rad/s (signed)."""
         return np.asarray(self.speed_residual_table[0::3], dtype=float)
-        if abs(self.coulomb_friction_asymmetry) > self.coulomb_friction:
-            msg = (f'parameter coulomb_friction_asymmetry = {self.coulomb_friction_asymmetry} '
-                   f'must not exceed coulomb_friction = {self.coulomb_friction} in magnitude')
-            raise ParameterError(msg)
 
     @property
     def subtracts_friction(self) -> bool:

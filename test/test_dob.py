@@ -140,6 +140,15 @@ def test_speed_residual_table_validation() -> None:
         _table_cfg((w, math.nan, 0.0))
     with pytest.raises(ParameterError, match='no angle'):
         DisturbanceObserver(_table_cfg((w, 1e-5, 0.0))).update([0.0], [w])
+    # the other rules of the configuration still hold with a table
+    with pytest.raises(ParameterError, match='coulomb_friction_asymmetry'):
+        DobConfig(torque_constant=0.0302, rotor_inertia=3.35e-5, viscous_friction=2e-6,
+                  observer_cutoff=50.0, sample_rate=500.0, coulomb_friction=1e-3,
+                  coulomb_friction_asymmetry=2e-3, speed_residual_table=(w, 1e-5, 0.0))
+    with pytest.raises(ParameterError, match='coulomb_friction_asymmetry'):
+        DobConfig(torque_constant=0.0302, rotor_inertia=3.35e-5, viscous_friction=2e-6,
+                  observer_cutoff=50.0, sample_rate=500.0, coulomb_friction=1e-3,
+                  coulomb_friction_asymmetry=2e-3)
 
 
 def test_speed_residual_is_subtracted_at_its_speed_and_direction_only() -> None:
