@@ -421,11 +421,12 @@ def test_acquisition_search_calibration(tmp_path: Path) -> None:
         assert sorted(tab[:, 0] / (2 * math.pi)) == pytest.approx(
             sorted([d * f for d in (1, -1) for f in common.SEARCH_RESIDUAL_SPEEDS_HZ]))
         # the rest of the belief is the plain draw's; the drive's calibration is cached per
-        # motor, and the removed roller's 1e-9 A*m^2 leaves ~1e-12 of the first run's gap in it
+        # motor, and the removed roller's 1e-9 A*m^2 leaves ~2e-12 (N*m, or relative for the
+        # ripple) of the first run's gap in it, against coefficients of up to 8e-4
         for f in dataclasses.fields(PhysicalParams):
             if f.name not in ('speed_residual_table', 'extra'):
                 assert np.allclose(getattr(p.belief, f.name), getattr(c.belief, f.name),
-                                   rtol=1e-9, atol=0.0), f.name
+                                   rtol=1e-9, atol=1e-10), f.name
     # the search speeds are in the table: the observer subtracts at each run's speed
     assert {round(w / (2 * math.pi), 6) for w in w1} <= set(common.SEARCH_RESIDUAL_SPEEDS_HZ)
 
